@@ -1,0 +1,198 @@
+"""The one symbolic closed loop: plant + discrete controller + fixed-step RK4 between samples.
+
+:func:`build_closed_loop` returns the step Function
+
+    step(x, w, p, g) -> (x_next, y)
+
+with ``x = [plant state; controller state]``, ``w = [z_r(t_k), z_r(t_k+1), ref_k]`` (the road
+is linearly interpolated between control samples, in the RK4 sub-steps as well), the plant
+parameter vector ``p`` and the gain vector ``g``. ``y`` holds the signals
+:attr:`ClosedLoop.output_names` at the sample instant t_k. Simulation, tuning, linearisation
+and Monte Carlo all call this Function (or its rollout, :mod:`models.simulator`).
+
+The controller samples the plant at t_k, and its valve current is held constant over
+[t_k, t_k+1) (zero-order hold). The passive suspension has no actuator: its plant is the
+quarter car with zero actuator force, and its actuator columns are zero.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from models.controllers import Controller
+from models.parameters import PARAM_NAMES, PlantParams
+from models.plant import Plant, hydraulic_quarter_car, quarter_car
+
+#: Signals every closed loop outputs at each sample, SI units (controller extras follow).
+OUTPUT_NAMES: tuple[str, ...] = (
+    "zs",
+    "zu",
+    "zr",
+    "zs_dot",
+    "zu_dot",
+    "zs_ddot",
+    "zu_ddot",
+    "susp_defl",
+    "tyre_defl",
+    "force",
+    "force_cmd",
+    "p_L",
+    "x_v",
+    "i_v",
+)
+
+OUTPUT_UNITS: dict[str, str] = {
+    "t": "s",
+    "zs": "m",
+    "zu": "m",
+    "zr": "m",
+    "zs_dot": "m/s",
+    "zu_dot": "m/s",
+    "zs_ddot": "m/s^2",
+    "zu_ddot": "m/s^2",
+    "susp_defl": "m",
+    "tyre_defl": "m",
+    "force": "N",
+    "force_cmd": "N",
+    "p_L": "Pa",
+    "x_v": "m",
+    "i_v": "A",
+    "f_outer": "N",
+    "m_est": "kg",
+    "q_est": "N",
+}
+
+DEFAULT_SUBSTEPS = 4  #: RK4 sub-steps per control period (h = 0.25 ms at 1 kHz)
+
+
+@dataclass(frozen=True, eq=False)
+class ClosedLoop:
+    """A compiled closed loop (see module docstring)."""
+
+    plant: Plant
+    controller: Controller
+    step: ca.Function
+    n_sub: int
+    output_names: tuple[str, ...]
+
+    @property
+    def sample_time(self) -> float:
+        """Control period Ts, s."""
+        return self.controller.sample_time
+
+    @property
+    def nx(self) -> int:
+        """Number of closed-loop states."""
+        return self.plant.nx + self.controller.nxc
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        """Plant states followed by controller states."""
+        return self.plant.state_names + self.controller.state_names
+
+    def initial_state(self, z_r0: float = 0.0) -> np.ndarray:
+        """Plant at rest at the static equilibrium over road height ``z_r0`` (m)."""
+        xp = np.zeros(self.plant.nx)
+        xp[0] = xp[2] = z_r0
+        return np.concatenate([xp, self.controller.x0])
+
+    def rk4_amplification(self, params: PlantParams) -> float:
+        """Largest |R(h*lambda)| of RK4 over the plant eigenvalues at rest (open loop).
+
+        A value above 1 means the sub-step h = Ts/n_sub is too long for the plant's
+        fastest mode and the integration itself would blow up.
+        """
+        x = ca.SX.sym("x", self.plant.nx)
+        u = ca.SX.sym("u", self.plant.nu)
+        jac = ca.Function(
+            "jac_x", [x, u], [ca.jacobian(self.plant.rhs(x, u, 0, params.to_vector()), x)]
+        )
+        a = np.array(jac(np.zeros(self.plant.nx), np.zeros(self.plant.nu)))
+        lam = np.linalg.eigvals(a) * self.sample_time / self.n_sub
+        amp = np.abs(1 + lam + lam**2 / 2 + lam**3 / 6 + lam**4 / 24)
+        return float(np.max(amp))
+
+
+def _rk4(plant: Plant, xp, u, zr0, zr1, p, ts: float, n_sub: int):
+    h = ts / n_sub
+
+    def road(tau):
+        return zr0 + (zr1 - zr0) * (tau / ts)
+
+    for j in range(n_sub):
+        t0 = j * h
+        k1 = plant.rhs(xp, u, road(t0), p)
+        k2 = plant.rhs(xp + h / 2 * k1, u, road(t0 + h / 2), p)
+        k3 = plant.rhs(xp + h / 2 * k2, u, road(t0 + h / 2), p)
+        k4 = plant.rhs(xp + h * k3, u, road(t0 + h), p)
+        xp = xp + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return xp
+
+
+def build_closed_loop(
+    controller: Controller, smooth: bool = True, n_sub: int = DEFAULT_SUBSTEPS
+) -> ClosedLoop:
+    """Join a plant and ``controller`` into the closed-loop step Function.
+
+    Parameters
+    ----------
+    controller : Controller
+        From :mod:`models.controllers`; ``passive`` selects the plant without actuator.
+    smooth : bool
+        Smooth (default) or exact valve terms, see :mod:`models.plant`.
+    n_sub : int
+        RK4 sub-steps per control period.
+    """
+    if not isinstance(n_sub, int) or n_sub < 1:
+        raise ValueError(f"substeps: must be an integer >= 1, got {n_sub!r}")
+    ts = controller.sample_time
+    if not np.isfinite(ts) or ts <= 0:
+        raise ValueError(f"dt: control period must be > 0 s, got {ts}")
+    plant = quarter_car() if controller.step is None else hydraulic_quarter_car(smooth)
+    nxp, nxc = plant.nx, controller.nxc
+    x = ca.SX.sym("x", nxp + nxc)
+    w = ca.SX.sym("w", 3)
+    p = ca.SX.sym("p", len(PARAM_NAMES))
+    g = ca.SX.sym("g", len(controller.gains))
+    xp, xc = x[:nxp], x[nxp:]
+    zr0, zr1, ref = w[0], w[1], w[2]
+    u0 = ca.SX.zeros(plant.nu)
+    yp = plant.outputs(xp, u0, zr0, p)
+    if controller.step is None:
+        u = u0
+        aux = ca.SX.zeros(1)
+        xc_next = ca.SX(0, 1)
+    else:
+        meas = ca.vertcat(yp, zr0)
+        xc_next, u, aux = controller.step(xc, meas, ref, g)
+    xp_next = _rk4(plant, xp, u, zr0, zr1, p, ts, n_sub)
+    zs, zs_dot, zu, zu_dot, zs_ddot, zu_ddot, force, p_l, x_v = (yp[i] for i in range(9))
+    i_v = u[0] if controller.step is not None else ca.SX(0)
+    y = ca.vertcat(
+        zs,
+        zu,
+        zr0,
+        zs_dot,
+        zu_dot,
+        zs_ddot,
+        zu_ddot,
+        zs - zu,
+        zu - zr0,
+        force,
+        aux[0],
+        p_l,
+        x_v,
+        i_v,
+        aux[1:],
+    )
+    step = ca.Function(
+        f"{controller.name.replace('-', '_')}_loop_step",
+        [x, w, p, g],
+        [ca.vertcat(xp_next, xc_next), y],
+        ["x", "w", "p", "g"],
+        ["x_next", "y"],
+    )
+    return ClosedLoop(plant, controller, step, n_sub, OUTPUT_NAMES + controller.extra_names)

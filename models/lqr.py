@@ -1,0 +1,86 @@
+"""Ride-comfort LQR design on the linear quarter car with an ideal actuator force.
+
+The matrices come from CasADi Jacobians of :func:`models.plant.quarter_car` (the same model
+the simulator integrates), rewritten in the road-relative coordinates
+
+    xi = [zs - zu, zs_dot, zu - z_r, zu_dot],   input f_a (N),   disturbance z_r_dot (m/s)
+
+The cost (MODEL_NOTES sec. 6) is
+
+    J = integral(zs_ddot^2 + r1*(zu - z_r)^2 + r2*(zs - zu)^2 + r3*f_a^2) dt
+
+with ``zs_ddot = C xi + D f_a``, giving ``Q = C'C + diag(r2, 0, r1, 0)``, ``R = D^2 + r3``
+and the cross term ``N = C' D``. The gain is python-control's ``lqr``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import control
+import numpy as np
+
+from models.parameters import PlantParams
+from models.plant import quarter_car
+
+#: Default weights (r1 on tyre deflection 1/s^4, r2 on suspension deflection 1/s^4,
+#: r3 on force 1/kg^2), chosen so that 1 mm of tyre deflection, 1 cm of suspension travel
+#: and 300 N of force each cost about as much as 1 m/s^2 of body acceleration.
+DEFAULT_WEIGHTS: dict[str, float] = {"r1": 1.0e6, "r2": 1.0e4, "r3": 1.0e-5}
+
+
+@dataclass(frozen=True)
+class LqrDesign:
+    """Matrices and gain of a ride-comfort LQR design (road-relative coordinates)."""
+
+    A: np.ndarray
+    B: np.ndarray
+    E: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    N: np.ndarray
+    K: np.ndarray
+    weights: dict
+
+
+def relative_coordinates(params: PlantParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``A, B, E`` of ``xi_dot = A xi + B f_a + E z_r_dot`` from CasADi Jacobians.
+
+    Returns
+    -------
+    A : (4, 4), B : (4, 1), E : (4, 1) numpy arrays, SI units.
+    """
+    plant = quarter_car()
+    x = ca.SX.sym("x", 4)
+    u = ca.SX.sym("u", 1)
+    zr = ca.SX.sym("zr")
+    xdot = plant.rhs(x, u, zr, params.to_vector())
+    jac = ca.Function("jac", [x, u, zr], [ca.jacobian(xdot, x), ca.jacobian(xdot, u)])
+    a_abs, b_abs = (np.array(m) for m in jac(np.zeros(4), 0.0, 0.0))
+    # xi = T x - e3*z_r; the dynamics are translation invariant, so the z_r terms cancel.
+    t = np.array([[1.0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    t_inv = np.linalg.inv(t)
+    a = t @ a_abs @ t_inv
+    b = t @ b_abs
+    e = np.array([[0.0], [0.0], [-1.0], [0.0]])
+    return a, b, e
+
+
+def lqr_design(params: PlantParams, weights: dict[str, float] | None = None) -> LqrDesign:
+    """Design the ride-comfort LQR for ``params`` with ``weights`` (see module docstring)."""
+    w = dict(DEFAULT_WEIGHTS)
+    for k, v in (weights or {}).items():
+        if k not in w:
+            raise ValueError(f"{k}: unknown LQR weight (allowed: {', '.join(w)})")
+        if not np.isfinite(v) or v < 0 or (k == "r3" and v <= 0):
+            raise ValueError(f"{k}: LQR weight must be finite and > 0, got {v}")
+        w[k] = float(v)
+    a, b, e = relative_coordinates(params)
+    c = a[1:2, :]
+    d = b[1:2, :]
+    q = c.T @ c + np.diag([w["r2"], 0.0, w["r1"], 0.0])
+    r = d.T @ d + w["r3"]
+    n = c.T @ d
+    k, _, _ = control.lqr(a, b, q, r, n)
+    return LqrDesign(a, b, e, q, r, n, np.asarray(k).ravel(), w)

@@ -1,0 +1,413 @@
+"""Ride metrics for quarter-car studies (pure numpy/scipy, no I/O).
+
+The comfort metrics follow ISO 2631-1:1997 for vertical whole-body vibration of a seated
+person: the acceleration is weighted with the ``Wk`` filter, ``a_w`` is the RMS of the
+weighted acceleration and the vibration dose value is ``VDV = (integral a_w(t)^4 dt)^(1/4)``.
+
+``Wk`` is the cascade ``Hh * Hl * Ht * Hs`` with ``s = j 2 pi f`` and ``w_i = 2 pi f_i``:
+
+- band-limiting high pass ``Hh = s^2 / (s^2 + w1 s/Q1 + w1^2)``, ``f1 = 0.4 Hz``,
+  ``Q1 = 1/sqrt(2)``;
+- band-limiting low pass ``Hl = w2^2 / (s^2 + w2 s/Q2 + w2^2)``, ``f2 = 100 Hz``,
+  ``Q2 = 1/sqrt(2)``;
+- acceleration-velocity transition ``Ht = (1 + s/w3) / (1 + s/(Q4 w4) + s^2/w4^2)``,
+  ``f3 = f4 = 12.5 Hz``, ``Q4 = 0.63``;
+- upward step ``Hs = (1 + s/(Q5 w5) + s^2/w5^2) / (1 + s/(Q6 w6) + s^2/w6^2) (w5/w6)^2``,
+  ``f5 = 2.37 Hz``, ``Q5 = 0.91``, ``f6 = 3.35 Hz``, ``Q6 = 0.91``.
+
+Bad input raises :class:`MetricError` (a :class:`ValueError`).
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from typing import Any
+
+import numpy as np
+from scipy import signal
+
+__all__ = [
+    "COMFORT_BANDS",
+    "METRIC_DESCRIPTIONS",
+    "METRIC_UNITS",
+    "G",
+    "MetricError",
+    "comfort_band",
+    "iso2631_awk",
+    "ride_metrics",
+    "vdv",
+    "wk_filter",
+    "wk_magnitude",
+    "wk_weighting_tf",
+]
+
+#: Standard gravity, m/s^2.
+G: float = 9.80665
+
+#: ISO 2631-1 annex C comfort reactions as (lower limit of a_w in m/s^2, label). The standard's
+#: bands overlap; :func:`comfort_band` returns the highest band whose lower limit is reached.
+COMFORT_BANDS: tuple[tuple[float, str], ...] = (
+    (0.0, "not uncomfortable"),
+    (0.315, "a little uncomfortable"),
+    (0.5, "fairly uncomfortable"),
+    (0.8, "uncomfortable"),
+    (1.25, "very uncomfortable"),
+    (2.0, "extremely uncomfortable"),
+)
+
+METRIC_UNITS: dict[str, str] = {
+    "rms_body_acc": "m/s^2",
+    "peak_body_acc": "m/s^2",
+    "peak_body_disp": "m",
+    "rms_susp_defl": "m",
+    "peak_susp_defl": "m",
+    "rms_tyre_defl": "m",
+    "peak_tyre_defl": "m",
+    "max_dyn_tyre_load_ratio": "1",
+    "rms_force": "N",
+    "peak_force": "N",
+    "iso2631_awk": "m/s^2",
+    "vdv": "m/s^1.75",
+}
+
+METRIC_DESCRIPTIONS: dict[str, str] = {
+    "rms_body_acc": "RMS of the sprung-mass (body) acceleration zs_ddot",
+    "peak_body_acc": "maximum of |zs_ddot|",
+    "peak_body_disp": "maximum of |zs|, body displacement from static equilibrium",
+    "rms_susp_defl": "RMS of the suspension deflection zs - zu",
+    "peak_susp_defl": "maximum of |zs - zu|",
+    "rms_tyre_defl": "RMS of the tyre deflection zu - zr",
+    "peak_tyre_defl": "maximum of |zu - zr|",
+    "max_dyn_tyre_load_ratio": (
+        "maximum of |k_t (zu - zr)| / ((m_s + m_u) G), dynamic over static tyre load; "
+        ">= 1 means the tyre lifts off"
+    ),
+    "rms_force": "RMS of the actuator force",
+    "peak_force": "maximum of |actuator force|",
+    "iso2631_awk": "ISO 2631-1 Wk-weighted RMS body acceleration a_w",
+    "vdv": "ISO 2631-1 vibration dose value (integral of a_w(t)^4 dt)^(1/4)",
+}
+
+_TWO_PI = 2.0 * math.pi
+# Wk parameters (ISO 2631-1 / ISO 8041): corner frequencies in Hz and quality factors.
+_F1, _Q1 = 0.4, 1.0 / math.sqrt(2.0)
+_F2, _Q2 = 100.0, 1.0 / math.sqrt(2.0)
+_F3 = 12.5
+_F4, _Q4 = 12.5, 0.63
+_F5, _Q5 = 2.37, 0.91
+_F6, _Q6 = 3.35, 0.91
+# Prewarping frequencies are kept below this fraction of the Nyquist frequency.
+_PREWARP_MAX_FRACTION = 0.9
+
+
+class MetricError(ValueError):
+    """Invalid input to a ride metric."""
+
+
+def _wk_sections() -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """Analog second-order sections of Wk.
+
+    Returns
+    -------
+    list of (b, a, w_p)
+        Numerator and denominator coefficients in s (highest power first, length 3, monic
+        denominator) and the section's characteristic angular frequency ``w_p`` in rad/s,
+        used as its bilinear prewarping frequency.
+    """
+    w1, w2, w3 = _TWO_PI * _F1, _TWO_PI * _F2, _TWO_PI * _F3
+    w4, w5, w6 = _TWO_PI * _F4, _TWO_PI * _F5, _TWO_PI * _F6
+    high_pass = (np.array([1.0, 0.0, 0.0]), np.array([1.0, w1 / _Q1, w1**2]), w1)
+    low_pass = (np.array([0.0, 0.0, w2**2]), np.array([1.0, w2 / _Q2, w2**2]), w2)
+    # (1 + s/w3) / (1 + s/(Q4 w4) + s^2/w4^2) = (w4^2/w3) (s + w3) / (s^2 + w4 s/Q4 + w4^2)
+    transition = (
+        np.array([0.0, w4**2 / w3, w4**2]),
+        np.array([1.0, w4 / _Q4, w4**2]),
+        w4,
+    )
+    # Multiplying by (w5/w6)^2 turns Hs into (s^2 + w5 s/Q5 + w5^2) / (s^2 + w6 s/Q6 + w6^2).
+    upward_step = (np.array([1.0, w5 / _Q5, w5**2]), np.array([1.0, w6 / _Q6, w6**2]), w6)
+    return [high_pass, low_pass, transition, upward_step]
+
+
+def wk_weighting_tf() -> tuple[np.ndarray, np.ndarray]:
+    """ISO 2631-1 Wk weighting as one rational transfer function in s.
+
+    Returns
+    -------
+    num : numpy.ndarray
+        Numerator coefficients, highest power of s first (degree 5).
+    den : numpy.ndarray
+        Denominator coefficients, highest power of s first (degree 8, monic).
+
+    Notes
+    -----
+    The product of the four sections spans many decades of coefficient size; for filtering,
+    :func:`wk_filter` works section by section instead of from these polynomials.
+    """
+    num = np.array([1.0])
+    den = np.array([1.0])
+    for b, a, _ in _wk_sections():
+        num = np.polymul(num, b)
+        den = np.polymul(den, a)
+    return np.trim_zeros(num, "f"), np.trim_zeros(den, "f")
+
+
+def wk_magnitude(freq_hz: np.ndarray) -> np.ndarray:
+    """Magnitude of the analog Wk weighting.
+
+    Parameters
+    ----------
+    freq_hz : array_like
+        Frequencies in Hz (any shape, finite, >= 0).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``|Wk(j 2 pi f)|`` (dimensionless), same shape as ``freq_hz``.
+    """
+    f = np.asarray(freq_hz, dtype=float)
+    if not np.all(np.isfinite(f)) or np.any(f < 0.0):
+        raise MetricError("freq_hz: must be finite and >= 0 Hz")
+    s = 1j * _TWO_PI * f
+    response = np.ones(f.shape, dtype=complex)
+    for b, a, _ in _wk_sections():
+        response = response * np.polyval(b, s) / np.polyval(a, s)
+    return np.abs(response)
+
+
+def _check_dt(dt: Any) -> float:
+    if isinstance(dt, bool) or not isinstance(dt, numbers.Real):
+        raise MetricError(f"dt: must be a finite number > 0 s, got {dt!r}")
+    out = float(dt)
+    if not math.isfinite(out) or out <= 0.0:
+        raise MetricError(f"dt: must be a finite number > 0 s, got {out}")
+    return out
+
+
+def _check_signal(name: str, x: Any, min_len: int = 1) -> np.ndarray:
+    arr = np.asarray(x, dtype=float)
+    if arr.ndim != 1 or arr.size < min_len:
+        raise MetricError(
+            f"{name}: must be a 1-D array of at least {min_len} samples, got shape {arr.shape}"
+        )
+    if not np.all(np.isfinite(arr)):
+        raise MetricError(f"{name}: must be finite")
+    return arr
+
+
+def _wk_sos(dt: float) -> np.ndarray:
+    """Discrete Wk as second-order sections (bilinear transform, prewarped per section)."""
+    w_max = _PREWARP_MAX_FRACTION * math.pi / dt
+    rows = []
+    for b, a, w_p in _wk_sections():
+        w = min(w_p, w_max)
+        # Bilinear substitution s = c (z - 1)/(z + 1); c = w/tan(w dt/2) makes the discrete
+        # section exact at w. scipy's bilinear uses s = 2 fs (z - 1)/(z + 1), so fs = c/2.
+        c = w / math.tan(0.5 * w * dt)
+        bz, az = signal.bilinear(b, a, fs=0.5 * c)
+        bz = np.concatenate([np.zeros(3 - bz.size), bz])
+        az = np.concatenate([np.zeros(3 - az.size), az])
+        rows.append(np.concatenate([bz / az[0], az / az[0]]))
+    return np.array(rows)
+
+
+def wk_filter(a: np.ndarray, dt: float) -> np.ndarray:
+    """Wk-weight an acceleration time series.
+
+    Parameters
+    ----------
+    a : array_like
+        Acceleration samples in m/s^2, 1-D, uniformly spaced by ``dt``; the filter starts
+        from rest (zero initial state).
+    dt : float
+        Sample spacing in s.
+
+    Returns
+    -------
+    numpy.ndarray
+        Weighted acceleration ``a_w(t)`` in m/s^2, same length as ``a``.
+
+    Notes
+    -----
+    Each of the four analog sections is discretised with the bilinear transform prewarped at
+    its own characteristic frequency (12.5 Hz, 100 Hz, ...; capped at 0.9 times the Nyquist
+    frequency) and the cascade runs as second-order sections (``scipy.signal.sosfilt``).
+    The magnitude then stays within 1 % of ``|Wk|`` for ``f <= 1/(16 dt)`` (e.g. up to 62 Hz at
+    ``dt = 1 ms``, 12.5 Hz at ``dt = 5 ms``) and falls to 0 at the Nyquist frequency, so use a
+    fine ``dt`` (1-2 ms) when content above ~20 Hz matters.
+    """
+    x = _check_signal("a", a)
+    step = _check_dt(dt)
+    return signal.sosfilt(_wk_sos(step), x)
+
+
+def iso2631_awk(a: np.ndarray, dt: float) -> float:
+    """ISO 2631-1 frequency-weighted RMS acceleration ``a_w``.
+
+    Parameters
+    ----------
+    a : array_like
+        Vertical acceleration samples in m/s^2, 1-D, spacing ``dt``.
+    dt : float
+        Sample spacing in s.
+
+    Returns
+    -------
+    float
+        RMS of :func:`wk_filter` ``(a, dt)`` over the whole record, m/s^2 (the filter's start-up
+        transient is included).
+    """
+    a_w = wk_filter(a, dt)
+    return float(np.sqrt(np.mean(a_w**2)))
+
+
+def vdv(a: np.ndarray, dt: float) -> float:
+    """ISO 2631-1 vibration dose value.
+
+    Parameters
+    ----------
+    a : array_like
+        Unweighted vertical acceleration samples in m/s^2, 1-D, spacing ``dt``. The Wk
+        weighting is applied here.
+    dt : float
+        Sample spacing in s.
+
+    Returns
+    -------
+    float
+        ``(sum(a_w^4) dt)^(1/4)`` in m/s^1.75 (rectangle rule for the integral of ``a_w^4``
+        over the record).
+    """
+    step = _check_dt(dt)
+    a_w = wk_filter(a, step)
+    return float((np.sum(a_w**4) * step) ** 0.25)
+
+
+def comfort_band(a_w: float) -> str:
+    """ISO 2631-1 annex C comfort reaction for a weighted RMS acceleration.
+
+    Parameters
+    ----------
+    a_w : float
+        Weighted RMS acceleration in m/s^2, finite and >= 0.
+
+    Returns
+    -------
+    str
+        One of ``'not uncomfortable'`` (< 0.315), ``'a little uncomfortable'`` (0.315-0.63),
+        ``'fairly uncomfortable'`` (0.5-1), ``'uncomfortable'`` (0.8-1.6),
+        ``'very uncomfortable'`` (1.25-2.5), ``'extremely uncomfortable'`` (> 2).
+
+    Notes
+    -----
+    The standard's ranges overlap; the label returned is that of the highest band whose lower
+    limit is reached (``a_w >= limit``), so e.g. 0.6 m/s^2 gives ``'fairly uncomfortable'``
+    and 2.0 m/s^2 gives ``'extremely uncomfortable'``. See :data:`COMFORT_BANDS`.
+    """
+    if isinstance(a_w, bool) or not isinstance(a_w, numbers.Real):
+        raise MetricError(f"a_w: must be a finite number >= 0 m/s^2, got {a_w!r}")
+    value = float(a_w)
+    if not math.isfinite(value) or value < 0.0:
+        raise MetricError(f"a_w: must be a finite number >= 0 m/s^2, got {value}")
+    label = COMFORT_BANDS[0][1]
+    for limit, name in COMFORT_BANDS:
+        if value >= limit:
+            label = name
+    return label
+
+
+def _check_param(name: str, value: Any, unit: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise MetricError(f"{name}: must be a finite number > 0 {unit}, got {value!r}")
+    out = float(value)
+    if not math.isfinite(out) or out <= 0.0:
+        raise MetricError(f"{name}: must be a finite number > 0 {unit}, got {out}")
+    return out
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(x**2)))
+
+
+def _peak(x: np.ndarray) -> float:
+    return float(np.max(np.abs(x)))
+
+
+def ride_metrics(
+    t: np.ndarray,
+    zs: np.ndarray,
+    zu: np.ndarray,
+    zr: np.ndarray,
+    zs_ddot: np.ndarray,
+    force: np.ndarray,
+    m_s: float,
+    m_u: float,
+    k_t: float,
+) -> dict[str, float]:
+    """Standard ride metrics of one quarter-car response.
+
+    Parameters
+    ----------
+    t : array_like
+        Sample times in s, 1-D, at least 2 samples, uniform spacing ``dt = t[1] - t[0]``.
+    zs, zu, zr : array_like
+        Sprung-mass, unsprung-mass and road displacements in m (from static equilibrium),
+        same shape as ``t``.
+    zs_ddot : array_like
+        Sprung-mass acceleration in m/s^2, same shape as ``t``.
+    force : array_like
+        Actuator force in N, same shape as ``t``.
+    m_s, m_u : float
+        Sprung and unsprung masses in kg, > 0.
+    k_t : float
+        Tyre stiffness in N/m, > 0.
+
+    Returns
+    -------
+    dict of str to float
+        Keys and units as in :data:`METRIC_UNITS`: ``rms_body_acc``, ``peak_body_acc``,
+        ``peak_body_disp``, ``rms_susp_defl``, ``peak_susp_defl``, ``rms_tyre_defl``,
+        ``peak_tyre_defl``, ``max_dyn_tyre_load_ratio``, ``rms_force``, ``peak_force``,
+        ``iso2631_awk``, ``vdv``. RMS values are over the whole record (plain sample means).
+    """
+    t_arr = _check_signal("t", t, min_len=2)
+    n = t_arr.size
+    arrays = {}
+    for name, value in (
+        ("zs", zs),
+        ("zu", zu),
+        ("zr", zr),
+        ("zs_ddot", zs_ddot),
+        ("force", force),
+    ):
+        arr = _check_signal(name, value)
+        if arr.size != n:
+            raise MetricError(f"{name}: must have the {n} samples of t, got {arr.size}")
+        arrays[name] = arr
+    steps = np.diff(t_arr)
+    dt = float(steps[0])
+    if dt <= 0.0 or np.max(np.abs(steps - dt)) > 1e-6 * dt:
+        raise MetricError("t: must be strictly increasing with uniform spacing")
+    ms = _check_param("m_s", m_s, "kg")
+    mu = _check_param("m_u", m_u, "kg")
+    kt = _check_param("k_t", k_t, "N/m")
+
+    acc = arrays["zs_ddot"]
+    susp = arrays["zs"] - arrays["zu"]
+    tyre = arrays["zu"] - arrays["zr"]
+    force_arr = arrays["force"]
+    return {
+        "rms_body_acc": _rms(acc),
+        "peak_body_acc": _peak(acc),
+        "peak_body_disp": _peak(arrays["zs"]),
+        "rms_susp_defl": _rms(susp),
+        "peak_susp_defl": _peak(susp),
+        "rms_tyre_defl": _rms(tyre),
+        "peak_tyre_defl": _peak(tyre),
+        "max_dyn_tyre_load_ratio": float(kt * _peak(tyre) / ((ms + mu) * G)),
+        "rms_force": _rms(force_arr),
+        "peak_force": _peak(force_arr),
+        "iso2631_awk": iso2631_awk(acc, dt),
+        "vdv": vdv(acc, dt),
+    }

@@ -1,0 +1,404 @@
+"""Road excitation profiles for quarter-car studies.
+
+A road is data: the vertical road displacement ``z_r`` (m) at uniformly spaced sample times
+``t`` (s), starting at ``t[0] = 0`` with ``z_r[0] = 0`` so that a plant started at its static
+equilibrium is at rest. :func:`make_road` builds one of four road types:
+
+``step``
+    ``z_r = height`` for ``t >= t_step``, else 0.
+``sine``
+    ``z_r = amplitude * sin(2 pi frequency (t - t_start))`` for ``t >= t_start``, else 0.
+``bump``
+    One "1 - cos" bump of a given height and length driven over at a given speed:
+    ``z_r = height/2 * (1 - cos(2 pi (t - t_start) speed/length))`` for
+    ``0 <= t - t_start <= length/speed``, else 0.
+``iso8608``
+    A random road of an ISO 8608 class, synthesised as a sum of cosines with random phases
+    whose one-sided temporal PSD follows the class's displacement PSD
+    ``Gd(n) = Gd(n0) (n/n0)^-2`` (``n0 = 0.1`` cycles/m) seen at a constant speed ``v``:
+    ``G(f) = Gd(f/v)/v``.
+
+The module does no I/O. Bad settings raise :class:`RoadError` (a :class:`ValueError`) whose
+message is one line that starts with the name of the offending field.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "ISO8608_CLASSES",
+    "ISO8608_N0",
+    "ISO8608_WAVINESS",
+    "ROAD_DEFAULTS",
+    "ROAD_NAMES",
+    "Road",
+    "RoadError",
+    "make_road",
+]
+
+ROAD_NAMES: tuple[str, ...] = ("step", "sine", "bump", "iso8608")
+
+#: ISO 8608 class values Gd(n0) in m^3 (displacement PSD at n0 = 0.1 cycles/m). These are the
+#: geometric means of the class ranges; the upper bound of each class is twice its value.
+ISO8608_CLASSES: dict[str, float] = {
+    "A": 16e-6,
+    "B": 64e-6,
+    "C": 256e-6,
+    "D": 1024e-6,
+    "E": 4096e-6,
+    "F": 16384e-6,
+    "G": 65536e-6,
+    "H": 262144e-6,
+}
+
+#: Reference spatial frequency of ISO 8608, cycles/m.
+ISO8608_N0: float = 0.1
+#: Waviness exponent w of the ISO 8608 displacement PSD (dimensionless).
+ISO8608_WAVINESS: float = 2.0
+
+#: Default settings of each road type (SI units: m, s, Hz, m/s, cycles/m).
+ROAD_DEFAULTS: dict[str, dict[str, Any]] = {
+    "step": {"height": 0.06, "t_step": 0.5},
+    "sine": {"amplitude": 0.05, "frequency": 3.0, "t_start": 0.0},
+    "bump": {"height": 0.05, "length": 2.0, "speed": 10.0, "t_start": 0.5},
+    "iso8608": {
+        "road_class": "C",
+        "speed": 20.0,
+        "seed": 0,
+        "n_min": 0.011,
+        "n_max": 2.83,
+        "fade": 0.5,
+    },
+}
+
+# Largest number of sample intervals make_road accepts (guards against dt typos).
+_MAX_SAMPLES = 50_000_000
+# Relative tolerance on t_step, so that a step time equal to a sample time (up to the
+# rounding of arange(N + 1) * dt) counts as reached at that sample.
+_STEP_RTOL = 1e-9
+
+
+class RoadError(ValueError):
+    """Invalid road settings; the message is one line naming the field and what is allowed."""
+
+
+@dataclass(frozen=True, eq=False)
+class Road:
+    """A sampled road displacement profile.
+
+    Parameters
+    ----------
+    name : str
+        Road type, one of :data:`ROAD_NAMES`.
+    t : numpy.ndarray
+        Sample times in s, shape ``(N + 1,)``, ``t[0] = 0``, uniform spacing ``dt``.
+    z_r : numpy.ndarray
+        Road displacement at ``t`` in m, shape ``(N + 1,)``.
+    settings : dict
+        The settings used, with defaults filled in, as plain JSON-able values (for manifests).
+        For ``iso8608`` it also holds derived values: ``gd_n0_m3`` (class value, m^3),
+        ``f_min_hz`` and ``f_max_hz`` (temporal band actually synthesised, Hz), ``df_hz``
+        (line spacing, Hz), ``n_lines`` (number of cosines) and ``nyquist_clipped`` (True when the
+        upper end ``n_max * speed`` was cut back below the Nyquist frequency).
+
+    Notes
+    -----
+    The arrays are stored as read-only float copies. Equality is identity (``eq=False``):
+    compare the arrays explicitly when needed.
+    """
+
+    name: str
+    t: np.ndarray
+    z_r: np.ndarray
+    settings: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise RoadError(f"name: must be a non-empty string, got {self.name!r}")
+        t = np.array(self.t, dtype=float)
+        z_r = np.array(self.z_r, dtype=float)
+        if t.ndim != 1 or t.size < 2:
+            raise RoadError(f"t: must be a 1-D array of at least 2 samples, got shape {t.shape}")
+        if z_r.shape != t.shape:
+            raise RoadError(f"z_r: shape {z_r.shape} must equal the shape of t {t.shape}")
+        if not np.all(np.isfinite(t)):
+            raise RoadError("t: must be finite")
+        if not np.all(np.isfinite(z_r)):
+            raise RoadError("z_r: must be finite")
+        if t[0] != 0.0:
+            raise RoadError(f"t: must start at 0 s, got t[0] = {t[0]}")
+        steps = np.diff(t)
+        dt = steps[0]
+        if dt <= 0.0 or np.max(np.abs(steps - dt)) > 1e-6 * dt:
+            raise RoadError("t: must be strictly increasing with uniform spacing")
+        if not isinstance(self.settings, dict):
+            raise RoadError(f"settings: must be a dict, got {type(self.settings).__name__}")
+        t.setflags(write=False)
+        z_r.setflags(write=False)
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "z_r", z_r)
+        object.__setattr__(self, "settings", dict(self.settings))
+
+    @property
+    def dt(self) -> float:
+        """Sample spacing in s."""
+        return float(self.t[1] - self.t[0])
+
+    @property
+    def duration(self) -> float:
+        """Time of the last sample in s (``N * dt``)."""
+        return float(self.t[-1])
+
+    def z_r_dot(self) -> np.ndarray:
+        """Road vertical velocity in m/s by finite differences.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``numpy.gradient(z_r, dt)``: second-order central differences inside the record,
+            first-order one-sided differences at the two ends; shape ``(N + 1,)``, m/s.
+        """
+        return np.gradient(self.z_r, self.dt)
+
+
+def _fmt(value: Any) -> str:
+    """Format a user value for a one-line error message."""
+    if isinstance(value, numbers.Real) and not isinstance(value, bool):
+        return f"{value}"
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _real(key: str, value: Any) -> float:
+    """Return ``value`` as a finite float or raise RoadError naming ``key``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise RoadError(f"{key}: must be a real number, got {_fmt(value)}")
+    out = float(value)
+    if not math.isfinite(out):
+        raise RoadError(f"{key}: must be finite, got {_fmt(value)}")
+    return out
+
+
+def _positive(key: str, value: Any, unit: str) -> float:
+    out = _real(key, value)
+    if out <= 0.0:
+        raise RoadError(f"{key}: must be > 0 {unit}, got {_fmt(value)}")
+    return out
+
+
+def _non_negative(key: str, value: Any, unit: str) -> float:
+    out = _real(key, value)
+    if out < 0.0:
+        raise RoadError(f"{key}: must be >= 0 {unit}, got {_fmt(value)}")
+    return out
+
+
+def _time_grid(duration: Any, dt: Any) -> tuple[float, float, int]:
+    """Validate duration and dt; return (duration, dt, N)."""
+    if isinstance(duration, bool) or not isinstance(duration, numbers.Real):
+        raise RoadError(f"duration: must be a finite number > 0, got {_fmt(duration)}")
+    dur = float(duration)
+    if not math.isfinite(dur) or dur <= 0.0:
+        raise RoadError(f"duration: must be a finite number > 0, got {_fmt(duration)}")
+    if isinstance(dt, bool) or not isinstance(dt, numbers.Real):
+        raise RoadError(f"dt: must be a finite number > 0 and < duration, got {_fmt(dt)}")
+    step = float(dt)
+    if not math.isfinite(step) or step <= 0.0 or step >= dur:
+        raise RoadError(
+            f"dt: must be a finite number > 0 and < duration ({dur:g} s), got {_fmt(dt)}"
+        )
+    n = round(dur / step)
+    if n > _MAX_SAMPLES:
+        raise RoadError(
+            f"dt: duration/dt gives {n} sample intervals, at most {_MAX_SAMPLES} allowed"
+        )
+    return dur, step, max(int(n), 1)
+
+
+def _resolve(name: str, settings: dict[str, Any]) -> dict[str, Any]:
+    """Check setting keys against the road's defaults and fill in the missing ones."""
+    defaults = ROAD_DEFAULTS[name]
+    for key in settings:
+        if key not in defaults:
+            allowed = ", ".join(defaults)
+            raise RoadError(f"{key}: unknown setting for road '{name}' (allowed: {allowed})")
+    merged = dict(defaults)
+    merged.update(settings)
+    return merged
+
+
+def _step(t: np.ndarray, s: dict[str, Any]) -> tuple[np.ndarray, dict[str, Any]]:
+    height = _real("height", s["height"])
+    t_step = _real("t_step", s["t_step"])
+    if t_step <= 0.0:
+        raise RoadError(f"t_step: must be > 0 s so that the road starts at 0, got {_fmt(t_step)}")
+    reached = t >= t_step * (1.0 - _STEP_RTOL)
+    z_r = np.where(reached, height, 0.0)
+    return z_r, {"height": height, "t_step": t_step}
+
+
+def _sine(t: np.ndarray, s: dict[str, Any]) -> tuple[np.ndarray, dict[str, Any]]:
+    amplitude = _real("amplitude", s["amplitude"])
+    frequency = _positive("frequency", s["frequency"], "Hz")
+    t_start = _non_negative("t_start", s["t_start"], "s")
+    tau = t - t_start
+    z_r = np.where(tau >= 0.0, amplitude * np.sin(2.0 * np.pi * frequency * tau), 0.0)
+    return z_r, {"amplitude": amplitude, "frequency": frequency, "t_start": t_start}
+
+
+def _bump(t: np.ndarray, s: dict[str, Any]) -> tuple[np.ndarray, dict[str, Any]]:
+    height = _real("height", s["height"])
+    length = _positive("length", s["length"], "m")
+    speed = _positive("speed", s["speed"], "m/s")
+    t_start = _non_negative("t_start", s["t_start"], "s")
+    tau = t - t_start
+    inside = (tau >= 0.0) & (tau <= length / speed)
+    shape = 0.5 * height * (1.0 - np.cos(2.0 * np.pi * tau * speed / length))
+    z_r = np.where(inside, shape, 0.0)
+    used = {"height": height, "length": length, "speed": speed, "t_start": t_start}
+    return z_r, used
+
+
+def _iso8608(
+    t: np.ndarray, n: int, dt: float, s: dict[str, Any]
+) -> tuple[np.ndarray, dict[str, Any]]:
+    road_class = s["road_class"]
+    if not isinstance(road_class, str) or road_class.upper() not in ISO8608_CLASSES:
+        raise RoadError(f"road_class: must be one of A-H, got {_fmt(road_class)}")
+    road_class = road_class.upper()
+    speed = _positive("speed", s["speed"], "m/s")
+    seed = s["seed"]
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or int(seed) < 0:
+        raise RoadError(f"seed: must be an integer >= 0, got {_fmt(seed)}")
+    seed = int(seed)
+    n_min = _positive("n_min", s["n_min"], "cycles/m")
+    n_max = _positive("n_max", s["n_max"], "cycles/m")
+    if n_min >= n_max:
+        raise RoadError(f"n_min: must be < n_max ({n_max:g} cycles/m), got {_fmt(n_min)}")
+    fade = _non_negative("fade", s["fade"], "s")
+    record = n * dt
+    if fade > record:
+        raise RoadError(f"fade: must be <= the record length {record:g} s, got {_fmt(fade)}")
+
+    # Frequency lines k*df, df = 1/(N dt), inside [n_min v, n_max v] and strictly below the
+    # Nyquist frequency (k < N/2), so the cosine sum is an inverse real FFT of length N.
+    df = 1.0 / record
+    f_nyquist = 0.5 / dt
+    f_lo = n_min * speed
+    clipped = n_max * speed >= f_nyquist
+    f_hi = f_nyquist if clipped else n_max * speed
+    k_lo = max(1, math.ceil(f_lo / df - 1e-9))
+    k_hi = math.floor(f_hi / df + 1e-9)
+    if 2 * k_hi >= n:  # the line at (or above) Nyquist is excluded
+        k_hi = (n - 1) // 2
+    if k_hi < k_lo:
+        raise RoadError(
+            f"n_max: band [{f_lo:g}, {n_max * speed:g}] Hz holds no line of spacing "
+            f"{df:g} Hz below the Nyquist frequency {f_nyquist:g} Hz "
+            "(lower dt, raise duration or widen n_min..n_max)"
+        )
+    k = np.arange(k_lo, k_hi + 1)
+    f_k = k * df
+    gd_n0 = ISO8608_CLASSES[road_class]
+    # One-sided temporal PSD G(f) = Gd(f/v)/v in m^2/Hz.
+    psd = gd_n0 * (f_k / (speed * ISO8608_N0)) ** (-ISO8608_WAVINESS) / speed
+    amplitude = np.sqrt(2.0 * psd * df)
+    rng = np.random.default_rng(seed)
+    phase = rng.uniform(0.0, 2.0 * np.pi, size=k.size)
+
+    spectrum = np.zeros(n // 2 + 1, dtype=complex)
+    spectrum[k] = 0.5 * n * amplitude * np.exp(1j * phase)
+    periodic = np.fft.irfft(spectrum, n=n)  # sum_k A_k cos(2 pi f_k t_j + phi_k), j < N
+    z_r = np.append(periodic, periodic[0])  # t_N = N dt closes the period
+    z_r = z_r - z_r[0]
+    if fade > 0.0:
+        ramp = np.where(t < fade, 0.5 * (1.0 - np.cos(np.pi * np.minimum(t, fade) / fade)), 1.0)
+        z_r = z_r * ramp
+
+    used = {
+        "road_class": road_class,
+        "speed": speed,
+        "seed": seed,
+        "n_min": n_min,
+        "n_max": n_max,
+        "fade": fade,
+        "gd_n0_m3": gd_n0,
+        "f_min_hz": float(f_lo),
+        "f_max_hz": float(k_hi * df) if clipped else float(f_hi),
+        "nyquist_clipped": bool(clipped),
+        "df_hz": float(df),
+        "n_lines": int(k.size),
+    }
+    return z_r, used
+
+
+def make_road(name: str, duration: float, dt: float, **settings: Any) -> Road:
+    """Build a sampled road profile.
+
+    Parameters
+    ----------
+    name : str
+        Road type, one of ``'step'``, ``'sine'``, ``'bump'``, ``'iso8608'``.
+    duration : float
+        Record length in s, finite and > 0. The record has ``N = round(duration/dt)``
+        intervals and ``t = arange(N + 1) * dt``.
+    dt : float
+        Sample spacing in s, finite, > 0 and < ``duration``.
+    **settings
+        Settings of the chosen road (defaults in :data:`ROAD_DEFAULTS`):
+
+        - ``step``: ``height`` (m, 0.06), ``t_step`` (s, 0.5, must be > 0). A step time equal
+          to a sample time up to a relative 1e-9 counts as reached at that sample.
+        - ``sine``: ``amplitude`` (m, 0.05), ``frequency`` (Hz, 3.0, > 0), ``t_start``
+          (s, 0.0, >= 0).
+        - ``bump``: ``height`` (m, 0.05), ``length`` (m, 2.0, > 0), ``speed`` (m/s, 10.0,
+          > 0), ``t_start`` (s, 0.5, >= 0).
+        - ``iso8608``: ``road_class`` ('A'..'H', case-insensitive, 'C'), ``speed`` (m/s, 20.0,
+          > 0), ``seed`` (int >= 0, 0), ``n_min`` (cycles/m, 0.011), ``n_max`` (cycles/m,
+          2.83, > n_min), ``fade`` (s, 0.5, 0 <= fade <= record length).
+
+    Returns
+    -------
+    Road
+        The sampled road; ``road.settings`` holds the settings used.
+
+    Raises
+    ------
+    RoadError
+        For an unknown road or setting, a non-finite or out-of-range value, or an
+        ``iso8608`` band that holds no frequency line below the Nyquist frequency.
+
+    Notes
+    -----
+    ``iso8608`` synthesis: cosines at ``f_k = k df`` with ``df = 1/(N dt)`` (that is
+    ``1/duration`` whenever ``duration`` is a multiple of ``dt``) for every ``k >= 1`` with
+    ``n_min v <= f_k <= n_max v`` and ``f_k < 0.5/dt``, amplitudes ``sqrt(2 G(f_k) df)`` with
+    ``G(f) = Gd(n0) (f/(v n0))^-2 / v`` and phases uniform on [0, 2 pi) from
+    ``numpy.random.default_rng(seed)``. The sum is evaluated exactly by an inverse real FFT.
+    The result is shifted so that ``z_r[0] = 0`` and multiplied by the raised cosine
+    ``(1 - cos(pi t/fade))/2`` over ``0 <= t < fade``. ``settings['f_min_hz']`` and
+    ``settings['f_max_hz']`` give the band used (the upper end is clipped to the highest line
+    below Nyquist when ``n_max v`` exceeds it). The same seed at another speed or duration
+    gives a different profile.
+    """
+    if not isinstance(name, str) or name not in ROAD_NAMES:
+        allowed = ", ".join(ROAD_NAMES)
+        raise RoadError(f"road: unknown road {_fmt(name)} (allowed: {allowed})")
+    _, step, n = _time_grid(duration, dt)
+    merged = _resolve(name, settings)
+    t = np.arange(n + 1) * step
+    if name == "step":
+        z_r, used = _step(t, merged)
+    elif name == "sine":
+        z_r, used = _sine(t, merged)
+    elif name == "bump":
+        z_r, used = _bump(t, merged)
+    else:
+        z_r, used = _iso8608(t, n, step, merged)
+    return Road(name=name, t=t, z_r=z_r, settings=used)

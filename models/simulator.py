@@ -1,0 +1,226 @@
+"""Fixed-step rollout of a closed loop over a road: the same Function for every caller.
+
+:func:`rollout_function` repeats the closed-loop step N times with ``mapaccum``:
+
+    rollout(x0, W, p, g) -> (X, Y)
+
+``W`` is 3 x N (road at t_k, road at t_k+1, reference at t_k), ``X`` holds the states
+x_1..x_N and ``Y`` the outputs at t_0..t_{N-1}. ``p`` and ``g`` are single columns that are
+broadcast over the horizon, or symbols: Ipopt differentiates through this very Function.
+
+JIT: with ``jit=True`` the rollout is compiled with the system C compiler (CasADi's
+``shell`` compiler); if no compiler works, the CasADi virtual machine is used instead
+(same numbers, slower).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+import pandas as pd
+
+from models.closed_loop import ClosedLoop
+from models.parameters import PlantParams
+from models.roads import Road
+
+#: Limits beyond which a run is declared diverged (the model is meaningless there).
+DIVERGENCE_LIMITS = {"zs": 1.0, "zu": 1.0, "p_L": 3.0 * 1.1e7}
+
+
+class SimulationError(RuntimeError):
+    """A simulation diverged or could not be run (message says when and where)."""
+
+    def __init__(self, message: str, time: float | None = None, state: dict | None = None):
+        super().__init__(message)
+        self.time = time
+        self.state = state or {}
+
+
+_CACHE: dict[tuple, ca.Function] = {}
+
+
+def compiler_available() -> bool:
+    """Whether a C compiler for CasADi's JIT is on the PATH."""
+    return any(shutil.which(c) for c in ("gcc", "cc", "clang"))
+
+
+def rollout_function(loop: ClosedLoop, n_steps: int, jit: bool = False) -> ca.Function:
+    """The rollout ``(x0, W, p, g) -> (X, Y)`` over ``n_steps`` control periods (cached).
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+    n_steps : int
+        Number of control periods N.
+    jit : bool
+        Compile with the system C compiler (falls back to the virtual machine).
+    """
+    if not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
+        raise ValueError(f"n_steps: must be an integer >= 1, got {n_steps!r}")
+    key = (id(loop), int(n_steps), bool(jit and compiler_available()))
+    if key in _CACHE:
+        return _CACHE[key]
+    roll = loop.step.mapaccum("rollout", int(n_steps))
+    if key[2]:
+        try:
+            x0 = ca.MX.sym("x0", loop.nx)
+            w = ca.MX.sym("W", 3, int(n_steps))
+            p = ca.MX.sym("p", loop.step.size1_in(2))
+            g = ca.MX.sym("g", loop.step.size1_in(3))
+            xs, ys = roll(x0, w, p, g)
+            roll = ca.Function(
+                "rollout_jit",
+                [x0, w, p, g],
+                [xs, ys],
+                ["x0", "W", "p", "g"],
+                ["X", "Y"],
+                {
+                    "jit": True,
+                    "compiler": "shell",
+                    "jit_name": os.path.join(tempfile.gettempdir(), "suspension_rollout"),
+                    "jit_temp_suffix": True,
+                    "jit_options": {
+                        "flags": ["-O2", "-w"],
+                        "directory": tempfile.gettempdir() + os.sep,
+                        "verbose": False,
+                    },
+                },
+            )
+        except RuntimeError:
+            roll = loop.step.mapaccum("rollout", int(n_steps))
+    # keep the loop alive while its id is a cache key
+    _CACHE[key] = roll
+    _LOOPS.append(loop)
+    return roll
+
+
+_LOOPS: list[ClosedLoop] = []
+
+
+def road_inputs(road: Road, ref: np.ndarray | float = 0.0) -> np.ndarray:
+    """The 3 x N input matrix ``W`` of a rollout from a road and a reference signal.
+
+    Parameters
+    ----------
+    road : Road
+        N+1 road samples.
+    ref : float or array of N+1
+        Reference at the sample instants (m for body displacement, N for force tracking).
+    """
+    zr = np.asarray(road.z_r, dtype=float)
+    ref_arr = np.broadcast_to(np.asarray(ref, dtype=float), zr.shape)
+    return np.vstack([zr[:-1], zr[1:], ref_arr[:-1]])
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """A finished simulation.
+
+    Attributes
+    ----------
+    controller, params_name : str
+    t : numpy.ndarray
+        Sample instants, s (N,).
+    outputs : numpy.ndarray
+        ny x N signals named ``output_names`` (SI units, see ``OUTPUT_UNITS``).
+    states : numpy.ndarray
+        nx x (N+1) closed-loop states x_0..x_N (scaled plant states, controller states).
+    """
+
+    controller: str
+    params_name: str
+    t: np.ndarray
+    outputs: np.ndarray
+    output_names: tuple[str, ...]
+    states: np.ndarray
+    state_names: tuple[str, ...]
+    gains: dict[str, float] = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.outputs[self.output_names.index(name)]
+
+    def to_pandas(self, include_states: bool = False) -> pd.DataFrame:
+        """One row per sample: ``t`` and every output (and optionally every state)."""
+        data = {"t": self.t}
+        for i, n in enumerate(self.output_names):
+            data[n] = self.outputs[i]
+        if include_states:
+            for i, n in enumerate(self.state_names):
+                data[f"state.{n}"] = self.states[i, :-1]
+        return pd.DataFrame(data)
+
+
+def find_divergence(
+    t: np.ndarray, outputs: np.ndarray, output_names: tuple[str, ...]
+) -> int | None:
+    """Index of the first sample that is non-finite or beyond :data:`DIVERGENCE_LIMITS`."""
+    bad = ~np.all(np.isfinite(outputs), axis=0)
+    for name, lim in DIVERGENCE_LIMITS.items():
+        if name in output_names:
+            bad |= np.abs(outputs[output_names.index(name)]) > lim
+    idx = np.flatnonzero(bad)
+    return int(idx[0]) if idx.size else None
+
+
+def simulate(
+    loop: ClosedLoop,
+    road: Road,
+    params: PlantParams,
+    gains: dict[str, float] | None = None,
+    ref: np.ndarray | float = 0.0,
+    jit: bool = False,
+    x0: np.ndarray | None = None,
+) -> SimResult:
+    """Simulate ``loop`` on ``road`` with plant ``params`` and controller ``gains``.
+
+    Raises
+    ------
+    SimulationError
+        If the run diverges (message gives the time and the state there) or the sub-step is
+        too long for the plant's fastest mode.
+    """
+    dt = loop.sample_time
+    if abs(road.dt - dt) > 1e-12 * max(dt, 1.0):
+        raise ValueError(f"dt: road sampled at {road.dt} s but the controller runs at {dt} s")
+    amp = loop.rk4_amplification(params)
+    if amp > 1.0 + 1e-9:
+        raise SimulationError(
+            f"substeps: RK4 sub-step {dt / loop.n_sub:.3g} s is unstable for this plant "
+            f"(|R(h*lambda)| = {amp:.3f} > 1); use more sub-steps"
+        )
+    g = loop.controller.gain_vector(gains)
+    w = road_inputs(road, ref)
+    n = w.shape[1]
+    x0 = loop.initial_state(float(road.z_r[0])) if x0 is None else np.asarray(x0, float)
+    roll = rollout_function(loop, n, jit)
+    xs, ys = roll(x0, w, params.to_vector(), g)
+    xs, ys = np.array(xs), np.array(ys)
+    t = road.t[:-1]
+    names = loop.output_names
+    k = find_divergence(t, ys, names)
+    if k is not None:
+        state = {n_: float(ys[names.index(n_), k]) for n_ in ("zs", "zu", "zs_dot", "zu_dot")}
+        state["p_L"] = float(ys[names.index("p_L"), k])
+        raise SimulationError(
+            f"simulation diverged at t = {t[k]:.4f} s (state: "
+            + ", ".join(f"{a}={b:.4g}" for a, b in state.items())
+            + ")",
+            time=float(t[k]),
+            state=state,
+        )
+    states = np.hstack([x0[:, None], xs])
+    return SimResult(
+        controller=loop.controller.name,
+        params_name=params.name,
+        t=t,
+        outputs=ys,
+        output_names=names,
+        states=states,
+        state_names=loop.state_names,
+        gains=dict(zip(loop.controller.gain_names, map(float, g), strict=True)),
+    )

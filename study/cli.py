@@ -1,0 +1,60 @@
+"""The ``study`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from models.controllers import ControllerError
+from models.parameters import ParameterError
+from models.roads import RoadError
+from study import cmd_simulate
+from study.cli_common import common_options
+from study.errors import RunFailed, UserError
+
+#: Subcommand modules; each has ``register(subparsers, parents)``.
+COMMANDS = [cmd_simulate]
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error message and exit code 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(2)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="study",
+        description="Optimisation and robustness studies of active quarter-car suspensions: "
+        "AF-AFC (Mailah & Priyandoko 2007), LQR, skyhook and passive, on one symbolic "
+        "CasADi closed loop. All inputs and outputs in SI units.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    parents = [common_options()]
+    for mod in COMMANDS:
+        mod.register(sub, parents)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the exit code (0 ok, 1 run failed, 2 bad input)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (UserError, ParameterError, RoadError, ControllerError) as exc:
+        sys.stderr.write(f"study {args.command}: error: {exc}\n")
+        return 2
+    except RunFailed as exc:
+        sys.stderr.write(f"study {args.command}: failed: {exc}\n")
+        return 1
+    except KeyboardInterrupt:
+        sys.stderr.write(f"study {args.command}: interrupted\n")
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

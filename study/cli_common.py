@@ -1,0 +1,170 @@
+"""Options shared by the subcommands, and turning them into run settings."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from typing import Any
+
+from models.roads import ROAD_NAMES
+from study.config import load_gains_file, load_params
+from study.runs import RunSettings
+
+
+def finite_float(text: str) -> float:
+    """argparse type: a finite number."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return v
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    v = finite_float(text)
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return v
+
+
+def nonneg_float(text: str) -> float:
+    """argparse type: a finite number >= 0."""
+    v = finite_float(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return v
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
+    return v
+
+
+def common_options() -> argparse.ArgumentParser:
+    """Parent parser with the numerical options every command takes."""
+    p = argparse.ArgumentParser(add_help=False)
+    g = p.add_argument_group("model and numerics")
+    g.add_argument(
+        "--params",
+        default="paper",
+        metavar="NAME|FILE",
+        help="plant parameter set: 'paper' (the paper's table, default), 'alleyne1995' "
+        "(alpha = 4.515e13 N/m^5, tau = 1/30 s) or a TOML file of overrides (SI units)",
+    )
+    g.add_argument(
+        "--gains",
+        default=None,
+        metavar="FILE",
+        help="gains TOML file (as written by 'study optimize'); controllers not in it use "
+        "their nominal gains",
+    )
+    g.add_argument(
+        "--dt",
+        type=positive_float,
+        default=1e-3,
+        metavar="S",
+        help="control period and output sample spacing, s (default 0.001 = 1 kHz)",
+    )
+    g.add_argument(
+        "--substeps",
+        type=positive_int,
+        default=4,
+        metavar="N",
+        help="RK4 sub-steps per control period (default 4)",
+    )
+    g.add_argument(
+        "--exact",
+        action="store_true",
+        help="use the exact sign/square root in the valve flow instead of the smooth ones",
+    )
+    g.add_argument(
+        "--no-jit",
+        action="store_true",
+        help="do not compile with the C compiler; use CasADi's virtual machine",
+    )
+    return p
+
+
+def road_options(p: argparse.ArgumentParser, default: str | None = "step") -> None:
+    """Add the road selection and road settings options."""
+    g = p.add_argument_group("road")
+    g.add_argument(
+        "--road",
+        choices=ROAD_NAMES,
+        default=default,
+        help="road profile: step (6 cm at 0.5 s), sine (5 cm, 3 Hz), bump (1-cos, 5 cm over "
+        "2 m at 10 m/s), iso8608 (random road of a class)",
+    )
+    g.add_argument(
+        "--duration",
+        type=positive_float,
+        default=5.0,
+        metavar="S",
+        help="simulated time, s (default 5)",
+    )
+    g.add_argument(
+        "--height",
+        type=finite_float,
+        metavar="M",
+        help="step or bump height, m (default 0.06 step, 0.05 bump)",
+    )
+    g.add_argument(
+        "--amplitude", type=finite_float, metavar="M", help="sine amplitude, m (default 0.05)"
+    )
+    g.add_argument(
+        "--frequency", type=positive_float, metavar="HZ", help="sine frequency, Hz (default 3)"
+    )
+    g.add_argument("--length", type=positive_float, metavar="M", help="bump length, m (default 2)")
+    g.add_argument(
+        "--road-start",
+        type=nonneg_float,
+        metavar="S",
+        help="time the step/bump/sine starts, s (step and bump default 0.5, sine 0)",
+    )
+    g.add_argument("--road-class", metavar="A-H", help="ISO 8608 road class (default C)")
+    g.add_argument(
+        "--speed",
+        type=positive_float,
+        metavar="M/S",
+        help="vehicle speed over a bump or ISO 8608 road, m/s (default 10 bump, 20 iso8608)",
+    )
+    g.add_argument(
+        "--seed", type=int, metavar="N", help="random seed of the ISO 8608 road (default 0)"
+    )
+
+
+def road_settings(args: argparse.Namespace) -> dict[str, Any]:
+    """The road settings the user gave (road defaults fill in the rest)."""
+    start_key = {"step": "t_step", "sine": "t_start", "bump": "t_start"}.get(args.road, "t_start")
+    pairs = {
+        "height": args.height,
+        "amplitude": args.amplitude,
+        "frequency": args.frequency,
+        "length": args.length,
+        start_key: args.road_start,
+        "road_class": args.road_class,
+        "speed": args.speed,
+        "seed": args.seed,
+    }
+    return {k: v for k, v in pairs.items() if v is not None}
+
+
+def settings_from_args(args: argparse.Namespace) -> RunSettings:
+    """Run settings from the common options."""
+    return RunSettings(
+        params=load_params(args.params),
+        dt=args.dt,
+        n_sub=args.substeps,
+        smooth=not args.exact,
+        jit=not args.no_jit,
+        gains=load_gains_file(args.gains),
+    )

@@ -1,0 +1,63 @@
+"""``study simulate``: one controller on one road."""
+
+from __future__ import annotations
+
+import argparse
+
+from models.catalog import ALL_NAMES
+from reports.figures import response_figure, save
+from study.cli_common import road_options, road_settings, settings_from_args
+from study.output import OutputDir, write_json
+from study.runs import build_road, run_controller
+from study.tables import metrics_table
+
+
+def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "simulate",
+        parents=parents,
+        help="simulate one controller on one road",
+        description="Simulate one controller on one road; write timeseries.parquet, "
+        "metrics.json, manifest.json and response.png into --out.",
+    )
+    p.add_argument(
+        "--controller", choices=ALL_NAMES, default="passive", help="controller (default passive)"
+    )
+    road_options(p)
+    p.add_argument(
+        "--states",
+        action="store_true",
+        help="also write every closed-loop state (controller learning states too) "
+        "as columns 'state.<name>'",
+    )
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    settings = settings_from_args(args)
+    road_kw = road_settings(args)
+    road = build_road(args.road, args.duration, args.dt, road_kw)
+    with OutputDir(args.out) as out:
+        res, metrics = run_controller(args.controller, road, settings)
+        df = res.to_pandas(include_states=args.states)
+        df.to_parquet(out.path("timeseries.parquet"), index=False)
+        write_json(out.path("metrics.json"), metrics)
+        title = f"{args.controller} on {args.road} road ({settings.params.name} parameters)"
+        save(response_figure({args.controller: df}, title), out.path("response.png"))
+        write_json(
+            out.path("manifest.json"),
+            out.manifest(
+                "simulate",
+                {k: v for k, v in vars(args).items() if k != "func"},
+                controller=args.controller,
+                gains=res.gains,
+                road={"name": road.name, **road.settings},
+                seed=road.settings.get("seed"),
+                settings=settings.describe(),
+            ),
+        )
+    print(f"{args.controller} on {args.road} ({settings.params.name}), {args.duration:g} s")
+    print(metrics_table(metrics))
+    print(f"wrote {args.out}/ (timeseries.parquet, metrics.json, manifest.json, response.png)")
+    return 0

@@ -1,0 +1,97 @@
+"""Reading what users give: parameter sets or TOML override files, and gains files."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from models.parameters import PARAM_NAMES, PARAMETER_SETS, ParameterError, PlantParams, get_params
+from study.errors import UserError
+
+
+def _read_toml(path: Path, what: str) -> dict[str, Any]:
+    if not path.is_file():
+        raise UserError(f"{what}: file not found: {path}")
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise UserError(f"{what}: {path} is not valid TOML ({exc})") from None
+    except OSError as exc:
+        raise UserError(f"{what}: cannot read {path} ({exc.strerror})") from None
+
+
+def load_params(spec: str) -> PlantParams:
+    """A named parameter set, or a TOML file of overrides.
+
+    The file may name its base set with ``base = "paper"`` (default ``paper``) and give
+    values either at top level or in a ``[params]`` table, SI units, names as in
+    :data:`models.parameters.PARAM_NAMES`.
+
+    Raises
+    ------
+    UserError
+        Unknown set or file, broken TOML, unknown parameter name, bad value.
+    """
+    if spec in PARAMETER_SETS:
+        return get_params(spec)
+    path = Path(spec)
+    if path.suffix.lower() != ".toml":
+        allowed = ", ".join(PARAMETER_SETS)
+        raise UserError(
+            f"params: unknown parameter set {spec!r} (allowed: {allowed} or a .toml file)"
+        )
+    data = _read_toml(path, "params")
+    base_name = data.pop("base", "paper")
+    if base_name not in PARAMETER_SETS:
+        allowed = ", ".join(PARAMETER_SETS)
+        raise UserError(f"params.base: unknown parameter set {base_name!r} (allowed: {allowed})")
+    table = data.pop("params", {})
+    if not isinstance(table, dict):
+        raise UserError("params.params: must be a table of name = value")
+    values = {**data, **table}
+    for k, v in values.items():
+        if k not in PARAM_NAMES:
+            raise UserError(
+                f"params.{k}: unknown plant parameter (allowed: {', '.join(PARAM_NAMES)})"
+            )
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+            raise UserError(f"params.{k}: must be a finite number, got {v!r}")
+    try:
+        return get_params(base_name).with_values(
+            name=path.stem, **{k: float(v) for k, v in values.items()}
+        )
+    except ParameterError as exc:
+        raise UserError(f"params.{exc}") from None
+
+
+def load_gains_file(path: str | Path | None) -> dict[str, dict[str, float]]:
+    """Gains per controller from a gains TOML file (``[<controller>.gains]`` tables).
+
+    Returns an empty mapping for ``None``. Values are checked against each controller when
+    it is built.
+    """
+    if path is None:
+        return {}
+    data = _read_toml(Path(path), "gains")
+    out: dict[str, dict[str, float]] = {}
+    for name, section in data.items():
+        if name == "meta":
+            continue
+        if not isinstance(section, dict) or "gains" not in section:
+            raise UserError(f"gains.{name}: expected a [{name}.gains] table")
+        gains = section["gains"]
+        for k, v in gains.items():
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+                raise UserError(f"gains.{name}.{k}: must be a finite number, got {v!r}")
+        out[name] = {k: float(v) for k, v in gains.items()}
+    return out
+
+
+def gains_file_meta(path: str | Path | None) -> dict[str, Any]:
+    """The ``[meta]`` table of a gains file (empty if none)."""
+    if path is None:
+        return {}
+    return dict(_read_toml(Path(path), "gains").get("meta", {}))

@@ -1,0 +1,104 @@
+"""Running one controller on one road: the shared path of simulate, compare and the study."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from models.catalog import make_loop
+from models.closed_loop import DEFAULT_SUBSTEPS
+from models.controllers import ControllerError
+from models.metrics import ride_metrics
+from models.parameters import PlantParams
+from models.roads import Road, RoadError, make_road
+from models.simulator import SimResult, SimulationError, simulate
+from study.errors import RunFailed, UserError
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """Numerical settings shared by every run of a command.
+
+    Attributes
+    ----------
+    params : PlantParams
+        Plant and actuator parameters.
+    dt : float
+        Control period and output sample spacing, s.
+    n_sub : int
+        RK4 sub-steps per control period.
+    smooth : bool
+        Smooth valve terms (default) or exact ones.
+    jit : bool
+        Compile rollouts with the system C compiler.
+    gains : dict
+        Gains per controller name (from a gains file); missing ones use the defaults.
+    """
+
+    params: PlantParams
+    dt: float = 1e-3
+    n_sub: int = DEFAULT_SUBSTEPS
+    smooth: bool = True
+    jit: bool = True
+    gains: dict[str, dict[str, float]] = field(default_factory=dict)
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-able summary for manifests."""
+        return {
+            "params": {"name": self.params.name, **self.params.as_dict()},
+            "provenance": dict(self.params.provenance),
+            "dt": self.dt,
+            "substeps": self.n_sub,
+            "smooth": self.smooth,
+            "jit": self.jit,
+        }
+
+
+def build_road(name: str, duration: float, dt: float, settings: dict[str, Any]) -> Road:
+    """A road from the CLI settings, turning road errors into user errors."""
+    try:
+        return make_road(name, duration, dt, **settings)
+    except RoadError as exc:
+        raise UserError(str(exc)) from None
+
+
+def run_controller(
+    name: str, road: Road, settings: RunSettings, ref: float | np.ndarray = 0.0
+) -> tuple[SimResult, dict[str, float]]:
+    """Simulate controller ``name`` on ``road`` and compute its ride metrics.
+
+    Raises
+    ------
+    UserError
+        Unknown controller or bad gains.
+    RunFailed
+        The simulation diverged (message with time and state).
+    """
+    try:
+        loop = make_loop(name, settings.params, settings.dt, settings.n_sub, settings.smooth)
+        gains = settings.gains.get(name)
+        loop.controller.gain_vector(gains)
+    except (ControllerError, ValueError) as exc:
+        raise UserError(str(exc)) from None
+    try:
+        res = simulate(loop, road, settings.params, gains, ref=ref, jit=settings.jit)
+    except SimulationError as exc:
+        raise RunFailed(f"{name} on {road.name}: {exc}") from None
+    return res, metrics_of(res, settings.params)
+
+
+def metrics_of(res: SimResult, params: PlantParams) -> dict[str, float]:
+    """Ride metrics (models.metrics.ride_metrics) of a simulation result."""
+    return ride_metrics(
+        res.t,
+        res["zs"],
+        res["zu"],
+        res["zr"],
+        res["zs_ddot"],
+        res["force"],
+        params.m_s,
+        params.m_u,
+        params.k_t,
+    )
