@@ -108,7 +108,9 @@ class ClosedLoop:
         x = ca.SX.sym("x", self.plant.nx)
         u = ca.SX.sym("u", self.plant.nu)
         jac = ca.Function(
-            "jac_x", [x, u], [ca.jacobian(self.plant.rhs(x, u, 0, params.to_vector()), x)]
+            "plant_state_jacobian",
+            [x, u],
+            [ca.jacobian(self.plant.rhs(x, u, 0, params.to_vector()), x)],
         )
         a = np.array(jac(np.zeros(self.plant.nx), np.zeros(self.plant.nu)))
         lam = np.linalg.eigvals(a) * self.sample_time / self.n_sub

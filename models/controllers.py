@@ -285,10 +285,10 @@ N_INPUTS = 2
 
 def _af1_specs() -> list[GainSpec]:
     return [
-        GainSpec("K_e", 20.0, "1/m", "AF1 error scale", 0.5, 1000.0, positive=True),
+        GainSpec("K_e", 10.0, "1/m", "AF1 error scale", 0.5, 1000.0, positive=True),
         GainSpec("K_de", 1.0, "s/m", "AF1 change-of-error scale", 0.01, 100.0, positive=True),
         GainSpec("K_o1", 2000.0, "N", "AF1 output scale", 10.0, 2000.0, positive=True),
-        GainSpec("alpha_1", 0.01, "1", "AF1 learning rate per sample", 0.0, 1.0, tunable=False),
+        GainSpec("alpha_1", 1e-3, "1", "AF1 learning rate per sample", 0.0, 1.0, tunable=False),
     ]
 
 
@@ -309,7 +309,7 @@ def _af2_specs() -> list[GainSpec]:
             tunable=False,
             positive=True,
         ),
-        GainSpec("alpha_2", 0.01, "1", "AF2 learning rate per sample", 0.0, 1.0, tunable=False),
+        GainSpec("alpha_2", 1e-3, "1", "AF2 learning rate per sample", 0.0, 1.0, tunable=False),
         GainSpec("H", 1.0, "1", "AFC weighting of Q'", 0.0, 1.5, tunable=False),
     ]
 

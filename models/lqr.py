@@ -56,7 +56,9 @@ def relative_coordinates(params: PlantParams) -> tuple[np.ndarray, np.ndarray, n
     u = ca.SX.sym("u", 1)
     zr = ca.SX.sym("zr")
     xdot = plant.rhs(x, u, zr, params.to_vector())
-    jac = ca.Function("jac", [x, u, zr], [ca.jacobian(xdot, x), ca.jacobian(xdot, u)])
+    jac = ca.Function(
+        "quarter_car_jacobians", [x, u, zr], [ca.jacobian(xdot, x), ca.jacobian(xdot, u)]
+    )
     a_abs, b_abs = (np.array(m) for m in jac(np.zeros(4), 0.0, 0.0))
     # xi = T x - e3*z_r; the dynamics are translation invariant, so the z_r terms cancel.
     t = np.array([[1.0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])

@@ -18,7 +18,8 @@ all states are of order 1e-2..1.
 Smooth variant (default, used everywhere derivatives are taken):
 ``sgn(x_v) -> tanh(x_v/EPS_XV)`` with EPS_XV = 1e-6 m (0.06 % of the spool travel at
 the default 0.1 A current limit) and ``sqrt(d) -> sqrt(0.5*(d + sqrt(d^2 + EPS_P^2)))``
-with EPS_P = 1e4 Pa (0.1 % of the supply pressure). The exact variant uses ``sign`` and
+with EPS_P = 1e5 Pa (1 % of the supply pressure; a sharper corner makes the pressure
+equation stiff where |p_L| nears P_s, beyond what RK4 at h = 0.25 ms can integrate). The exact variant uses ``sign`` and
 ``sqrt(fmax(d, 0))``; it is for checking, its derivatives are not defined at x_v = 0.
 """
 
@@ -33,7 +34,7 @@ from models.parameters import PARAM_NAMES
 P_SCALE = 1.0e7  #: Pa per unit of the scaled load-pressure state
 X_SCALE = 1.0e-3  #: m per unit of the scaled spool-position state
 EPS_XV = 1.0e-6  #: m, sharpness of the smooth sign of x_v
-EPS_P = 1.0e4  #: Pa, sharpness of the smooth square root of the valve pressure drop
+EPS_P = 1.0e5  #: Pa, sharpness of the smooth square root of the valve pressure drop
 
 #: Names of the physical outputs every plant provides, in order.
 PLANT_OUTPUTS: tuple[str, ...] = (

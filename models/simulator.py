@@ -28,8 +28,12 @@ from models.closed_loop import ClosedLoop
 from models.parameters import PlantParams
 from models.roads import Road
 
-#: Limits beyond which a run is declared diverged (the model is meaningless there).
-DIVERGENCE_LIMITS = {"zs": 1.0, "zu": 1.0, "p_L": 3.0 * 1.1e7}
+#: Limits beyond which a run is declared diverged (the model is meaningless there): body and
+#: wheel displacement in m, and the load pressure as a multiple of the supply pressure P_s
+#: (the alpha-beta-gamma model lets a locked piston build pressure above P_s; a real actuator's
+#: relief valves would open first, so the metric ``max_pressure_ratio`` reports how far a run
+#: went, and beyond 10*P_s the run is declared diverged).
+DIVERGENCE_LIMITS = {"zs": 1.0, "zu": 1.0, "p_L_over_P_s": 10.0}
 
 
 class SimulationError(RuntimeError):
@@ -82,7 +86,7 @@ def rollout_function(loop: ClosedLoop, n_steps: int, jit: bool = False) -> ca.Fu
                 {
                     "jit": True,
                     "compiler": "shell",
-                    "jit_name": os.path.join(tempfile.gettempdir(), "suspension_rollout"),
+                    "jit_name": "suspension_rollout",
                     "jit_temp_suffix": True,
                     "jit_options": {
                         "flags": ["-O2", "-w"],
@@ -156,15 +160,29 @@ class SimResult:
 
 
 def find_divergence(
-    t: np.ndarray, outputs: np.ndarray, output_names: tuple[str, ...]
-) -> int | None:
-    """Index of the first sample that is non-finite or beyond :data:`DIVERGENCE_LIMITS`."""
-    bad = ~np.all(np.isfinite(outputs), axis=0)
-    for name, lim in DIVERGENCE_LIMITS.items():
-        if name in output_names:
-            bad |= np.abs(outputs[output_names.index(name)]) > lim
-    idx = np.flatnonzero(bad)
-    return int(idx[0]) if idx.size else None
+    outputs: np.ndarray, output_names: tuple[str, ...], p_s: float
+) -> tuple[int, str] | None:
+    """First sample that is non-finite or beyond :data:`DIVERGENCE_LIMITS`, and why.
+
+    Parameters
+    ----------
+    outputs : ny x N array named ``output_names``.
+    p_s : float
+        Supply pressure, Pa.
+    """
+    checks = [(~np.all(np.isfinite(outputs), axis=0), "a signal became non-finite")]
+    for name in ("zs", "zu"):
+        lim = DIVERGENCE_LIMITS[name]
+        checks.append((np.abs(outputs[output_names.index(name)]) > lim, f"|{name}| > {lim} m"))
+    ratio = DIVERGENCE_LIMITS["p_L_over_P_s"]
+    p_l = np.abs(outputs[output_names.index("p_L")])
+    checks.append((p_l > ratio * p_s, f"|p_L| > {ratio:g}*P_s (hydraulic lock)"))
+    first = None
+    for mask, why in checks:
+        idx = np.flatnonzero(mask)
+        if idx.size and (first is None or idx[0] < first[0]):
+            first = (int(idx[0]), why)
+    return first
 
 
 def simulate(
@@ -202,12 +220,13 @@ def simulate(
     xs, ys = np.array(xs), np.array(ys)
     t = road.t[:-1]
     names = loop.output_names
-    k = find_divergence(t, ys, names)
-    if k is not None:
+    found = find_divergence(ys, names, params.P_s)
+    if found is not None:
+        k, why = found
         state = {n_: float(ys[names.index(n_), k]) for n_ in ("zs", "zu", "zs_dot", "zu_dot")}
         state["p_L"] = float(ys[names.index("p_L"), k])
         raise SimulationError(
-            f"simulation diverged at t = {t[k]:.4f} s (state: "
+            f"simulation diverged at t = {t[k]:.4f} s, {why} (state: "
             + ", ".join(f"{a}={b:.4g}" for a, b in state.items())
             + ")",
             time=float(t[k]),

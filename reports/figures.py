@@ -64,3 +64,45 @@ def response_figure(
         fig.suptitle(title)
     fig.tight_layout()
     return fig
+
+
+def mass_figure(frames: Mapping[str, pd.DataFrame], title: str = "") -> plt.Figure:
+    """Estimated mass m' of the AFC loop against time (paper Fig. 9).
+
+    Parameters
+    ----------
+    frames : mapping of label -> DataFrame with columns ``t`` and ``m_est`` (kg)
+    """
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    for name, df in frames.items():
+        ax.plot(df["t"], df["m_est"], label=name, color=COLOURS.get(name.split(" ")[0]), lw=1.2)
+    ax.set_xlabel("time t [s]")
+    ax.set_ylabel("estimated mass m' [kg]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    return fig
+
+
+def force_tracking_figure(frames: Mapping[str, pd.DataFrame], title: str = "") -> plt.Figure:
+    """Commanded and actual actuator force for each test signal (paper Fig. 8).
+
+    Parameters
+    ----------
+    frames : mapping of signal name -> DataFrame with ``t``, ``force_cmd`` and ``force`` (N)
+    """
+    fig, axes = plt.subplots(len(frames), 1, figsize=(9, 2.6 * len(frames)), sharex=True)
+    axes = [axes] if len(frames) == 1 else list(axes)
+    for ax, (name, df) in zip(axes, frames.items(), strict=True):
+        ax.plot(df["t"], df["force_cmd"], color="k", lw=1.2, label="desired force")
+        ax.plot(df["t"], df["force"], ":", color=COLOURS["af-afc"], lw=1.6, label="actual force")
+        ax.set_ylabel(f"{name}\nforce [N]")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8, loc="upper right")
+    axes[-1].set_xlabel("time t [s]")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return fig

@@ -8,12 +8,12 @@ import sys
 from models.controllers import ControllerError
 from models.parameters import ParameterError
 from models.roads import RoadError
-from study import cmd_simulate
+from study import cmd_compare, cmd_force_tracking, cmd_simulate
 from study.cli_common import common_options
 from study.errors import RunFailed, UserError
 
 #: Subcommand modules; each has ``register(subparsers, parents)``.
-COMMANDS = [cmd_simulate]
+COMMANDS = [cmd_simulate, cmd_compare, cmd_force_tracking]
 
 
 class _Parser(argparse.ArgumentParser):

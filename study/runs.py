@@ -17,6 +17,10 @@ from models.simulator import SimResult, SimulationError, simulate
 from study.errors import RunFailed, UserError
 
 
+#: Units of the actuator-use metrics added to the ride metrics by :func:`metrics_of`.
+ACTUATOR_METRIC_UNITS: dict[str, str] = {"max_valve_current": "A", "max_pressure_ratio": "1"}
+
+
 @dataclass(frozen=True)
 class RunSettings:
     """Numerical settings shared by every run of a command.

@@ -5,6 +5,9 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 from models.metrics import METRIC_UNITS
+from study.runs import ACTUATOR_METRIC_UNITS
+
+UNITS = {**METRIC_UNITS, **ACTUATOR_METRIC_UNITS}
 
 
 def format_table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
@@ -36,5 +39,5 @@ def format_table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str
 
 def metrics_table(metrics: Mapping[str, float]) -> str:
     """A metric / value / unit table."""
-    rows = [(k, float(v), METRIC_UNITS.get(k, "")) for k, v in metrics.items()]
+    rows = [(k, float(v), UNITS.get(k, "")) for k, v in metrics.items()]
     return format_table(("metric", "value", "unit"), rows)

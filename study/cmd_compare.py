@@ -1,0 +1,107 @@
+"""``study compare``: every controller on the same road and parameters (paper Figs 9-11)."""
+
+from __future__ import annotations
+
+import argparse
+
+from models.controllers import CONTROLLER_NAMES
+from reports.figures import mass_figure, response_figure, save
+from study.cli_common import road_options, road_settings, settings_from_args
+from study.errors import UserError
+from study.output import OutputDir, write_json
+from study.runs import build_road, run_controller
+from study.tables import format_table
+
+#: Metrics shown in the terminal table (all are in metrics.json).
+SHOWN = (
+    "rms_body_acc",
+    "iso2631_awk",
+    "peak_body_disp",
+    "peak_susp_defl",
+    "rms_tyre_defl",
+    "max_dyn_tyre_load_ratio",
+    "peak_force",
+)
+
+
+def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "compare",
+        parents=parents,
+        help="run passive, skyhook, lqr, af and af-afc on one road and compare",
+        description="Run the controllers on the same road and parameters; print the metrics "
+        "with %% change against passive; write metrics.json ({controller: {metric: value}}), "
+        "<controller>/timeseries.parquet, response.png (Figs 10-11), mass.png (Fig. 9), "
+        "manifest.json.",
+    )
+    road_options(p)
+    p.add_argument(
+        "--controllers",
+        default=",".join(CONTROLLER_NAMES),
+        metavar="LIST",
+        help=f"comma-separated controllers (default {','.join(CONTROLLER_NAMES)})",
+    )
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.set_defaults(func=run)
+
+
+def pct_change(value: float, ref: float) -> float:
+    """Change of ``value`` against ``ref`` in %, NaN when ``ref`` is 0."""
+    return 100.0 * (value - ref) / ref if ref != 0 else float("nan")
+
+
+def run(args: argparse.Namespace) -> int:
+    names = [n.strip() for n in args.controllers.split(",") if n.strip()]
+    unknown = [n for n in names if n not in CONTROLLER_NAMES]
+    if unknown or not names:
+        raise UserError(
+            f"controllers: unknown controller {unknown[0] if unknown else '(none)'!r} "
+            f"(allowed: {', '.join(CONTROLLER_NAMES)})"
+        )
+    settings = settings_from_args(args)
+    road = build_road(args.road, args.duration, args.dt, road_settings(args))
+    results, metrics, frames, gains = {}, {}, {}, {}
+    with OutputDir(args.out) as out:
+        for name in names:
+            res, m = run_controller(name, road, settings)
+            results[name], metrics[name], gains[name] = res, m, res.gains
+            df = res.to_pandas()
+            df.to_parquet(out.path(f"{name}/timeseries.parquet"), index=False)
+            frames[name] = df
+        write_json(out.path("metrics.json"), metrics)
+        label = f"{args.road} road, {settings.params.name} parameters"
+        save(response_figure(frames, f"Responses on the {label}"), out.path("response.png"))
+        afc = {n: f for n, f in frames.items() if "m_est" in f.columns}
+        if afc:
+            save(mass_figure(afc, f"AF2 estimated mass, {label}"), out.path("mass.png"))
+        write_json(
+            out.path("manifest.json"),
+            out.manifest(
+                "compare",
+                {k: v for k, v in vars(args).items() if k != "func"},
+                controllers=names,
+                gains=gains,
+                road={"name": road.name, **road.settings},
+                seed=road.settings.get("seed"),
+                settings=settings.describe(),
+            ),
+        )
+    print(f"{args.road} road, {settings.params.name} parameters, {args.duration:g} s")
+    print(comparison_table(metrics))
+    print(f"wrote {args.out}/")
+    return 0
+
+
+def comparison_table(metrics: dict[str, dict[str, float]]) -> str:
+    """Metrics per controller with % change against passive (when passive was run)."""
+    ref = metrics.get("passive")
+    rows = []
+    for name, m in metrics.items():
+        row: list[object] = [name]
+        for k in SHOWN:
+            cell = f"{m[k]:.4g}"
+            if ref is not None and name != "passive" and ref[k] != 0:
+                cell += f" ({pct_change(m[k], ref[k]):+.0f}%)"
+            row.append(cell)
+        rows.append(row)
+    return format_table(("controller", *SHOWN), rows)
