@@ -19,8 +19,9 @@ Smooth variant (default, used everywhere derivatives are taken):
 ``sgn(x_v) -> tanh(x_v/EPS_XV)`` with EPS_XV = 1e-6 m (0.06 % of the spool travel at
 the default 0.1 A current limit) and ``sqrt(d) -> sqrt(0.5*(d + sqrt(d^2 + EPS_P^2)))``
 with EPS_P = 1e5 Pa (1 % of the supply pressure; a sharper corner makes the pressure
-equation stiff where |p_L| nears P_s, beyond what RK4 at h = 0.25 ms can integrate). The exact variant uses ``sign`` and
-``sqrt(fmax(d, 0))``; it is for checking, its derivatives are not defined at x_v = 0.
+equation stiff where |p_L| nears P_s, beyond what RK4 at h = 0.25 ms can integrate). The
+exact variant uses ``sign`` and ``sqrt(fmax(d, 0))``; it is for checking, its derivatives
+are not defined at x_v = 0.
 """
 
 from __future__ import annotations

@@ -16,7 +16,6 @@ from models.roads import Road, RoadError, make_road
 from models.simulator import SimResult, SimulationError, simulate
 from study.errors import RunFailed, UserError
 
-
 #: Units of the actuator-use metrics added to the ride metrics by :func:`metrics_of`.
 ACTUATOR_METRIC_UNITS: dict[str, str] = {"max_valve_current": "A", "max_pressure_ratio": "1"}
 
