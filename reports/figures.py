@@ -106,3 +106,28 @@ def force_tracking_figure(frames: Mapping[str, pd.DataFrame], title: str = "") -
         fig.suptitle(title)
     fig.tight_layout()
     return fig
+
+
+def convergence_figure(history: pd.DataFrame) -> plt.Figure:
+    """Ipopt objective and constraint violation against iteration, per controller and start.
+
+    Parameters
+    ----------
+    history : DataFrame with columns controller, start, iter, objective, inf_pr
+    """
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 3.8))
+    for (ctrl, start), df in history.groupby(["controller", "start"]):
+        style = "-" if start == 0 else ":"
+        label = ctrl if start == 0 else f"{ctrl} (start {start})"
+        ax1.plot(df["iter"], df["objective"], style, color=COLOURS.get(ctrl), label=label)
+        ax2.semilogy(df["iter"], df["inf_pr"].clip(lower=1e-12), style, color=COLOURS.get(ctrl))
+    ax1.axhline(1.0, color="0.5", lw=0.8, ls="--")
+    ax1.set_xlabel("Ipopt iteration")
+    ax1.set_ylabel("cost (1 = passive)")
+    ax2.set_xlabel("Ipopt iteration")
+    ax2.set_ylabel("constraint violation")
+    for ax in (ax1, ax2):
+        ax.grid(True, alpha=0.3)
+    ax1.legend(fontsize=8)
+    fig.tight_layout()
+    return fig

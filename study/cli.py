@@ -8,12 +8,19 @@ import sys
 from models.controllers import ControllerError
 from models.parameters import ParameterError
 from models.roads import RoadError
-from study import cmd_compare, cmd_force_tracking, cmd_simulate
+from study import (
+    cmd_compare,
+    cmd_export,
+    cmd_force_tracking,
+    cmd_linear,
+    cmd_optimize,
+    cmd_simulate,
+)
 from study.cli_common import common_options
 from study.errors import RunFailed, UserError
 
 #: Subcommand modules; each has ``register(subparsers, parents)``.
-COMMANDS = [cmd_simulate, cmd_compare, cmd_force_tracking]
+COMMANDS = [cmd_simulate, cmd_compare, cmd_force_tracking, cmd_optimize, cmd_export, cmd_linear]
 
 
 class _Parser(argparse.ArgumentParser):

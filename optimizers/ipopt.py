@@ -1,0 +1,303 @@
+"""Solving a tuning problem with Ipopt (exact first derivatives from CasADi, L-BFGS Hessian)."""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from models.closed_loop import ClosedLoop
+from models.simulator import compiler_available
+from optimizers.problem import NlpParts, TuningProblem, build_nlp
+
+#: Ipopt return statuses counted as converged.
+SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+FEAS_TOL = 1e-6  #: tolerance on the normalised constraints (each <= 1)
+
+
+@dataclass(frozen=True)
+class TuningResult:
+    """Outcome of tuning one controller.
+
+    Attributes
+    ----------
+    controller : str
+    status : str
+        Ipopt's return status of the best start.
+    success : bool
+        Converged, feasible, and no worse than the start (when the start was feasible).
+    cost_initial, cost_final : float
+        Objective at the nominal start and at the result (1.0 = passive).
+    iterations : int
+        Ipopt iterations of the best start.
+    wall_s : float
+        Wall time of all starts, s.
+    gains, start_gains : dict
+        Full gain sets (physical units) after and before tuning.
+    decisions : list of str
+        Names of the tuned gains.
+    z : list of float
+        Scaled decision variables at the result.
+    constraints_initial, constraints_final : dict
+        Normalised constraint values (<= 1 is feasible) by name.
+    scenario_costs_initial, scenario_costs_final : list of float
+        Raw cost per scenario (m/s^2), in scenario order.
+    history : list of dict
+        Ipopt iteration log of every start (start, iter, objective, inf_pr, inf_du).
+    starts : list of dict
+        Status, cost and feasibility of each start.
+    """
+
+    controller: str
+    status: str
+    success: bool
+    cost_initial: float
+    cost_final: float
+    iterations: int
+    wall_s: float
+    gains: dict[str, float]
+    start_gains: dict[str, float]
+    decisions: list[str]
+    z: list[float]
+    feasible_initial: bool
+    feasible_final: bool
+    constraints_initial: dict[str, float]
+    constraints_final: dict[str, float]
+    scenario_costs_initial: list[float]
+    scenario_costs_final: list[float]
+    history: list[dict] = field(default_factory=list)
+    starts: list[dict] = field(default_factory=list)
+    message: str = ""
+
+    def to_dict(self) -> dict:
+        """JSON-able form."""
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+class _Progress(ca.Callback):
+    """Ipopt iteration callback: prints one line per iteration (cost, constraint violation)."""
+
+    def __init__(self, nz: int, ng: int, label: str, stream=None):
+        ca.Callback.__init__(self)
+        self.nz, self.ng, self.label, self.k = nz, ng, label, 0
+        self.stream = stream or sys.stdout
+        self.construct(f"progress_{abs(hash(label)) % 10**8}", {})
+
+    def get_n_in(self) -> int:
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i: int) -> str:
+        return "ret"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        n = ca.nlpsol_out(i)
+        if n in ("x", "lam_x"):
+            return ca.Sparsity.dense(self.nz)
+        if n in ("g", "lam_g"):
+            return ca.Sparsity.dense(self.ng)
+        if n == "f":
+            return ca.Sparsity.dense(1)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        f = float(arg[1])
+        g = np.array(arg[2]).ravel()
+        viol = float(max(0.0, np.max(g, initial=-np.inf) - 1.0)) if g.size else 0.0
+        print(
+            f"   {self.label} iter {self.k:3d}  cost {f:.6f}  constraint violation {viol:.3e}",
+            file=self.stream,
+            flush=True,
+        )
+        self.k += 1
+        return [0]
+
+
+def _evaluator(parts: NlpParts) -> ca.Function:
+    return ca.Function("evaluate", [parts.z], [parts.cost, parts.constraints, parts.scenario_costs])
+
+
+def solve(
+    problem: TuningProblem,
+    loop: ClosedLoop,
+    passive_loop: ClosedLoop,
+    max_iter: int = 60,
+    max_time: float | None = None,
+    starts: int = 1,
+    seed: int = 0,
+    print_level: int = 3,
+    hessian: str = "limited-memory",
+    parts: NlpParts | None = None,
+    z_start: np.ndarray | None = None,
+    jit: bool = False,
+) -> TuningResult:
+    """Tune ``problem`` with Ipopt.
+
+    Parameters
+    ----------
+    problem : TuningProblem
+    loop, passive_loop : ClosedLoop
+        The controller's closed loop and the passive one (for the reference values).
+    max_iter : int
+        Ipopt iteration limit per start.
+    max_time : float, optional
+        Wall-time limit per start, s.
+    starts : int
+        Number of starts: the nominal gains first, then points drawn uniformly in the scaled
+        box with ``numpy.random.default_rng(seed)``.
+    print_level : int
+        0 silent; > 0 one line per Ipopt iteration (cost, constraint violation).
+    hessian : {'limited-memory', 'exact'}
+    parts : NlpParts, optional
+        A prebuilt NLP (warm starts reuse it).
+    z_start : array, optional
+        Scaled start replacing the nominal one (warm start).
+    """
+    t0 = time.perf_counter()
+    parts = parts or build_nlp(problem, loop, passive_loop)
+    evaluate = _evaluator(parts)
+    lbz = np.array([d.z_bounds[0] for d in problem.decisions])
+    ubz = np.array([d.z_bounds[1] for d in problem.decisions])
+    opts = {
+        "ipopt.hessian_approximation": hessian,
+        "ipopt.max_iter": int(max_iter),
+        "ipopt.print_level": int(print_level),
+        "ipopt.sb": "yes",
+        "ipopt.tol": 1e-6,
+        "ipopt.acceptable_tol": 1e-4,
+        "ipopt.acceptable_iter": 5,
+        "ipopt.constr_viol_tol": FEAS_TOL,
+        "ipopt.nlp_scaling_method": "gradient-based",
+        "print_time": False,
+    }
+    if max_time is not None:
+        opts["ipopt.max_wall_time"] = float(max_time)
+    if jit and compiler_available():
+        opts.update(
+            {
+                "jit": True,
+                "compiler": "shell",
+                "jit_temp_suffix": True,
+                "jit_options": {
+                    "flags": ["-O1", "-w"],
+                    "directory": tempfile.gettempdir() + os.sep,
+                    "verbose": False,
+                },
+            }
+        )
+    progress = None
+    if print_level > 0:
+        progress = _Progress(parts.z.numel(), parts.constraints.numel(), problem.controller.name)
+        opts["iteration_callback"] = progress
+        opts["ipopt.print_level"] = 0
+    nlp = {"x": parts.z, "f": parts.cost, "g": parts.constraints}
+    solver = ca.nlpsol(f"tune_{problem.controller.name.replace('-', '_')}", "ipopt", nlp, opts)
+    z_nominal = problem.start_z() if z_start is None else np.asarray(z_start, float)
+    rng = np.random.default_rng(seed)
+    candidates = [z_nominal] + [lbz + (ubz - lbz) * rng.random(lbz.size) for _ in range(starts - 1)]
+    f0, g0, s0 = (np.array(v).ravel() for v in evaluate(z_nominal))
+    history: list[dict] = []
+    runs: list[dict] = []
+    best = None
+    for k, zs in enumerate(candidates):
+        if progress is not None:
+            progress.k = 0
+            progress.label = problem.controller.name + (f" start {k}" if starts > 1 else "")
+        sol = solver(x0=zs, lbx=lbz, ubx=ubz, lbg=-np.inf, ubg=1.0)
+        st = solver.stats()
+        it = st.get("iterations", {})
+        for i, (obj, pr, du) in enumerate(
+            zip(it.get("obj", []), it.get("inf_pr", []), it.get("inf_du", []), strict=False)
+        ):
+            history.append(
+                {
+                    "start": k,
+                    "iter": i,
+                    "objective": float(obj),
+                    "inf_pr": float(pr),
+                    "inf_du": float(du),
+                }
+            )
+        z = np.array(sol["x"]).ravel()
+        f, g, sc = (np.array(v).ravel() for v in evaluate(z))
+        feasible = bool(np.all(np.isfinite(g)) and np.max(g, initial=-np.inf) <= 1 + FEAS_TOL)
+        run = {
+            "start": k,
+            "status": st["return_status"],
+            "iterations": int(st["iter_count"]),
+            "cost": float(f[0]),
+            "feasible": feasible,
+            "z": z.tolist(),
+        }
+        runs.append(run)
+        key = (not feasible, st["return_status"] not in SUCCESS_STATUSES, float(f[0]))
+        if np.isfinite(f[0]) and (best is None or key < best[0]):
+            best = (key, run, z, f, g, sc)
+    wall = time.perf_counter() - t0
+    feasible0 = bool(np.all(np.isfinite(g0)) and np.max(g0, initial=-np.inf) <= 1 + FEAS_TOL)
+    if best is None:
+        run = runs[0]
+        return TuningResult(
+            problem.controller.name,
+            run["status"],
+            False,
+            float(f0[0]),
+            float("nan"),
+            run["iterations"],
+            wall,
+            problem.gains_of(z_nominal),
+            problem.gains_of(z_nominal),
+            [d.name for d in problem.decisions],
+            z_nominal.tolist(),
+            feasible0,
+            False,
+            dict(zip(parts.constraint_names, g0.tolist(), strict=True)),
+            {},
+            s0.tolist(),
+            [],
+            history,
+            runs,
+            "every start ended at a non-finite cost",
+        )
+    _, run, z, f, g, sc = best
+    improved = (not feasible0) or float(f[0]) <= float(f0[0]) + 1e-12
+    success = run["status"] in SUCCESS_STATUSES and run["feasible"] and improved
+    msg = ""
+    if not run["feasible"]:
+        msg = "result violates a constraint"
+    elif not improved:
+        msg = "result is worse than the start"
+    elif run["status"] not in SUCCESS_STATUSES:
+        msg = f"Ipopt did not converge ({run['status']})"
+    return TuningResult(
+        controller=problem.controller.name,
+        status=run["status"],
+        success=bool(success),
+        cost_initial=float(f0[0]),
+        cost_final=float(f[0]),
+        iterations=run["iterations"],
+        wall_s=wall,
+        gains=problem.gains_of(z),
+        start_gains=problem.gains_of(z_nominal),
+        decisions=[d.name for d in problem.decisions],
+        z=z.tolist(),
+        feasible_initial=feasible0,
+        feasible_final=run["feasible"],
+        constraints_initial=dict(zip(parts.constraint_names, g0.tolist(), strict=True)),
+        constraints_final=dict(zip(parts.constraint_names, g.tolist(), strict=True)),
+        scenario_costs_initial=s0.tolist(),
+        scenario_costs_final=sc.tolist(),
+        history=history,
+        starts=runs,
+        message=msg,
+    )

@@ -1,0 +1,346 @@
+"""``study optimize``: tune controller gains with Ipopt through the symbolic closed loop."""
+
+from __future__ import annotations
+
+import argparse
+import time
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import tomli_w
+
+from optimizers.ipopt import TuningResult, solve
+from reports.figures import convergence_figure, save
+from study.cli_common import positive_float, positive_int, settings_from_args
+from study.errors import RunFailed, UserError
+from study.output import OutputDir, versions, write_json
+from study.runs import RunSettings, run_controller
+from study.tables import format_table
+from study.tuning import (
+    TUNABLE,
+    TuningConfig,
+    load_tuning_config,
+    loops_for,
+    make_problem,
+    make_scenarios,
+    stability_of,
+)
+
+
+def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "optimize",
+        parents=parents,
+        help="tune controller gains with Ipopt (exact gradients through the simulation)",
+        description="Tune the gains of one or all controllers with Ipopt against the weighted "
+        "mean RMS body acceleration relative to passive (1.0 = passive) over the scenarios "
+        "(default: paper step, paper sine, ISO 8608 class C at 20 m/s; 5 s each), subject to "
+        "peak suspension travel <= passive, no tyre lift-off (or no worse than passive where "
+        "passive lifts off), |f_a| <= 2000 N. Writes gains.toml, result.json, history.csv, "
+        "convergence.png, manifest.json.",
+    )
+    p.add_argument(
+        "--controller",
+        default="af-afc",
+        choices=(*TUNABLE, "all"),
+        help="controller to tune, or all (default af-afc; passive has nothing to tune)",
+    )
+    p.add_argument(
+        "--config",
+        metavar="FILE",
+        help="tuning config TOML (bounds, start, tune, scenarios, duration, cost, "
+        "limits); see study/tuning.py",
+    )
+    p.add_argument(
+        "--tune",
+        metavar="LIST",
+        help="comma-separated gains to tune (default: the controller's tunable ones)",
+    )
+    p.add_argument(
+        "--cost",
+        choices=("rms_body_acc", "iso2631_awk"),
+        help="cost: RMS body acceleration (default) or ISO 2631 Wk-weighted RMS",
+    )
+    p.add_argument(
+        "--travel",
+        metavar="passive|M",
+        help="peak suspension travel limit: 'passive' (default) or a value in m",
+    )
+    p.add_argument(
+        "--force-limit",
+        type=positive_float,
+        metavar="N",
+        help="peak actuator force limit, N (default 2000)",
+    )
+    p.add_argument(
+        "--duration",
+        type=positive_float,
+        metavar="S",
+        help="length of each scenario, s (default 5)",
+    )
+    p.add_argument(
+        "--starts",
+        type=positive_int,
+        default=1,
+        metavar="N",
+        help="multi-start: nominal gains plus N-1 random starts (default 1)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")
+    p.add_argument(
+        "--max-iter",
+        type=positive_int,
+        default=60,
+        metavar="N",
+        help="Ipopt iterations per start (default 60)",
+    )
+    p.add_argument(
+        "--max-time",
+        type=positive_float,
+        metavar="S",
+        help="wall-time limit per start, s (default none)",
+    )
+    p.add_argument(
+        "--hessian",
+        choices=("limited-memory", "exact"),
+        default="limited-memory",
+        help="Ipopt Hessian: L-BFGS (default) or exact second derivatives",
+    )
+    p.add_argument("--quiet", action="store_true", help="no Ipopt iteration lines")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.set_defaults(func=run)
+
+
+def _config(args: argparse.Namespace) -> TuningConfig:
+    cfg = load_tuning_config(args.config)
+    changes: dict[str, Any] = {}
+    if args.cost:
+        changes["cost"] = args.cost
+    if args.duration:
+        changes["duration"] = args.duration
+    lim = cfg.limits
+    if args.travel is not None:
+        if args.travel == "passive":
+            travel: str | float = "passive"
+        else:
+            try:
+                travel = float(args.travel)
+            except ValueError:
+                raise UserError(
+                    f"travel: must be 'passive' or a number in m, got {args.travel!r}"
+                ) from None
+            if not travel > 0 or travel == float("inf"):
+                raise UserError(f"travel: must be > 0 m, got {args.travel}")
+        lim = type(lim)(travel=travel, tyre_lift_off=lim.tyre_lift_off, force=lim.force)
+    if args.force_limit:
+        lim = type(lim)(travel=lim.travel, tyre_lift_off=lim.tyre_lift_off, force=args.force_limit)
+    changes["limits"] = lim
+    return TuningConfig(**{**cfg.__dict__, **changes})
+
+
+def tune_one(
+    name: str, settings: RunSettings, cfg: TuningConfig, args: argparse.Namespace
+) -> tuple[TuningResult, dict[str, Any], dict[str, Any]]:
+    """Tune controller ``name``; returns the result, per-scenario metrics and stability."""
+    loop, passive = loops_for(name, settings)
+    scenarios = make_scenarios(cfg, settings.dt)
+    tune = tuple(t.strip() for t in args.tune.split(",")) if args.tune else None
+    problem = make_problem(
+        loop.controller, cfg, scenarios, (settings.params,), settings.gains.get(name), tune
+    )
+    print(
+        f"\n== {name}: tuning {', '.join(d.name for d in problem.decisions)} over "
+        f"{', '.join(s.name for s in scenarios)} ({cfg.duration:g} s each, cost {cfg.cost})",
+        flush=True,
+    )
+    res = solve(
+        problem,
+        loop,
+        passive,
+        max_iter=args.max_iter,
+        max_time=args.max_time,
+        starts=args.starts,
+        seed=args.seed,
+        print_level=0 if args.quiet else 3,
+        hessian=args.hessian,
+        jit=settings.jit,
+    )
+    per_scenario: dict[str, Any] = {}
+    for s in scenarios:
+        before = RunSettings(**{**settings.__dict__, "gains": {name: res.start_gains}})
+        after = RunSettings(**{**settings.__dict__, "gains": {name: res.gains}})
+        try:
+            _, m0 = run_controller(name, s.road, before)
+            _, m1 = run_controller(name, s.road, after)
+        except RunFailed as exc:
+            per_scenario[s.name] = {"error": str(exc)}
+            continue
+        _, mp = run_controller("passive", s.road, settings)
+        per_scenario[s.name] = {"passive": mp, "before": m0, "after": m1}
+    stability = stability_of(loop, settings.params, res.gains)
+    return res, per_scenario, stability
+
+
+def _write_gains(
+    path_existing: Path,
+    out: OutputDir,
+    results: dict[str, TuningResult],
+    settings: RunSettings,
+    cfg: TuningConfig,
+    extra: dict,
+) -> list[str]:
+    """gains.toml: successful results replace sections; failed ones never overwrite."""
+    doc: dict[str, Any] = {}
+    if path_existing.is_file():
+        try:
+            doc = tomllib.loads(path_existing.read_text())
+        except tomllib.TOMLDecodeError:
+            doc = {}
+    meta_params = doc.get("meta", {}).get("params")
+    if meta_params not in (None, settings.params.name):
+        doc = {}  # a file for another parameter set is replaced only by new successes below
+    kept = []
+    doc["meta"] = {
+        "params": settings.params.name,
+        "written": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "cost": cfg.cost,
+        "scenarios": [s["name"] for s in cfg.scenarios],
+        "duration_s": cfg.duration,
+        "versions": versions(),
+    }
+    for name, r in results.items():
+        if not r.success:
+            if name in doc:
+                kept.append(name)
+            continue
+        spec = {s: None for s in r.decisions}
+        doc[name] = {
+            "status": r.status,
+            "success": r.success,
+            "cost_initial": r.cost_initial,
+            "cost_final": r.cost_final,
+            "iterations": r.iterations,
+            "wall_s": round(r.wall_s, 3),
+            "tuned": list(spec),
+            "gains": r.gains,
+            "normalised": dict(zip(r.decisions, r.z, strict=True)),
+            **extra.get(name, {}),
+        }
+    with out.path("gains.toml").open("wb") as fh:
+        tomli_w.dump(doc, fh)
+    return kept
+
+
+def run(args: argparse.Namespace) -> int:
+    settings = settings_from_args(args)
+    cfg = _config(args)
+    names = list(TUNABLE) if args.controller == "all" else [args.controller]
+    if args.tune and len(names) > 1:
+        raise UserError("tune: a gain list needs a single --controller")
+    results: dict[str, TuningResult] = {}
+    metrics: dict[str, Any] = {}
+    stability: dict[str, Any] = {}
+    target = Path(args.out)
+    with OutputDir(target) as out:
+        for name in names:
+            r, m, st = tune_one(name, settings, cfg, args)
+            results[name], metrics[name], stability[name] = r, m, st
+            verdict = "ok" if r.success else f"FAILED: {r.message}"
+            print(
+                f"   {name}: {r.status}, {r.iterations} iterations, {r.wall_s:.1f} s, cost "
+                f"{r.cost_initial:.4f} -> {r.cost_final:.4f} (1 = passive), {verdict}; "
+                f"linearised loop stable: {st.get('stable')}",
+                flush=True,
+            )
+        extra = {
+            n: {"linear_stable": stability[n].get("stable")}
+            for n in names
+            if stability[n].get("stable") is not None
+        }
+        kept = _write_gains(target / "gains.toml", out, results, settings, cfg, extra)
+        history = pd.DataFrame(
+            [{"controller": n, **h} for n, r in results.items() for h in r.history],
+            columns=["controller", "start", "iter", "objective", "inf_pr", "inf_du"],
+        )
+        history.to_csv(out.path("history.csv"), index=False)
+        if not history.empty:
+            save(convergence_figure(history), out.path("convergence.png"))
+        write_json(
+            out.path("result.json"),
+            {
+                "params": settings.params.name,
+                "config": {
+                    "cost": cfg.cost,
+                    "duration": cfg.duration,
+                    "scenarios": list(cfg.scenarios),
+                    "limits": cfg.limits.__dict__,
+                },
+                "controllers": {
+                    n: {
+                        **r.to_dict(),
+                        "history": None,
+                        "metrics": metrics[n],
+                        "stability": stability[n],
+                    }
+                    for n, r in results.items()
+                },
+            },
+        )
+        write_json(
+            out.path("manifest.json"),
+            out.manifest(
+                "optimize",
+                {k: v for k, v in vars(args).items() if k != "func"},
+                settings=settings.describe(),
+            ),
+        )
+    print("\nsummary (cost = weighted mean RMS body acceleration / passive's)")
+    rows = []
+    for n, r in results.items():
+        rows.append(
+            (
+                n,
+                r.status,
+                r.iterations,
+                f"{r.wall_s:.1f}",
+                r.cost_initial,
+                r.cost_final,
+                "yes" if r.success else "no",
+                str(stability[n].get("stable")),
+            )
+        )
+    print(
+        format_table(
+            (
+                "controller",
+                "status",
+                "iter",
+                "wall_s",
+                "cost_before",
+                "cost_after",
+                "success",
+                "lin_stable",
+            ),
+            rows,
+        )
+    )
+    for n in names:
+        for sname, m in metrics[n].items():
+            if "error" in m:
+                print(f"   {n} / {sname}: {m['error']}")
+                continue
+            print(
+                f"   {n} / {sname}: rms_body_acc passive {m['passive']['rms_body_acc']:.3f}, "
+                f"before {m['before']['rms_body_acc']:.3f}, after {m['after']['rms_body_acc']:.3f}"
+                f" m/s^2; peak_susp_defl after {m['after']['peak_susp_defl']:.4f} m; "
+                f"peak_force after {m['after']['peak_force']:.0f} N"
+            )
+    if kept:
+        print(f"kept the earlier gains of {', '.join(kept)} in gains.toml (new result failed)")
+    failed = [n for n, r in results.items() if not r.success]
+    print(f"wrote {args.out}/")
+    if failed:
+        print(f"not written to gains.toml (failed): {', '.join(failed)}; see result.json")
+        return 1
+    return 0

@@ -1,0 +1,254 @@
+"""Orchestration of gain tuning: problems from configuration, results to files."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from models.catalog import make_loop
+from models.controllers import CONTROLLER_NAMES, Controller
+from models.parameters import PlantParams
+from optimizers.problem import Decision, Limits, Scenario, TuningError, TuningProblem
+from study.config import _read_toml
+from study.errors import UserError
+from study.runs import RunSettings, build_road
+
+#: Controllers that have gains to tune (passive has none).
+TUNABLE: tuple[str, ...] = tuple(n for n in CONTROLLER_NAMES if n != "passive")
+
+#: Default scenarios: the paper's step and sine, and an ISO 8608 class C road at 20 m/s.
+DEFAULT_SCENARIOS: tuple[dict[str, Any], ...] = (
+    {"name": "step", "road": "step", "weight": 1.0},
+    {"name": "sine", "road": "sine", "weight": 1.0},
+    {
+        "name": "iso_C_20",
+        "road": "iso8608",
+        "weight": 1.0,
+        "settings": {"road_class": "C", "speed": 20.0, "seed": 1},
+    },
+)
+
+
+@dataclass(frozen=True)
+class TuningConfig:
+    """Settings of ``study optimize`` from its config file and options.
+
+    Attributes
+    ----------
+    bounds : dict
+        controller -> gain -> (lower, upper).
+    start : dict
+        controller -> gain -> start value.
+    tune : dict
+        controller -> tuple of gain names to tune (default: the tunable ones).
+    scenarios : tuple of dict
+        name, road, weight, settings.
+    duration : float
+        Scenario length, s.
+    cost : str
+    limits : Limits
+    """
+
+    bounds: dict[str, dict[str, tuple[float, float]]] = field(default_factory=dict)
+    start: dict[str, dict[str, float]] = field(default_factory=dict)
+    tune: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    scenarios: tuple[dict[str, Any], ...] = DEFAULT_SCENARIOS
+    duration: float = 5.0
+    cost: str = "rms_body_acc"
+    limits: Limits = field(default_factory=Limits)
+
+
+_CONFIG_KEYS = ("bounds", "start", "tune", "scenarios", "duration", "cost", "limits")
+
+
+def _num(field_name: str, v: Any) -> float:
+    if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+        raise UserError(f"{field_name}: must be a finite number, got {v!r}")
+    return float(v)
+
+
+def load_tuning_config(path: str | None) -> TuningConfig:
+    """Read a tuning config TOML (all tables optional).
+
+    Example::
+
+        duration = 5.0
+        cost = "rms_body_acc"          # or "iso2631_awk"
+        [limits]
+        travel = "passive"             # or a number in m
+        force = 2000.0                 # N, or false for none
+        tyre_lift_off = true
+        [tune]
+        af-afc = ["K_e", "K_de", "K_o1", "K_o2", "Kp", "Ki"]
+        [bounds.af-afc]
+        K_e = [0.5, 200.0]
+        [start.af-afc]
+        K_e = 10.0
+        [[scenarios]]
+        name = "sine"
+        road = "sine"
+        weight = 1.0
+        settings = { amplitude = 0.05, frequency = 3.0 }
+    """
+    if path is None:
+        return TuningConfig()
+    data = _read_toml(Path(path), "config")
+    for k in data:
+        if k not in _CONFIG_KEYS:
+            raise UserError(f"config.{k}: unknown setting (allowed: {', '.join(_CONFIG_KEYS)})")
+    bounds: dict[str, dict[str, tuple[float, float]]] = {}
+    for ctrl, table in data.get("bounds", {}).items():
+        _check_controller(f"config.bounds.{ctrl}", ctrl)
+        bounds[ctrl] = {}
+        for g, pair in table.items():
+            if not isinstance(pair, list) or len(pair) != 2:
+                raise UserError(f"config.bounds.{ctrl}.{g}: must be [lower, upper]")
+            lo = _num(f"config.bounds.{ctrl}.{g}", pair[0])
+            hi = _num(f"config.bounds.{ctrl}.{g}", pair[1])
+            if lo >= hi:
+                raise UserError(f"config.bounds.{ctrl}.{g}: lower {lo} must be below upper {hi}")
+            bounds[ctrl][g] = (lo, hi)
+    start = {
+        ctrl: {g: _num(f"config.start.{ctrl}.{g}", v) for g, v in table.items()}
+        for ctrl, table in data.get("start", {}).items()
+        if _check_controller(f"config.start.{ctrl}", ctrl)
+    }
+    tune = {}
+    for ctrl, names in data.get("tune", {}).items():
+        _check_controller(f"config.tune.{ctrl}", ctrl)
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names) or not names:
+            raise UserError(f"config.tune.{ctrl}: must be a non-empty list of gain names")
+        tune[ctrl] = tuple(names)
+    scenarios = tuple(data.get("scenarios", DEFAULT_SCENARIOS))
+    for i, s in enumerate(scenarios):
+        if not isinstance(s, dict) or "road" not in s:
+            raise UserError(f"config.scenarios[{i}]: needs at least road = '<name>'")
+        s.setdefault("name", s["road"])
+        _num(f"config.scenarios[{i}].weight", s.get("weight", 1.0))
+    lim = data.get("limits", {})
+    for k in lim:
+        if k not in ("travel", "force", "tyre_lift_off"):
+            raise UserError(
+                f"config.limits.{k}: unknown limit (allowed: travel, force, tyre_lift_off)"
+            )
+    travel = lim.get("travel", "passive")
+    if travel != "passive":
+        travel = _num("config.limits.travel", travel)
+    force = lim.get("force", 2000.0)
+    force = None if force is False else _num("config.limits.force", force)
+    tyre = lim.get("tyre_lift_off", True)
+    if not isinstance(tyre, bool):
+        raise UserError(f"config.limits.tyre_lift_off: must be true or false, got {tyre!r}")
+    duration = _num("config.duration", data.get("duration", 5.0))
+    if duration <= 0:
+        raise UserError(f"config.duration: must be > 0 s, got {duration}")
+    return TuningConfig(
+        bounds=bounds,
+        start=start,
+        tune=tune,
+        scenarios=scenarios,
+        duration=duration,
+        cost=str(data.get("cost", "rms_body_acc")),
+        limits=Limits(travel=travel, tyre_lift_off=tyre, force=force),
+    )
+
+
+def _check_controller(field_name: str, name: str) -> bool:
+    if name not in TUNABLE:
+        raise UserError(
+            f"{field_name}: unknown or untunable controller (allowed: {', '.join(TUNABLE)})"
+        )
+    return True
+
+
+def make_scenarios(config: TuningConfig, dt: float) -> tuple[Scenario, ...]:
+    """Roads of the configured scenarios."""
+    return tuple(
+        Scenario(
+            str(s["name"]),
+            build_road(str(s["road"]), config.duration, dt, dict(s.get("settings", {}))),
+            float(s.get("weight", 1.0)),
+        )
+        for s in config.scenarios
+    )
+
+
+def make_problem(
+    controller: Controller,
+    config: TuningConfig,
+    scenarios: tuple[Scenario, ...],
+    params: tuple[PlantParams, ...],
+    start_gains: dict[str, float] | None = None,
+    tune: tuple[str, ...] | None = None,
+) -> TuningProblem:
+    """The tuning problem of one controller.
+
+    The start point is, in order of precedence: the config's ``[start]``, ``start_gains``
+    (for example a gains file), the controller's nominal gains.
+    """
+    name = controller.name
+    specs = {s.name: s for s in controller.gains}
+    names = tune or config.tune.get(name) or tuple(s.name for s in controller.gains if s.tunable)
+    for g in names:
+        if g not in specs:
+            raise UserError(f"tune: unknown gain {g!r} for {name} (allowed: {', '.join(specs)})")
+    for g in config.bounds.get(name, {}):
+        if g not in specs:
+            raise UserError(f"config.bounds.{name}.{g}: unknown gain (allowed: {', '.join(specs)})")
+    for g in config.start.get(name, {}):
+        if g not in specs:
+            raise UserError(f"config.start.{name}.{g}: unknown gain (allowed: {', '.join(specs)})")
+    values = controller.default_gains()
+    values.update(start_gains or {})
+    values.update(config.start.get(name, {}))
+    decisions = []
+    for g in names:
+        lo, hi = config.bounds.get(name, {}).get(g, (specs[g].lower, specs[g].upper))
+        scale = specs[g].scale
+        if scale == "log" and lo <= 0:
+            scale = "linear"
+        v = values[g]
+        if not lo <= v <= hi:
+            raise UserError(f"start.{name}.{g}: start {v:g} outside its bounds [{lo:g}, {hi:g}]")
+        decisions.append(Decision(g, float(lo), float(hi), float(v), scale))
+    fixed = {k: v for k, v in values.items() if k not in names}
+    try:
+        return TuningProblem(
+            controller, tuple(decisions), fixed, scenarios, params, config.cost, config.limits
+        )
+    except TuningError as exc:
+        raise UserError(str(exc)) from None
+
+
+def loops_for(name: str, settings: RunSettings):
+    """The controller's closed loop and the passive one."""
+    return (
+        make_loop(name, settings.params, settings.dt, settings.n_sub, settings.smooth),
+        make_loop("passive", settings.params, settings.dt, settings.n_sub, settings.smooth),
+    )
+
+
+def stability_of(loop, params: PlantParams, gains: dict[str, float]) -> dict[str, Any]:
+    """Linearised closed-loop stability at the static equilibrium (models.linearize)."""
+    try:
+        from models.linearize import stability_summary
+    except ImportError:  # pragma: no cover - linear analysis not installed
+        return {"stable": None, "note": "models.linearize not available"}
+    try:
+        out = stability_summary(loop, params.to_vector(), loop.controller.gain_vector(gains))
+    except Exception as exc:  # report, never hide
+        return {"stable": None, "note": f"linearisation failed: {exc}"}
+    return {
+        k: (
+            bool(v)
+            if isinstance(v, (bool, np.bool_))
+            else float(v)
+            if isinstance(v, (int, float, np.floating))
+            else v
+        )
+        for k, v in out.items()
+    }
