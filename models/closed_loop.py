@@ -24,7 +24,7 @@ import numpy as np
 
 from models.controllers import Controller
 from models.parameters import PARAM_NAMES, PlantParams
-from models.plant import Plant, hydraulic_quarter_car, quarter_car
+from models.plant import EPS_P, Plant, hydraulic_quarter_car, quarter_car
 
 #: Signals every closed loop outputs at each sample, SI units (controller extras follow).
 OUTPUT_NAMES: tuple[str, ...] = (
@@ -99,11 +99,13 @@ class ClosedLoop:
         xp[0] = xp[2] = z_r0
         return np.concatenate([xp, self.controller.x0])
 
-    def rk4_amplification(self, params: PlantParams) -> float:
-        """Largest |R(h*lambda)| of RK4 over the plant eigenvalues at rest (open loop).
+    def rk4_amplification(self, params: PlantParams, gains: dict | None = None) -> float:
+        """Largest |R(h*lambda)| of RK4 over the plant's fastest modes (open loop).
 
-        A value above 1 means the sub-step h = Ts/n_sub is too long for the plant's
-        fastest mode and the integration itself would blow up.
+        The eigenvalues at rest, plus for the hydraulic plant the pressure mode with the
+        valve fully open (``-beta - gamma*k_v*i_max*r'_max``, where ``r'_max`` is the
+        largest slope of the smooth square root, at d = EPS_P/sqrt(3)). A value above 1
+        means the sub-step h = Ts/n_sub is too long and the integration would blow up.
         """
         x = ca.SX.sym("x", self.plant.nx)
         u = ca.SX.sym("u", self.plant.nu)
@@ -113,7 +115,12 @@ class ClosedLoop:
             [ca.jacobian(self.plant.rhs(x, u, 0, params.to_vector()), x)],
         )
         a = np.array(jac(np.zeros(self.plant.nx), np.zeros(self.plant.nu)))
-        lam = np.linalg.eigvals(a) * self.sample_time / self.n_sub
+        lam = list(np.linalg.eigvals(a))
+        if self.plant.name == "hydraulic":
+            i_max = {**self.controller.default_gains(), **(gains or {})}["i_max"]
+            r_max = 3**0.75 / (8 * np.sqrt(EPS_P / 2))
+            lam.append(-params.beta - params.gamma * params.k_v * i_max * r_max)
+        lam = np.asarray(lam) * self.sample_time / self.n_sub
         amp = np.abs(1 + lam + lam**2 / 2 + lam**3 / 6 + lam**4 / 24)
         return float(np.max(amp))
 

@@ -27,6 +27,7 @@ blocked piston; the PI has to supply the flow. The force command is saturated to
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -151,12 +152,13 @@ class Controller:
             values[k] = v
         spec = {s.name: s for s in self.gains}
         for k, v in values.items():
-            if not isinstance(v, (int, float)) or not np.isfinite(v):
+            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not np.isfinite(v):
                 raise ControllerError(f"{k}: gain must be a finite number, got {v!r}")
+            unit = "" if spec[k].unit == "1" else f" {spec[k].unit}"
             if spec[k].positive and v <= 0:
-                raise ControllerError(f"{k}: gain must be > 0 {spec[k].unit}, got {v}")
+                raise ControllerError(f"{k}: gain must be > 0{unit}, got {v}")
             if spec[k].nonnegative and v < 0:
-                raise ControllerError(f"{k}: gain must be >= 0 {spec[k].unit}, got {v}")
+                raise ControllerError(f"{k}: gain must be >= 0{unit}, got {v}")
         return np.array([float(values[s.name]) for s in self.gains])
 
 

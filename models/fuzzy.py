@@ -99,15 +99,25 @@ def grid_rule_base(
 def evaluate(x, theta, n_rules: int, n_inputs: int):
     """Output ``f``, firing strengths ``z`` (list) and their sum ``b`` of eq. (6).
 
+    ``z`` and ``b`` are scaled by the common factor ``exp(min_l s_l)`` (s_l the rule's
+    exponent) so that the strongest rule has z = 1; f = sum(ybar*z)/b is unchanged.
+
     ``x`` and ``theta`` may be numeric or CasADi symbols.
     """
     ybar, xbar, sigma = unpack(theta, n_rules, n_inputs)
-    z = []
+    expo = []
     for l in range(n_rules):
         s = 0
         for i in range(n_inputs):
             s = s + ((x[i] - xbar[l][i]) / sigma[l][i]) ** 2
-        z.append(ca.exp(-s))
+        expo.append(s)
+    # Every use of z is through z_l/b, so a common factor cancels: shifting the exponents by
+    # their minimum keeps f and the gradient unchanged and b >= 1 (no 0/0 when all rules
+    # fire weakly).
+    s_min = expo[0]
+    for s in expo[1:]:
+        s_min = ca.fmin(s_min, s)
+    z = [ca.exp(-(s - s_min)) for s in expo]
     b = sum(z[1:], z[0])
     f = sum((ybar[l] * z[l] for l in range(1, n_rules)), ybar[0] * z[0]) / b
     return f, z, b

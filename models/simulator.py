@@ -205,7 +205,7 @@ def simulate(
     dt = loop.sample_time
     if abs(road.dt - dt) > 1e-12 * max(dt, 1.0):
         raise ValueError(f"dt: road sampled at {road.dt} s but the controller runs at {dt} s")
-    amp = loop.rk4_amplification(params)
+    amp = loop.rk4_amplification(params, gains)
     if amp > 1.0 + 1e-9:
         raise SimulationError(
             f"substeps: RK4 sub-step {dt / loop.n_sub:.3g} s is unstable for this plant "

@@ -32,6 +32,10 @@ _PACKAGES = (
 )
 
 
+#: The command line of the running CLI call (set by :func:`study.cli.main`).
+_ARGV: dict[str, list[str]] = {}
+
+
 def versions() -> dict[str, str]:
     """Versions of Python and the packages that shape the numbers."""
     out = {"python": platform.python_version()}
@@ -96,10 +100,15 @@ class OutputDir:
             shutil.rmtree(self.staging, ignore_errors=True)
 
     def manifest(self, command: str, args: dict[str, Any], **extra: Any) -> dict[str, Any]:
-        """A manifest dict: command, arguments, versions, wall time so far, extras."""
+        """A manifest dict: command, arguments, versions, wall time so far, extras.
+
+        ``args`` is the parsed namespace as a dict; its ``_argv`` entry (set by the CLI) is
+        recorded as the command line and dropped from the arguments.
+        """
+        args = {k: v for k, v in args.items() if k not in ("func", "_argv")}
         return {
             "command": command,
-            "argv": sys.argv,
+            "argv": extra.pop("argv", None) or _ARGV.get("argv") or sys.argv,
             "arguments": args,
             **extra,
             "versions": versions(),

@@ -85,6 +85,12 @@ def run_controller(
         loop.controller.gain_vector(gains)
     except (ControllerError, ValueError) as exc:
         raise UserError(str(exc)) from None
+    amp = loop.rk4_amplification(settings.params, gains)
+    if amp > 1.0 + 1e-9:
+        raise UserError(
+            f"substeps: {settings.n_sub} RK4 sub-steps per {settings.dt:g} s are unstable for "
+            f"this plant (|R(h*lambda)| = {amp:.3f} > 1); use more"
+        )
     try:
         res = simulate(loop, road, settings.params, gains, ref=ref, jit=settings.jit)
     except SimulationError as exc:

@@ -1,0 +1,375 @@
+"""Plant and closed-loop numerics against independent references.
+
+References are built here, by hand, from the paper's equation (1) and MODEL_NOTES sec. 1-2:
+
+- the passive quarter car as a linear state space simulated with python-control;
+- the undamped two-mass eigenfrequencies in closed form;
+- the hydraulic actuator with the discrete PI force loop as a Python right-hand side
+  integrated with scipy's Radau between control samples, the PI reimplemented in Python.
+
+Only the public entry points of ``models`` are used (``make_loop``, ``simulate``,
+``quarter_car``, ``make_road``, ``get_params``); the smoothing constants ``EPS_XV`` and
+``EPS_P`` are imported from :mod:`models.plant` so that the reference integrates the same
+(smooth) equations.
+"""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import control
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from models.catalog import make_loop
+from models.parameters import PARAM_NAMES, get_params
+from models.plant import EPS_P, EPS_XV, P_SCALE, X_SCALE, quarter_car
+from models.roads import make_road
+from models.simulator import SimulationError, simulate
+
+DT = 1e-3  # s, control period and road sample spacing (1 kHz)
+PARAM_SETS = ("paper", "alleyne1995")
+
+#: The paper's nominal PI gains under the documented normalisation (models/controllers.py):
+#: Kp = 1, Ki = 0.5 1/s, force scale f_max = 2000 N, valve current limit i_max = 0.1 A.
+#: They are passed explicitly so the test does not depend on the defaults.
+PI_GAINS = {"Kp": 1.0, "Ki": 0.5, "f_max": 2000.0, "i_max": 0.1}
+
+
+def rel_rms(actual: np.ndarray, reference: np.ndarray) -> float:
+    """RMS(actual - reference) / RMS(reference)."""
+    diff = np.asarray(actual, float) - np.asarray(reference, float)
+    return float(np.sqrt(np.mean(diff**2)) / np.sqrt(np.mean(np.asarray(reference) ** 2)))
+
+
+def hand_state_space(params) -> tuple[np.ndarray, np.ndarray]:
+    """A, B of eq. (1) with f_a = 0: states [zs, zs_dot, zu, zu_dot], input z_r (by hand).
+
+    m_s zs'' = -k_s (zs - zu) - b_s (zs' - zu')
+    m_u zu'' =  k_s (zs - zu) + b_s (zs' - zu') - k_t (zu - z_r)
+    """
+    ms, mu = params.m_s, params.m_u
+    ks, bs, kt = params.k_s, params.b_s, params.k_t
+    a = np.array(
+        [
+            [0.0, 1.0, 0.0, 0.0],
+            [-ks / ms, -bs / ms, ks / ms, bs / ms],
+            [0.0, 0.0, 0.0, 1.0],
+            [ks / mu, bs / mu, -(ks + kt) / mu, -bs / mu],
+        ]
+    )
+    b = np.array([[0.0], [0.0], [0.0], [kt / mu]])
+    return a, b
+
+
+def jacobian_at_rest(p_vec: np.ndarray) -> np.ndarray:
+    """d rhs / d x of models.plant.quarter_car() at x = 0, f_a = 0, z_r = 0 (CasADi AD)."""
+    plant = quarter_car()
+    x = ca.SX.sym("x", plant.nx)
+    u = ca.SX.sym("u", plant.nu)
+    z_r = ca.SX.sym("z_r")
+    p = ca.SX.sym("p", len(PARAM_NAMES))
+    dfdx = ca.jacobian(plant.rhs(x, u, z_r, p), x)
+    jac = ca.Function("quarter_car_jac_x", [x, u, z_r, p], [dfdx])
+    return np.array(jac(np.zeros(plant.nx), np.zeros(plant.nu), 0.0, p_vec))
+
+
+# ------------------------------------------------------------------ passive vs python-control
+
+
+@pytest.mark.parametrize("road_name", ["step", "sine"])
+def test_passive_matches_python_control_forced_response(road_name: str) -> None:
+    """Passive closed loop == hand-built LTI model of eq. (1) under python-control.
+
+    Both sides see the same input between samples: control.forced_response assumes the input
+    is linear between the time points (first-order hold, exact discretisation), and the
+    closed loop interpolates the road linearly between control samples in every RK4
+    sub-step. The 6 cm step thus becomes a 1 ms ramp on both sides.
+
+    Tolerance: relative RMS error < 1e-5 for zs, zu, zs_ddot (the requirement). What is left
+    is the RK4 error at h = 0.25 ms, |h*lambda| <= 0.015 for the 9.4 Hz wheel hop, i.e. a
+    local error ~ (h lambda)^5/120 ~ 1e-11; measured 1e-11 .. 1.5e-9.
+    """
+    params = get_params("paper")
+    road = make_road(road_name, 5.0, DT)
+    a, b = hand_state_space(params)
+    c = np.vstack([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], a[1]])  # zs, zu, zs_ddot
+    d = np.zeros((3, 1))  # zs_ddot does not feed through z_r
+    ref = control.forced_response(control.ss(a, b, c, d), road.t, road.z_r)
+    y_ref = np.asarray(ref.outputs)[:, :-1]  # simulator outputs are at t_0 .. t_{N-1}
+
+    res = simulate(make_loop("passive", params), road, params)
+    np.testing.assert_array_equal(res.t, road.t[:-1])
+    for i, name in enumerate(("zs", "zu", "zs_ddot")):
+        err = rel_rms(res[name], y_ref[i])
+        assert err < 1e-5, f"{road_name} {name}: relative RMS error {err:.3g}"
+
+
+# ------------------------------------------------------------------ Jacobian and frequencies
+
+
+@pytest.mark.parametrize("set_name", PARAM_SETS)
+def test_casadi_jacobian_at_rest_equals_hand_built_a(set_name: str) -> None:
+    """CasADi Jacobian of quarter_car().rhs at rest == A of eq. (1) written by hand.
+
+    Tolerance 1e-12 relative per entry (atol 0): the model is linear, so the AD Jacobian is
+    the same few divisions; only rounding in a different operation order may differ
+    (measured: bit-identical).
+    """
+    params = get_params(set_name)
+    a, _ = hand_state_space(params)
+    jac = jacobian_at_rest(params.to_vector())
+    np.testing.assert_allclose(jac, a, rtol=1e-12, atol=0.0)
+
+
+def undamped_frequencies_hz(ms: float, mu: float, ks: float, kt: float) -> tuple[float, float]:
+    """Two-mass undamped eigenfrequencies from det(K - w^2 M) = 0, in Hz (closed form).
+
+    M = diag(m_s, m_u), K = [[k_s, -k_s], [-k_s, k_s + k_t]] gives the quadratic in w^2
+        m_s m_u w^4 - (m_s (k_s + k_t) + m_u k_s) w^2 + k_s k_t = 0.
+    The larger root uses the + sign, the smaller one Vieta's formula (no cancellation).
+    """
+    qa = ms * mu
+    qb = ms * (ks + kt) + mu * ks
+    qc = ks * kt
+    w2_high = (qb + math.sqrt(qb * qb - 4.0 * qa * qc)) / (2.0 * qa)
+    w2_low = qc / (qa * w2_high)
+    return math.sqrt(w2_low) / (2 * math.pi), math.sqrt(w2_high) / (2 * math.pi)
+
+
+def test_undamped_eigenfrequencies_closed_form() -> None:
+    """Eigenvalues of the CasADi Jacobian with b_s = 0 are +-j w of the closed form.
+
+    Tolerance 1e-9 relative: a 4x4 eigenvalue problem with well separated purely imaginary
+    pairs (7.3 and 59 rad/s) is accurate to ~1e-14; measured ~1e-15. The real parts must be
+    ~0 (undamped): below 1e-9 * |w|.
+
+    The paper set's closed-form frequencies are 1.1607 Hz (body) and 9.4293 Hz (wheel hop);
+    the expected 1.17 Hz and 9.36 Hz are met within 1 % (0.79 % and 0.74 % off).
+    """
+    params = get_params("paper")
+    p_vec = params.to_vector().copy()
+    p_vec[PARAM_NAMES.index("b_s")] = 0.0  # PlantParams forbids b_s = 0; the Function does not
+    eig = np.linalg.eigvals(jacobian_at_rest(p_vec))
+    f_body, f_wheel = undamped_frequencies_hz(params.m_s, params.m_u, params.k_s, params.k_t)
+
+    omega = np.sort(np.abs(eig.imag))
+    assert np.max(np.abs(eig.real)) <= 1e-9 * omega.max()
+    expected = np.array([f_body, f_body, f_wheel, f_wheel]) * 2 * math.pi
+    np.testing.assert_allclose(omega, expected, rtol=1e-9)
+
+    # Textbook values for this car (within 1 %, the brief's rounding).
+    assert f_body == pytest.approx(1.17, rel=0.01)
+    assert f_wheel == pytest.approx(9.36, rel=0.01)
+
+
+# ------------------------------------------------------- actuator + PI force loop vs Radau
+
+
+def hydraulic_rhs(params, i_v: float):
+    """Unscaled Python right-hand side (MODEL_NOTES sec. 1), states [zs, zs', zu, zu', p_L, x_v].
+
+    dp_L/dt = -beta p_L - alpha A (zs' - zu') + gamma x_v sqrt(P_s - sgn(x_v) p_L), f_a = A p_L,
+    dx_v/dt = (k_v i_v - x_v)/tau, zero road. The smooth sign tanh(x_v/EPS_XV) and smooth root
+    sqrt((d + sqrt(d^2 + EPS_P^2))/2), with the EPS values of models.plant.
+    """
+    ms, mu, ks, bs, kt = params.m_s, params.m_u, params.k_s, params.b_s, params.k_t
+    area, p_s, alpha, beta = params.A, params.P_s, params.alpha, params.beta
+    gamma, tau, k_v = params.gamma, params.tau, params.k_v
+
+    def rhs(_t: float, s: np.ndarray) -> list[float]:
+        zs, vs, zu, vu, p_l, x_v = s
+        f_a = area * p_l
+        f_susp = ks * (zs - zu) + bs * (vs - vu)
+        drop = p_s - math.tanh(x_v / EPS_XV) * p_l
+        root = math.sqrt(0.5 * (drop + math.sqrt(drop * drop + EPS_P * EPS_P)))
+        return [
+            vs,
+            (f_a - f_susp) / ms,
+            vu,
+            (f_susp - f_a - kt * zu) / mu,
+            -beta * p_l - alpha * area * (vs - vu) + gamma * x_v * root,
+            (k_v * i_v - x_v) / tau,
+        ]
+
+    return rhs
+
+
+def reference_force_loop(params, t: np.ndarray, ref: np.ndarray, gains: dict) -> dict:
+    """Hybrid reference: discrete PI (held over each sample) + Radau between samples.
+
+    PI as documented in models/controllers.py: command clipped to +-f_max,
+    e_n = (cmd - f_a)/f_max, i_v = i_max clip(Kp e_n + q, -1, 1),
+    q <- clip(q + Ki Ts e_n, -1, 1). Outputs are sampled at t_0 .. t_{N-1}.
+    """
+    kp, ki, f_max, i_max = gains["Kp"], gains["Ki"], gains["f_max"], gains["i_max"]
+    ts = t[1] - t[0]
+    # atol per state: 1e-12 m, 1e-11 m/s, 1e-3 Pa, 1e-13 m (about 1e-9 of each signal's size)
+    atol = np.array([1e-12, 1e-11, 1e-12, 1e-11, 1e-3, 1e-13])
+    s = np.zeros(6)
+    q = 0.0
+    rows = []
+    for k in range(t.size - 1):
+        f_a = params.A * s[4]
+        cmd = min(max(ref[k], -f_max), f_max)
+        e_n = (cmd - f_a) / f_max
+        i_v = i_max * min(max(kp * e_n + q, -1.0), 1.0)
+        q = min(max(q + ki * ts * e_n, -1.0), 1.0)
+        rows.append((s[0], f_a, i_v))
+        sol = solve_ivp(
+            hydraulic_rhs(params, i_v), (t[k], t[k + 1]), s, method="Radau", rtol=1e-10, atol=atol
+        )
+        assert sol.success, sol.message
+        s = sol.y[:, -1]
+    zs, force, i_v = np.array(rows).T
+    return {"zs": zs, "force": force, "i_v": i_v}
+
+
+def force_command(kind: str, t: np.ndarray) -> np.ndarray:
+    """Force command in N at the sample instants."""
+    if kind == "sine":
+        return 1000.0 * np.sin(2 * np.pi * 2.0 * t)  # 1000 N at 2 Hz
+    # 2500 N from 0.05 s (clipped to f_max = 2000 N, the valve current saturates at i_max),
+    # then a 1000 N, 2 Hz sine from 0.3 s (a -2000 N jump of the command).
+    return np.where(
+        t < 0.05, 0.0, np.where(t < 0.3, 2500.0, 1000.0 * np.sin(2 * np.pi * 2.0 * (t - 0.3)))
+    )
+
+
+@pytest.mark.parametrize("kind", ["sine", "saturating"])
+@pytest.mark.parametrize("set_name", PARAM_SETS)
+def test_force_loop_matches_radau_reference(set_name: str, kind: str) -> None:
+    """'force-tracking' closed loop (RK4, 4 sub-steps) == Python hybrid reference (Radau).
+
+    0.5 s, zero road, 1 kHz control. Tolerance: relative RMS error < 1e-4 for force and zs
+    (the requirement). Measured: sine 2.5e-9 (paper) / 3.6e-8 (alleyne1995) on the force;
+    saturating 2.3e-5 (paper) / 2.7e-7 on the force, below 2.4e-7 on zs. The paper's 2.3e-5 is
+    RK4 error of the simulator after the -2000 N command jump at 0.3 s (the valve swings
+    through x_v = 0 at full current): it falls to 5.5e-6 / 2.0e-6 / 3.8e-7 with 8 / 16 / 32
+    sub-steps, so it is discretisation error, not a model difference.
+    """
+    params = get_params(set_name)
+    road = make_road("step", 0.5, DT, height=0.0)  # zero road
+    ref = force_command(kind, road.t)
+    res = simulate(make_loop("force-tracking", params), road, params, PI_GAINS, ref=ref)
+    expected = reference_force_loop(params, road.t, ref, PI_GAINS)
+
+    if kind == "saturating":  # the clamps of the PI are exercised by this command
+        assert np.any(np.abs(expected["i_v"]) >= PI_GAINS["i_max"] * (1 - 1e-12))
+        np.testing.assert_allclose(res["force_cmd"].max(), PI_GAINS["f_max"], rtol=1e-12)
+    for name in ("force", "zs"):
+        err = rel_rms(res[name], expected[name])
+        assert err < 1e-4, f"{set_name} {kind} {name}: relative RMS error {err:.3g}"
+
+
+# ------------------------------------------------------------------ smooth vs exact valve
+
+
+#: Relative RMS tolerance of smooth vs exact valve terms, per parameter set (see the test).
+SMOOTH_TOL = {"paper": 1e-4, "alleyne1995": 1e-2}
+
+
+@pytest.mark.parametrize("road_name", ["step", "sine"])
+@pytest.mark.parametrize("controller", ["force-tracking", "skyhook"])
+@pytest.mark.parametrize("set_name", PARAM_SETS)
+def test_smooth_and_exact_valve_terms_agree(set_name: str, controller: str, road_name) -> None:
+    """Smooth (tanh, smooth root) and exact (sign, sqrt(max(.,0))) valve terms agree.
+
+    Default road scenarios (5 s, 1 kHz, 4 sub-steps), force command 0 for force-tracking.
+
+    Tolerance on the relative RMS difference of force and zs:
+    - paper: 1e-4. The pressure drop stays above 0.5 P_s = 5e6 Pa >> EPS_P = 1e4 Pa, so the
+      smooth root differs by ~(EPS_P/d)^2/8 < 1e-6 relative; the sign differs only while
+      |x_v| < a few EPS_XV = 1e-6 m, where the flow itself is tiny. Measured <= 9.9e-6.
+    - alleyne1995: 1e-2. With the 10x stiffer oil column the load pressure exceeds the supply
+      pressure (|p_L| up to 4.2 P_s, hydraulic lock). There the exact flow is 0 while the
+      smooth root is ~EPS_P/(2 sqrt|d|) ~ 1 Pa^0.5, a small flow that the 1/s leakage does not
+      wash out over seconds. Measured: 4.9e-4 (force-tracking), 4.4e-3 (skyhook); unchanged
+      with 16 or 64 sub-steps, so it is the smoothing itself, not integration error.
+    """
+    params = get_params(set_name)
+    road = make_road(road_name, 5.0, DT)
+    smooth = simulate(make_loop(controller, params, smooth=True), road, params)
+    exact = simulate(make_loop(controller, params, smooth=False), road, params)
+    for name in ("force", "zs"):
+        err = rel_rms(smooth[name], exact[name])
+        assert err < SMOOTH_TOL[set_name], f"{name}: relative RMS difference {err:.3g}"
+
+
+# ------------------------------------------------------------------ zero road keeps rest
+
+
+@pytest.mark.parametrize("set_name", PARAM_SETS)
+@pytest.mark.parametrize("controller", ["passive", "skyhook", "lqr", "af", "af-afc"])
+def test_zero_road_keeps_every_loop_at_rest(controller: str, set_name: str) -> None:
+    """Zero road, zero reference: every signal stays at 0 and the controller state at x0.
+
+    Tolerance 1e-12 in SI units, with p_L and x_v taken on the state scales P_SCALE = 1e7 Pa
+    and X_SCALE = 1e-3 m (a bound of 1e-12 Pa would be 1e-19 of the supply pressure). The
+    fuzzy outer loops output ~1e-14 N at the origin (rounding in the rule sums), which gives
+    p_L ~ 2e-10 Pa; everything else is ~1e-14 or below, and exactly 0 for passive, skyhook
+    and lqr. m_est (AF2's mass estimate, kg) is not a motion signal: it sits at its
+    initial value at rest and is only checked to stay constant.
+    """
+    params = get_params(set_name)
+    road = make_road("step", 1.0, DT, height=0.0)
+    res = simulate(make_loop(controller, params), road, params)
+    scale = {"p_L": P_SCALE, "x_v": X_SCALE}
+    for name in res.output_names:
+        values = res[name]
+        if name == "m_est":
+            assert np.ptp(values) == 0.0
+            continue
+        peak = float(np.max(np.abs(values))) / scale.get(name, 1.0)
+        assert peak < 1e-12, f"{controller} {name}: {peak:.3g}"
+    drift = np.max(np.abs(res.states - res.states[:, :1]))
+    assert drift < 1e-12
+
+
+# ------------------------------------------------------------------ RK4 sub-step check
+
+
+def rk4_gain(z: np.ndarray) -> np.ndarray:
+    """|R(z)| of the classic RK4 stability polynomial 1 + z + z^2/2 + z^3/6 + z^4/24."""
+    return np.abs(1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24)
+
+
+def test_rk4_amplification_refuses_a_too_long_substep() -> None:
+    """One 20 ms RK4 step is unstable for the valve (tau = 4.6 ms): simulate refuses it."""
+    params = get_params("paper")
+    loop = make_loop("force-tracking", params, ts=0.02, n_sub=1)
+    assert loop.rk4_amplification(params) > 1.0
+    road = make_road("step", 1.0, 0.02)
+    with pytest.raises(SimulationError, match="substeps"):
+        simulate(loop, road, params)
+
+
+@pytest.mark.parametrize("set_name", PARAM_SETS)
+@pytest.mark.parametrize(
+    "controller", ["passive", "force-tracking", "skyhook", "lqr", "af", "af-afc"]
+)
+def test_rk4_amplification_accepts_the_defaults(controller: str, set_name: str) -> None:
+    """1 kHz with 4 sub-steps is stable for every loop and both parameter sets."""
+    params = get_params(set_name)
+    loop = make_loop(controller, params)
+    assert loop.rk4_amplification(params) <= 1.0
+
+
+def test_rk4_amplification_of_the_passive_plant_matches_hand_a() -> None:
+    """rk4_amplification of the passive loop == max |R(h lambda)| of the hand-built A.
+
+    Tolerance 1e-12 relative: same polynomial, eigenvalues of the same matrix (see the
+    Jacobian test), only rounding differs. Checked at the default h = 0.25 ms and at a
+    20 ms single step, where the passive car is still stable (|h lambda| ~ 1.2 < 2.8).
+    """
+    params = get_params("paper")
+    a, _ = hand_state_space(params)
+    lam = np.linalg.eigvals(a)
+    for ts, n_sub in ((1e-3, 4), (0.02, 1)):
+        loop = make_loop("passive", params, ts=ts, n_sub=n_sub)
+        expected = float(np.max(rk4_gain(lam * ts / n_sub)))
+        assert loop.rk4_amplification(params) == pytest.approx(expected, rel=1e-12)
+    road = make_road("step", 1.0, 0.02)
+    simulate(make_loop("passive", params, ts=0.02, n_sub=1), road, params)  # accepted
