@@ -323,11 +323,12 @@ def _af1(xc_theta, e_prev, y, ref, g, ts):
     x1 = _clip(g["K_e"] * e, -1, 1)
     x2 = _clip(g["K_de"] * de, -1, 1)
     xin = [x1, x2]
-    f, _, _ = fuzzy.evaluate(xin, xc_theta, N_RULES, N_INPUTS)
+    fzb = fuzzy.evaluate(xin, xc_theta, N_RULES, N_INPUTS)
+    f = fzb[0]
     # Learning signal (documented choice): the normalised sliding variable s = clip(x1 + x2)
     # tells how much higher the output should have been, so f - d = -s.
     s = _clip(x1 + x2, -1, 1)
-    theta_next = fuzzy.update(xin, xc_theta, -s, g["alpha_1"], N_RULES, N_INPUTS)
+    theta_next = fuzzy.update(xin, xc_theta, -s, g["alpha_1"], N_RULES, N_INPUTS, fzb)
     return g["K_o1"] * f, theta_next, e
 
 
@@ -336,11 +337,12 @@ def _af2(xc_theta, a_prev_n, y, g):
     a_n = _clip(g["K_sa"] * y["zs_ddot"], -1, 1)
     x2 = _clip(g["K_sd"] * (y["zs"] - y["zu"]), -1, 1)
     xin = [a_n, x2]
-    f2, _, _ = fuzzy.evaluate(xin, xc_theta, N_RULES, N_INPUTS)
+    fzb = fuzzy.evaluate(xin, xc_theta, N_RULES, N_INPUTS)
+    f2 = fzb[0]
     m_est = g["m_min"] + g["K_o2"] * (f2 + 1) / 2
     # Learning signal (documented choice): one-step gradient of 0.5*a^2 with respect to m',
     # d(0.5 a_k^2)/dm' ~ -a_k*a_{k-1}/m_s, in normalised units: f - d = -a_n,k * a_n,k-1.
-    theta_next = fuzzy.update(xin, xc_theta, -a_n * a_prev_n, g["alpha_2"], N_RULES, N_INPUTS)
+    theta_next = fuzzy.update(xin, xc_theta, -a_n * a_prev_n, g["alpha_2"], N_RULES, N_INPUTS, fzb)
     return m_est, theta_next, a_n
 
 

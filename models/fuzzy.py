@@ -123,7 +123,7 @@ def evaluate(x, theta, n_rules: int, n_inputs: int):
     return f, z, b
 
 
-def update(x, theta, f_minus_d, rate, n_rules: int, n_inputs: int):
+def update(x, theta, f_minus_d, rate, n_rules: int, n_inputs: int, fzb=None):
     """One simultaneous steepest-descent step of all parameters (module docstring).
 
     Parameters
@@ -136,6 +136,9 @@ def update(x, theta, f_minus_d, rate, n_rules: int, n_inputs: int):
         The learning signal ``f - d`` (output minus desired output).
     rate : scalar or casadi.SX
         Learning rate ``a`` (>= 0).
+    fzb : tuple, optional
+        ``(f, z, b)`` of :func:`evaluate` at the same ``x`` and ``theta`` when the caller
+        already has them (saves evaluating the rule base twice).
 
     Returns
     -------
@@ -143,7 +146,7 @@ def update(x, theta, f_minus_d, rate, n_rules: int, n_inputs: int):
         Packed parameters after the step and the projections.
     """
     ybar, xbar, sigma = unpack(theta, n_rules, n_inputs)
-    f, z, b = evaluate(x, theta, n_rules, n_inputs)
+    f, z, b = fzb if fzb is not None else evaluate(x, theta, n_rules, n_inputs)
     common = rate * f_minus_d / b
     new_y, new_x, new_s = [], [], []
     for l in range(n_rules):

@@ -32,8 +32,9 @@ Operating point.
 Valve term.
     At x_v = 0, p_L = 0 the smooth flow term ``x_v*sqrt~(P_s - tanh(x_v/eps)*p_L)`` has
     ``d/dx_v = sqrt~(P_s)`` (the derivative of tanh is multiplied by p_L = 0) and
-    ``d/dp_L = 0`` (multiplied by x_v = 0); ``sqrt~(P_s) = sqrt(P_s)*(1 + 1.2e-8)`` with the
-    plant's EPS_P = 1e4 Pa. The exact variant gives ``sqrt(P_s)`` and 0 too (sign(0) = 0 and
+    ``d/dp_L = 0`` (multiplied by x_v = 0); the smooth root is
+    ``sqrt~(P_s) = sqrt(P_s)*(1 + (EPS_P/P_s)^2/8 + ...)``, a relative 1e-5 above sqrt(P_s)
+    with EPS_P = 1e5 Pa. The exact variant gives ``sqrt(P_s)`` and 0 (sign(0) = 0 and
     P_s > 0), so both variants linearise the valve as the flow gain ``gamma*sqrt(P_s)*x_v``.
 Frozen learning.
     The fuzzy parameters of AF1/AF2 (states ``*_ybar_*``, ``*_xbar_*``, ``*_sigma_*``) are

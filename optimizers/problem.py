@@ -282,8 +282,15 @@ def build_nlp(problem: TuningProblem, loop: ClosedLoop, passive_loop: ClosedLoop
         for k, params in enumerate(problem.params):
             ref = passive_reference(passive_loop, s, params, problem.cost)
             reference[f"{s.name}#{k}"] = ref
-            if ref["cost"] <= 0:
-                raise TuningError(f"scenarios.{s.name}: passive cost is 0, cannot normalise")
+            if not ref["cost"] > 0:
+                raise TuningError(
+                    f"scenarios.{s.name}: the passive suspension's cost is {ref['cost']:.3g} on "
+                    "this road (a flat road?); the relative cost and the travel limit are undefined"
+                )
+            if problem.limits.travel == "passive" and not ref["peak_susp_defl"] > 0:
+                raise TuningError(
+                    f"limits.travel: the passive travel on {s.name} is 0, so 'passive' is infeasible"
+                )
             _, y = roll(x0, w, params.to_vector(), g)
             acc = y[i_acc, :]
             if problem.cost == "iso2631_awk":

@@ -18,6 +18,7 @@ from study import (
 )
 from study.cli_common import common_options
 from study.errors import RunFailed, UserError
+from study.output import _ARGV
 
 #: Subcommand modules; each has ``register(subparsers, parents)``.
 COMMANDS = [cmd_simulate, cmd_compare, cmd_force_tracking, cmd_optimize, cmd_export, cmd_linear]
@@ -50,6 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit code (0 ok, 1 run failed, 2 bad input)."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    _ARGV["argv"] = ["study", *(sys.argv[1:] if argv is None else argv)]
     try:
         return int(args.func(args) or 0)
     except (UserError, ParameterError, RoadError, ControllerError) as exc:

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from typing import Any
 
 from models.roads import ROAD_NAMES
-from study.config import load_gains_file, load_params
+from study.config import gains_file_meta, load_gains_file, load_params
+from study.errors import UserError
 from study.runs import RunSettings
 
 
@@ -159,7 +161,21 @@ def road_settings(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def settings_from_args(args: argparse.Namespace) -> RunSettings:
-    """Run settings from the common options."""
+    """Run settings from the common options.
+
+    A gains file tuned at another control period is refused (the discrete laws depend on
+    Ts); one tuned on another parameter set is used, with a note on stderr.
+    """
+    meta = gains_file_meta(args.gains)
+    if "dt" in meta and abs(float(meta["dt"]) - args.dt) > 1e-12:
+        raise UserError(
+            f"gains: {args.gains} was tuned at dt = {meta['dt']:g} s, but --dt is {args.dt:g} s"
+        )
+    if meta.get("params") not in (None, args.params):
+        sys.stderr.write(
+            f"note: gains in {args.gains} were tuned on parameter set {meta['params']!r}, "
+            f"used here with {args.params!r}\n"
+        )
     return RunSettings(
         params=load_params(args.params),
         dt=args.dt,

@@ -203,6 +203,7 @@ def _write_gains(
     kept = []
     doc["meta"] = {
         "params": settings.params.name,
+        "dt": settings.dt,
         "written": time.strftime("%Y-%m-%dT%H:%M:%S"),
         "cost": cfg.cost,
         "scenarios": [s["name"] for s in cfg.scenarios],

@@ -1,0 +1,203 @@
+"""Tuning through the symbolic closed loop: gradients, solver behaviour, outputs, bad input."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from models.catalog import make_loop
+from models.parameters import get_params
+from models.roads import make_road
+from optimizers.ipopt import solve
+from optimizers.problem import Decision, Scenario, TuningError, TuningProblem, build_nlp
+from study.cli import main
+
+PARAMS = get_params("paper")
+
+
+def _problem(name: str, duration: float = 1.0, tune: tuple[str, ...] | None = None):
+    loop = make_loop(name, PARAMS)
+    passive = make_loop("passive", PARAMS)
+    c = loop.controller
+    scen = (
+        Scenario("sine", make_road("sine", duration, 1e-3)),
+        Scenario("iso", make_road("iso8608", duration, 1e-3, seed=1, fade=0.2)),
+    )
+    names = tune or tuple(s.name for s in c.gains if s.tunable)
+    dec = tuple(
+        Decision(s.name, s.lower, s.upper, s.default, s.scale) for s in c.gains if s.name in names
+    )
+    fixed = {s.name: s.default for s in c.gains if s.name not in names}
+    return TuningProblem(c, dec, fixed, scen, (PARAMS,)), loop, passive
+
+
+@pytest.mark.parametrize("name", ["skyhook", "af-afc"])
+def test_ad_gradient_matches_central_differences(name):
+    """Cost and constraint Jacobian from CasADi AD vs central finite differences.
+
+    Tolerance 1e-4 relative (issue 4). Step h = 1e-5 in the scaled variables: the
+    truncation error h^2*f'''/6 is ~1e-10 and rounding ~eps/h ~1e-11, but the clipped
+    signals (valve current, fuzzy inputs) make the cost piecewise smooth, and a step that
+    crosses a kink adds an O(h) error; h = 1e-5 keeps that below 1e-4 (measured 3e-6 for
+    af-afc).
+    """
+    prob, loop, passive = _problem(name)
+    parts = build_nlp(prob, loop, passive)
+    f = ca.Function("f", [parts.z], [ca.vertcat(parts.cost, parts.constraints)])
+    jac = ca.Function(
+        "j", [parts.z], [ca.jacobian(ca.vertcat(parts.cost, parts.constraints), parts.z)]
+    )
+    z0 = prob.start_z()
+    j_ad = np.array(jac(z0))
+    h = 1e-5
+    j_fd = np.column_stack(
+        [
+            (np.array(f(z0 + h * e)).ravel() - np.array(f(z0 - h * e)).ravel()) / (2 * h)
+            for e in np.eye(z0.size)
+        ]
+    )
+    scale = np.max(np.abs(j_ad), axis=1, keepdims=True)
+    rel = np.max(np.abs(j_fd - j_ad) / np.where(scale > 0, scale, 1.0))
+    assert rel < 1e-4, rel
+
+
+def test_solve_reports_status_and_improves_or_says_why():
+    """A short skyhook tuning: Ipopt's status is reported; success implies no worse cost."""
+    prob, loop, passive = _problem("skyhook", duration=1.0)
+    res = solve(prob, loop, passive, max_iter=8, print_level=0)
+    assert isinstance(res.status, str) and res.status
+    assert np.isfinite(res.cost_initial) and np.isfinite(res.cost_final)
+    assert res.iterations <= 8
+    if res.success:
+        assert res.cost_final <= res.cost_initial + 1e-12
+        assert res.feasible_final
+    else:
+        assert res.message
+    # the history is Ipopt's own iteration log
+    assert res.history and res.history[0]["iter"] == 0
+    # gains are decoded from the scaled variables consistently
+    for d, z in zip(prob.decisions, res.z, strict=True):
+        assert np.isclose(res.gains[d.name], d.from_z(z), rtol=1e-12)
+
+
+def test_multistart_is_seeded():
+    """Same seed, same starts; the nominal start is always the first."""
+    prob, loop, passive = _problem("skyhook", duration=0.5, tune=("c_sky",))
+    a = solve(prob, loop, passive, max_iter=2, print_level=0, starts=3, seed=4)
+    b = solve(prob, loop, passive, max_iter=2, print_level=0, starts=3, seed=4)
+    assert [s["z"] for s in a.starts] == [s["z"] for s in b.starts]
+    assert len(a.starts) == 3
+
+
+def test_problem_validation():
+    loop = make_loop("skyhook", PARAMS)
+    c = loop.controller
+    scen = (Scenario("sine", make_road("sine", 0.5, 1e-3)),)
+    with pytest.raises(TuningError, match="^c_sky: lower bound"):
+        TuningProblem(c, (Decision("c_sky", 10.0, 1.0, 5.0),), {}, scen, (PARAMS,))
+    with pytest.raises(TuningError, match="^c_sky: start"):
+        TuningProblem(c, (Decision("c_sky", 10.0, 100.0, 5.0),), {}, scen, (PARAMS,))
+    with pytest.raises(TuningError, match="^nope: unknown gain"):
+        TuningProblem(c, (Decision("nope", 1.0, 2.0, 1.5),), {}, scen, (PARAMS,))
+    flat = (Scenario("flat", make_road("sine", 0.5, 1e-3, amplitude=0.0)),)
+    fixed = {k: v for k, v in c.default_gains().items() if k != "c_sky"}
+    prob = TuningProblem(c, (Decision("c_sky", 10.0, 1e4, 100.0),), fixed, flat, (PARAMS,))
+    with pytest.raises(TuningError, match="^scenarios.flat"):
+        build_nlp(prob, loop, make_loop("passive", PARAMS))
+
+
+def _run_cli(args, capsys):
+    code = main(args)
+    err = capsys.readouterr().err.strip().splitlines()
+    return code, err
+
+
+@pytest.mark.parametrize(
+    ("config", "field"),
+    [
+        ("[bounds.skyhook]\nnope = [1.0, 2.0]\n", "config.bounds.skyhook.nope"),
+        ("[bounds.skyhook]\nc_sky = [100.0, 10.0]\n", "config.bounds.skyhook.c_sky"),
+        ("[start.skyhook]\nc_sky = 1e6\n", "start.skyhook.c_sky"),
+        ('[tune]\nskyhook = ["bogus"]\n', "tune"),
+        ("[limits]\ntravel = -1.0\n", "limits.travel"),
+        ('colour = "red"\n', "config.colour"),
+        ("[bounds.skyhook\n", "config"),
+    ],
+)
+def test_cli_bad_config(tmp_path, capsys, config, field):
+    cfg = tmp_path / "tune.toml"
+    cfg.write_text(config)
+    out = tmp_path / "out"
+    code, err = _run_cli(
+        [
+            "optimize",
+            "--controller",
+            "skyhook",
+            "--config",
+            str(cfg),
+            "--duration",
+            "0.5",
+            "--out",
+            str(out),
+        ],
+        capsys,
+    )
+    assert code == 2
+    assert len(err) == 1 and field in err[0], err
+    assert not out.exists()
+
+
+def test_cli_optimize_writes_outputs_and_never_overwrites_good_gains(tmp_path, capsys):
+    out = tmp_path / "opt"
+    args = [
+        "optimize",
+        "--controller",
+        "skyhook",
+        "--duration",
+        "1",
+        "--max-iter",
+        "6",
+        "--quiet",
+        "--out",
+        str(out),
+    ]
+    code = main(args)
+    capsys.readouterr()
+    result = json.loads((out / "result.json").read_text())
+    r = result["controllers"]["skyhook"]
+    for key in ("status", "success", "cost_initial", "cost_final", "iterations", "wall_s", "gains"):
+        assert key in r
+    assert (out / "history.csv").is_file() and (out / "manifest.json").is_file()
+    gains = tomllib.loads((out / "gains.toml").read_text())
+    assert gains["meta"]["params"] == "paper"
+    assert ("skyhook" in gains) == r["success"]
+    assert code == (0 if r["success"] else 1)
+    # A run that cannot succeed (max-iter 1) must not replace an existing good section.
+    good = {"meta": {"params": "paper"}, "skyhook": {"success": True, "gains": {"c_sky": 1234.0}}}
+    import tomli_w
+
+    (out / "gains.toml").write_bytes(tomli_w.dumps(good).encode())
+    code = main(
+        [
+            "optimize",
+            "--controller",
+            "skyhook",
+            "--duration",
+            "1",
+            "--max-iter",
+            "1",
+            "--quiet",
+            "--out",
+            str(out),
+        ]
+    )
+    capsys.readouterr()
+    after = tomllib.loads((out / "gains.toml").read_text())
+    r2 = json.loads((out / "result.json").read_text())["controllers"]["skyhook"]
+    if not r2["success"]:
+        assert code == 1
+        assert after["skyhook"]["gains"]["c_sky"] == 1234.0
