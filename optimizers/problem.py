@@ -289,7 +289,7 @@ def build_nlp(problem: TuningProblem, loop: ClosedLoop, passive_loop: ClosedLoop
                 )
             if problem.limits.travel == "passive" and not ref["peak_susp_defl"] > 0:
                 raise TuningError(
-                    f"limits.travel: the passive travel on {s.name} is 0, so 'passive' is infeasible"
+                    f"limits.travel: the passive travel on {s.name} is 0, 'passive' is infeasible"
                 )
             _, y = roll(x0, w, params.to_vector(), g)
             acc = y[i_acc, :]

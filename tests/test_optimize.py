@@ -97,16 +97,16 @@ def test_problem_validation():
     loop = make_loop("skyhook", PARAMS)
     c = loop.controller
     scen = (Scenario("sine", make_road("sine", 0.5, 1e-3)),)
-    with pytest.raises(TuningError, match="^c_sky: lower bound"):
+    with pytest.raises(TuningError, match=r"^c_sky: lower bound"):
         TuningProblem(c, (Decision("c_sky", 10.0, 1.0, 5.0),), {}, scen, (PARAMS,))
-    with pytest.raises(TuningError, match="^c_sky: start"):
+    with pytest.raises(TuningError, match=r"^c_sky: start"):
         TuningProblem(c, (Decision("c_sky", 10.0, 100.0, 5.0),), {}, scen, (PARAMS,))
-    with pytest.raises(TuningError, match="^nope: unknown gain"):
+    with pytest.raises(TuningError, match=r"^nope: unknown gain"):
         TuningProblem(c, (Decision("nope", 1.0, 2.0, 1.5),), {}, scen, (PARAMS,))
     flat = (Scenario("flat", make_road("sine", 0.5, 1e-3, amplitude=0.0)),)
     fixed = {k: v for k, v in c.default_gains().items() if k != "c_sky"}
     prob = TuningProblem(c, (Decision("c_sky", 10.0, 1e4, 100.0),), fixed, flat, (PARAMS,))
-    with pytest.raises(TuningError, match="^scenarios.flat"):
+    with pytest.raises(TuningError, match=r"^scenarios.flat"):
         build_nlp(prob, loop, make_loop("passive", PARAMS))
 
 
