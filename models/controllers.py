@@ -312,7 +312,7 @@ def _af2_specs() -> list[GainSpec]:
             positive=True,
         ),
         GainSpec("alpha_2", 1e-3, "1", "AF2 learning rate per sample", 0.0, 1.0, tunable=False),
-        GainSpec("H", 1.0, "1", "AFC weighting of Q'", 0.0, 1.5, tunable=False),
+        GainSpec("H", 1.0, "1", "AFC weighting of Q'", 0.0, 1.5, scale="linear"),
     ]
 
 

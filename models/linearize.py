@@ -249,9 +249,9 @@ class _Compiled:
 
     keep: np.ndarray  # indices of the linearised states in the full state
     jac: ca.Function  # (x, p, g) -> (A, Bw, C, Dw, x_next, y) at w = 0
-    plant_jac: ca.Function | None  # (xp, p) -> (Ap, Bp, Cp) one period, i_v held
+    plant_jac: ca.Function | None  # (xp, u, p) -> (Ap, Bp, Cp) one period, i_v held
     ctrl_jac: ca.Function | None  # (xc, meas, g) -> (Ac, Bc, Cc, Dc, Ca, Da)
-    pi_jac: ca.Function | None  # (q, g_pi) -> (Aq, Bqm, Bqf, Cq, Dqm, Dqf)
+    pi_jac: ca.Function | None  # (q, meas, f, g_pi) -> (Aq, Bqm, Bqf, Cq, Dqm, Dqf)
     keep_c: np.ndarray  # kept controller-state indices (within xc)
     outer_c: np.ndarray  # kept controller states of the outer law (within keep_c)
     pi_index: np.ndarray  # indices of PI_GAINS in the gain vector
@@ -813,17 +813,18 @@ def loop_transfers(
     p, g, x = _p_vector(params), _g_vector(loop, gains), _x_vector(loop, x_op)
     nxp = loop.plant.nx
     xp, xc = x[:nxp], x[nxp:]
-    ap, bp, cp = (np.array(m, dtype=float) for m in comp.plant_jac(xp, 0.0, p))
     yp = np.array(loop.plant.outputs(xp, 0.0, 0.0, p), dtype=float).ravel()
     meas = np.append(yp, 0.0)
+    u_op = np.array(loop.controller.step(xc, meas, 0.0, g)[1], dtype=float).ravel()
+    ap, bp, cp = (np.array(m, dtype=float) for m in comp.plant_jac(xp, u_op, p))
     ac, bc, cc, dc, ca_, da = (np.array(m, dtype=float) for m in comp.ctrl_jac(xc, meas, g))
     ts = loop.sample_time
     zero_d = np.zeros((cp.shape[0], 1))
     # force loop: P (i_v -> meas), K (meas -> i_v), L = -K P
     a, b, c, d = _series(ap, bp, cp, zero_d, ac, bc, cc, dc)
     out = {"force_loop": LoopTransfer("force_loop", "valve current i_v", a, b, -c, -d, ts)}
-    if comp.pi_jac is not None:
-        q_index = loop.controller.state_names.index("q_pi")
+    q_index = loop.controller.state_names.index("q_pi") if comp.pi_jac is not None else -1
+    if comp.pi_jac is not None and q_index in comp.keep_c:
         kept_q = int(np.flatnonzero(comp.keep_c == q_index)[0])
         o = comp.outer_c
         if np.any(ca_[:, kept_q] != 0) or np.any(ac[np.ix_(o, [kept_q])] != 0):

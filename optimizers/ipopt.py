@@ -17,7 +17,16 @@ from optimizers.problem import NlpParts, TuningProblem, build_nlp
 
 #: Ipopt return statuses counted as converged.
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-FEAS_TOL = 1e-6  #: tolerance on the normalised constraints (each <= 1)
+#: Statuses after which a feasible point better than the start is still a usable result
+#: (``success`` true, ``converged`` false).
+LIMIT_STATUSES = (
+    "Maximum_Iterations_Exceeded",
+    "Maximum_WallTime_Exceeded",
+    "Maximum_CpuTime_Exceeded",
+)
+#: Tolerance on the normalised constraints (each <= 1): 1e-4 of the limit, on top of the KS
+#: aggregate's own conservatism.
+FEAS_TOL = 1e-4
 
 
 @dataclass(frozen=True)
@@ -30,7 +39,10 @@ class TuningResult:
     status : str
         Ipopt's return status of the best start.
     success : bool
-        Converged, feasible, and no worse than the start (when the start was feasible).
+        Usable: feasible, no worse than the start (when the start was feasible), and Ipopt
+        either converged or stopped at an iteration/time limit.
+    converged : bool
+        Ipopt reported convergence (``Solve_Succeeded`` or ``Solved_To_Acceptable_Level``).
     cost_initial, cost_final : float
         Objective at the nominal start and at the result (1.0 = passive).
     iterations : int
@@ -56,6 +68,7 @@ class TuningResult:
     controller: str
     status: str
     success: bool
+    converged: bool
     cost_initial: float
     cost_final: float
     iterations: int
@@ -271,18 +284,23 @@ def solve(
         )
     _, run, z, f, g, sc = best
     improved = (not feasible0) or float(f[0]) <= float(f0[0]) + 1e-12
-    success = run["status"] in SUCCESS_STATUSES and run["feasible"] and improved
+    converged = run["status"] in SUCCESS_STATUSES
+    usable_status = converged or run["status"] in LIMIT_STATUSES
+    success = usable_status and run["feasible"] and improved
     msg = ""
     if not run["feasible"]:
         msg = "result violates a constraint"
     elif not improved:
         msg = "result is worse than the start"
-    elif run["status"] not in SUCCESS_STATUSES:
-        msg = f"Ipopt did not converge ({run['status']})"
+    elif not usable_status:
+        msg = f"Ipopt failed ({run['status']})"
+    elif not converged:
+        msg = f"feasible and better than the start, but not converged ({run['status']})"
     return TuningResult(
         controller=problem.controller.name,
         status=run["status"],
         success=bool(success),
+        converged=bool(converged),
         cost_initial=float(f0[0]),
         cost_final=float(f[0]),
         iterations=run["iterations"],

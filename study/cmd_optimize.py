@@ -219,6 +219,7 @@ def _write_gains(
         doc[name] = {
             "status": r.status,
             "success": r.success,
+            "converged": r.converged,
             "cost_initial": r.cost_initial,
             "cost_final": r.cost_final,
             "iterations": r.iterations,
@@ -247,7 +248,11 @@ def run(args: argparse.Namespace) -> int:
         for name in names:
             r, m, st = tune_one(name, settings, cfg, args)
             results[name], metrics[name], stability[name] = r, m, st
-            verdict = "ok" if r.success else f"FAILED: {r.message}"
+            verdict = (
+                ("ok" if r.converged else f"ok ({r.message})")
+                if r.success
+                else (f"FAILED: {r.message}")
+            )
             print(
                 f"   {name}: {r.status}, {r.iterations} iterations, {r.wall_s:.1f} s, cost "
                 f"{r.cost_initial:.4f} -> {r.cost_final:.4f} (1 = passive), {verdict}; "
