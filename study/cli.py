@@ -13,6 +13,7 @@ from study import (
     cmd_export,
     cmd_force_tracking,
     cmd_linear,
+    cmd_montecarlo,
     cmd_optimize,
     cmd_simulate,
 )
@@ -21,7 +22,15 @@ from study.errors import RunFailed, UserError
 from study.output import _ARGV
 
 #: Subcommand modules; each has ``register(subparsers, parents)``.
-COMMANDS = [cmd_simulate, cmd_compare, cmd_force_tracking, cmd_optimize, cmd_export, cmd_linear]
+COMMANDS = [
+    cmd_simulate,
+    cmd_compare,
+    cmd_force_tracking,
+    cmd_optimize,
+    cmd_export,
+    cmd_linear,
+    cmd_montecarlo,
+]
 
 
 class _Parser(argparse.ArgumentParser):

@@ -39,11 +39,11 @@ def _problem(name: str, duration: float = 1.0, tune: tuple[str, ...] | None = No
 def test_ad_gradient_matches_central_differences(name):
     """Cost and constraint Jacobian from CasADi AD vs central finite differences.
 
-    Tolerance 1e-4 relative (issue 4). Step h = 1e-5 in the scaled variables: the
-    truncation error h^2*f'''/6 is ~1e-10 and rounding ~eps/h ~1e-11, but the clipped
-    signals (valve current, fuzzy inputs) make the cost piecewise smooth, and a step that
-    crosses a kink adds an O(h) error; h = 1e-5 keeps that below 1e-4 (measured 3e-6 for
-    af-afc).
+    Tolerance 1e-4 relative (issue 4). Step h = 1e-6 in the scaled variables: truncation
+    ~h^2 f'''/6 ~ 1e-12 and rounding ~eps |f|/h ~ 1e-10. The clipped signals (valve current,
+    fuzzy inputs, projections) make the functions piecewise smooth, and a difference that
+    straddles a kink is wrong by O(1): at the af-afc start, h = 1e-5 straddles one in H
+    (8 % error on one lift-off entry) while h = 1e-6 does not (measured 1e-8).
     """
     prob, loop, passive = _problem(name)
     parts = build_nlp(prob, loop, passive)
@@ -53,7 +53,7 @@ def test_ad_gradient_matches_central_differences(name):
     )
     z0 = prob.start_z()
     j_ad = np.array(jac(z0))
-    h = 1e-5
+    h = 1e-6
     j_fd = np.column_stack(
         [
             (np.array(f(z0 + h * e)).ravel() - np.array(f(z0 - h * e)).ravel()) / (2 * h)
