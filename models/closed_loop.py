@@ -195,7 +195,7 @@ def build_closed_loop(
         p_l,
         x_v,
         i_v,
-        aux[1:],
+        *[aux[i] for i in range(1, aux.numel())],
     )
     step = ca.Function(
         f"{controller.name.replace('-', '_')}_loop_step",

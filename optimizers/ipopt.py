@@ -214,7 +214,16 @@ def solve(
         opts["iteration_callback"] = progress
         opts["ipopt.print_level"] = 0
     nlp = {"x": parts.z, "f": parts.cost, "g": parts.constraints}
-    solver = ca.nlpsol(f"tune_{problem.controller.name.replace('-', '_')}", "ipopt", nlp, opts)
+    solver_name = f"tune_{problem.controller.name.replace('-', '_')}"
+    try:
+        solver = ca.nlpsol(solver_name, "ipopt", nlp, opts)
+    except RuntimeError:
+        if not opts.get("jit"):
+            raise
+        # a compiler that cannot build this NLP costs speed, never the result
+        for k in ("jit", "compiler", "jit_temp_suffix", "jit_options"):
+            opts.pop(k, None)
+        solver = ca.nlpsol(solver_name, "ipopt", nlp, opts)
     z_nominal = problem.start_z() if z_start is None else np.asarray(z_start, float)
     rng = np.random.default_rng(seed)
     candidates = [z_nominal] + [lbz + (ubz - lbz) * rng.random(lbz.size) for _ in range(starts - 1)]

@@ -73,11 +73,14 @@ class Limits:
         Constrain the tyre's dynamic load (no lift-off, or no worse than passive).
     force : float or None
         Peak actuator force limit, N (None: no force constraint).
+    travel_factor : float
+        Multiplier of the travel limit (for Pareto sweeps; 1 = the limit itself).
     """
 
     travel: str | float = "passive"
     tyre_lift_off: bool = True
     force: float | None = 2000.0
+    travel_factor: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -165,6 +168,8 @@ class TuningProblem:
             if not np.isfinite(s.weight) or s.weight <= 0:
                 raise TuningError(f"scenarios.{s.name}.weight: must be > 0, got {s.weight}")
         lim = self.limits
+        if not np.isfinite(lim.travel_factor) or lim.travel_factor <= 0:
+            raise TuningError(f"limits.travel_factor: must be > 0, got {lim.travel_factor}")
         if lim.force is not None and (not np.isfinite(lim.force) or lim.force <= 0):
             raise TuningError(f"limits.force: must be > 0 N, got {lim.force}")
         if lim.travel != "passive" and (
@@ -279,6 +284,13 @@ def build_nlp(problem: TuningProblem, loop: ClosedLoop, passive_loop: ClosedLoop
         x0 = loop.initial_state(float(s.road.z_r[0]))
         if problem.cost == "iso2631_awk":
             a_d, b_d, c_d, d_d = wk_filter_matrices(s.road.dt)
+        n_par = len(problem.params)
+        if n_par == 1:
+            _, y_all = roll(x0, w, problem.params[0].to_vector(), g)
+        else:
+            # robust tuning: all parameter sets in one mapped call
+            p_cols = np.column_stack([q.to_vector() for q in problem.params])
+            _, y_all = roll.map(n_par)(x0, w, p_cols, g)
         for k, params in enumerate(problem.params):
             ref = passive_reference(passive_loop, s, params, problem.cost)
             reference[f"{s.name}#{k}"] = ref
@@ -291,7 +303,7 @@ def build_nlp(problem: TuningProblem, loop: ClosedLoop, passive_loop: ClosedLoop
                 raise TuningError(
                     f"limits.travel: the passive travel on {s.name} is 0, 'passive' is infeasible"
                 )
-            _, y = roll(x0, w, params.to_vector(), g)
+            y = y_all if n_par == 1 else y_all[:, k * n : (k + 1) * n]
             acc = y[i_acc, :]
             if problem.cost == "iso2631_awk":
                 acc = _filter_mx(acc, a_d, b_d, c_d, d_d)
@@ -301,6 +313,7 @@ def build_nlp(problem: TuningProblem, loop: ClosedLoop, passive_loop: ClosedLoop
             tag = f"{s.name}#{k}" if len(problem.params) > 1 else s.name
             lim = problem.limits
             travel = ref["peak_susp_defl"] if lim.travel == "passive" else float(lim.travel)
+            travel *= lim.travel_factor
             cons.append(ks_peak((y[i_susp, :] / travel) ** 2))
             cons_names.append(f"travel[{tag}] (peak |zs-zu| <= {travel:.4g} m)")
             if lim.tyre_lift_off:

@@ -131,3 +131,27 @@ def convergence_figure(history: pd.DataFrame) -> plt.Figure:
     ax1.legend(fontsize=8)
     fig.tight_layout()
     return fig
+
+
+def pareto_figure(points: pd.DataFrame) -> plt.Figure:
+    """Cost against the travel-limit factor (columns controller, travel_factor, cost, feasible)."""
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for ctrl, df in points.groupby("controller"):
+        ok = df[df["feasible"]]
+        ax.plot(ok["travel_factor"], ok["cost"], "o-", color=COLOURS.get(ctrl), label=ctrl)
+        bad = df[~df["feasible"]]
+        if not bad.empty:
+            ax.plot(
+                bad["travel_factor"],
+                bad["cost"],
+                "x",
+                color=COLOURS.get(ctrl),
+                label=f"{ctrl} (infeasible)",
+            )
+    ax.set_xlabel("travel limit / passive peak travel")
+    ax.set_ylabel("cost (RMS body acc. / passive)")
+    ax.invert_xaxis()
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig

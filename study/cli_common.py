@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 from typing import Any
 
 from models.roads import ROAD_NAMES
@@ -164,17 +163,12 @@ def settings_from_args(args: argparse.Namespace) -> RunSettings:
     """Run settings from the common options.
 
     A gains file tuned at another control period is refused (the discrete laws depend on
-    Ts); one tuned on another parameter set is used, with a note on stderr.
+    Ts); one tuned on another parameter set is used (the manifest records both).
     """
     meta = gains_file_meta(args.gains)
     if "dt" in meta and abs(float(meta["dt"]) - args.dt) > 1e-12:
         raise UserError(
             f"gains: {args.gains} was tuned at dt = {meta['dt']:g} s, but --dt is {args.dt:g} s"
-        )
-    if meta.get("params") not in (None, args.params):
-        sys.stderr.write(
-            f"note: gains in {args.gains} were tuned on parameter set {meta['params']!r}, "
-            f"used here with {args.params!r}\n"
         )
     return RunSettings(
         params=load_params(args.params),

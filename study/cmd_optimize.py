@@ -8,11 +8,12 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 import tomli_w
 
 from optimizers.ipopt import TuningResult, solve
-from reports.figures import convergence_figure, save
+from reports.figures import convergence_figure, pareto_figure, save
 from study.cli_common import positive_float, positive_int, settings_from_args
 from study.errors import RunFailed, UserError
 from study.output import OutputDir, versions, write_json
@@ -25,6 +26,8 @@ from study.tuning import (
     loops_for,
     make_problem,
     make_scenarios,
+    problem_cost,
+    robust_params,
     stability_of,
 )
 
@@ -107,6 +110,26 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
         default="limited-memory",
         help="Ipopt Hessian: L-BFGS (default) or exact second derivatives",
     )
+    p.add_argument(
+        "--robust",
+        type=positive_int,
+        metavar="K",
+        help="robust tuning: minimise the mean cost over K plant parameter sets drawn "
+        "(Latin hypercube, --seed) from the Monte Carlo scatter, constraints on each; "
+        "the nominal design is tuned too and both are reported side by side",
+    )
+    p.add_argument(
+        "--scatter",
+        metavar="FILE",
+        help="scatter config TOML for --robust (default: the Monte Carlo defaults)",
+    )
+    p.add_argument(
+        "--pareto",
+        type=positive_int,
+        metavar="N",
+        help="after tuning, sweep the travel limit from 1.0 to 0.5 times the limit in "
+        "N steps with warm starts; writes pareto.csv and pareto.png",
+    )
     p.add_argument("--quiet", action="store_true", help="no Ipopt iteration lines")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.set_defaults(func=run)
@@ -154,18 +177,44 @@ def tune_one(
         f"{', '.join(s.name for s in scenarios)} ({cfg.duration:g} s each, cost {cfg.cost})",
         flush=True,
     )
-    res = solve(
-        problem,
-        loop,
-        passive,
+    solve_kw = dict(
         max_iter=args.max_iter,
         max_time=args.max_time,
-        starts=args.starts,
         seed=args.seed,
         print_level=0 if args.quiet else 3,
         hessian=args.hessian,
         jit=settings.jit,
     )
+    res = solve(problem, loop, passive, starts=args.starts, **solve_kw)
+    extra: dict[str, Any] = {}
+    if args.robust:
+        sets = robust_params(settings.params, args.robust, args.seed, args.scatter)
+        robust_problem = make_problem(
+            loop.controller, cfg, scenarios, sets, settings.gains.get(name), tune
+        )
+        print(f"   {name}: robust tuning over {len(sets)} scattered parameter sets", flush=True)
+        robust = solve(robust_problem, loop, passive, starts=1, z_start=np.array(res.z), **solve_kw)
+        designs = {"nominal": res.gains, "robust": robust.gains}
+        extra["robust"] = {
+            "k": len(sets),
+            "nominal_design": {"status": res.status, "success": res.success, "gains": res.gains},
+            "robust_design": {**robust.to_dict(), "history": None},
+            "side_by_side": {
+                d: {
+                    "cost_on_nominal": problem_cost(problem, loop, passive, gv),
+                    "cost_on_scatter_mean": problem_cost(robust_problem, loop, passive, gv),
+                }
+                for d, gv in designs.items()
+            },
+        }
+        for d, v in extra["robust"]["side_by_side"].items():
+            print(
+                f"   {name} {d} design: cost on nominal {v['cost_on_nominal']:.4f}, "
+                f"mean over the scatter {v['cost_on_scatter_mean']:.4f}"
+            )
+        res = robust
+    if args.pareto:
+        extra["pareto"] = pareto_sweep(problem, loop, passive, res, args.pareto, solve_kw)
     per_scenario: dict[str, Any] = {}
     for s in scenarios:
         before = RunSettings(**{**settings.__dict__, "gains": {name: res.start_gains}})
@@ -179,7 +228,40 @@ def tune_one(
         _, mp = run_controller("passive", s.road, settings)
         per_scenario[s.name] = {"passive": mp, "before": m0, "after": m1}
     stability = stability_of(loop, settings.params, res.gains)
+    if extra:
+        stability = {**stability, "_extra": extra}
     return res, per_scenario, stability
+
+
+def pareto_sweep(problem, loop, passive, start: TuningResult, n: int, solve_kw: dict) -> list:
+    """Trace cost against the travel limit (factor 1 .. 0.5 of the limit), warm-started."""
+    from dataclasses import replace
+
+    points = []
+    z = np.array(start.z)
+    for factor in np.linspace(1.0, 0.5, n):
+        lim = replace(problem.limits, travel_factor=float(factor))
+        prob = replace(problem, limits=lim)
+        r = solve(prob, loop, passive, starts=1, z_start=z, **{**solve_kw, "print_level": 0})
+        points.append(
+            {
+                "controller": problem.controller.name,
+                "travel_factor": float(factor),
+                "cost": r.cost_final,
+                "feasible": r.feasible_final,
+                "status": r.status,
+                "iterations": r.iterations,
+                "gains": r.gains,
+            }
+        )
+        print(
+            f"   pareto: travel x{factor:.3f}: cost {r.cost_final:.4f} "
+            f"({'feasible' if r.feasible_final else 'infeasible'}, {r.status})",
+            flush=True,
+        )
+        if r.feasible_final:
+            z = np.array(r.z)
+    return points
 
 
 def _write_gains(
@@ -259,11 +341,20 @@ def run(args: argparse.Namespace) -> int:
                 f"linearised loop stable: {st.get('stable')}",
                 flush=True,
             )
+        extras = {n: stability[n].pop("_extra", {}) for n in names}
         extra = {
             n: {"linear_stable": stability[n].get("stable")}
             for n in names
             if stability[n].get("stable") is not None
         }
+        for n in names:
+            if "robust" in extras[n]:
+                extra.setdefault(n, {})["design"] = f"robust over {extras[n]['robust']['k']} sets"
+        pareto = [p for n in names for p in extras[n].get("pareto", [])]
+        if pareto:
+            pdf = pd.DataFrame([{k: v for k, v in p.items() if k != "gains"} for p in pareto])
+            pdf.to_csv(out.path("pareto.csv"), index=False)
+            save(pareto_figure(pdf), out.path("pareto.png"))
         kept = _write_gains(target / "gains.toml", out, results, settings, cfg, extra)
         history = pd.DataFrame(
             [{"controller": n, **h} for n, r in results.items() for h in r.history],
@@ -288,6 +379,7 @@ def run(args: argparse.Namespace) -> int:
                         "history": None,
                         "metrics": metrics[n],
                         "stability": stability[n],
+                        **extras[n],
                     }
                     for n, r in results.items()
                 },

@@ -252,3 +252,32 @@ def stability_of(loop, params: PlantParams, gains: dict[str, float]) -> dict[str
         )
         for k, v in out.items()
     }
+
+
+def robust_params(
+    nominal: PlantParams, k: int, seed: int, scatter_path: str | None = None
+) -> tuple[PlantParams, ...]:
+    """``k`` plant parameter sets drawn (Latin hypercube) from the Monte Carlo scatter."""
+    from models.parameters import params_from_vector
+    from study.scatter import draw_samples, load_scatter
+
+    scatter = load_scatter(scatter_path, nominal)
+    samples = draw_samples(scatter, k, "lhs", seed)
+    return tuple(
+        params_from_vector(row, name=f"{nominal.name}-scatter-{i}")
+        for i, row in enumerate(samples.P)
+    )
+
+
+def problem_cost(problem: TuningProblem, loop, passive_loop, gains: dict[str, float]) -> float:
+    """Cost of ``problem`` at a full gain set (used to compare designs side by side)."""
+    import casadi as ca
+
+    from optimizers.problem import build_nlp
+
+    parts = build_nlp(problem, loop, passive_loop)
+    z = np.array([d.to_z(min(max(gains[d.name], d.lower), d.upper)) for d in problem.decisions])
+    fixed = {k: v for k, v in gains.items() if k not in {d.name for d in problem.decisions}}
+    if any(abs(fixed[k] - problem.fixed_gains[k]) > 0 for k in fixed if k in problem.fixed_gains):
+        raise UserError("gains: designs to compare must share the fixed gains")
+    return float(ca.Function("cost", [parts.z], [parts.cost])(z))

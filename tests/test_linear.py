@@ -1,0 +1,370 @@
+"""Tests of the linearisation (models.linearize) and of ``study linear``.
+
+References the code did not produce: the closed-form quarter-car transmissibility and a
+hand-derived passive state-space model (written out below from eq. 1), and the nonlinear
+simulation of the same loops.
+"""
+
+from __future__ import annotations
+
+import json
+
+import casadi as ca
+import control
+import numpy as np
+import pandas as pd
+import pytest
+import scipy.linalg
+
+from models import linearize as lin
+from models.catalog import make_loop
+from models.controllers import CONTROLLER_NAMES
+from models.parameters import get_params
+from models.plant import EPS_P, P_SCALE, X_SCALE, hydraulic_quarter_car
+from models.roads import make_road
+from models.simulator import simulate
+from study import cli
+from study.cmd_linear import analyse_controller
+from study.errors import UserError
+from study.runs import RunSettings
+
+PAPER = get_params("paper")
+TS = 1e-3
+
+
+def closed_form(params, f_hz):
+    """Closed-form passive quarter-car responses to road displacement, s = j 2 pi f.
+
+    With D(s) = m_s m_u s^4 + (m_s + m_u) b_s s^3 + (m_s k_t + (m_s + m_u) k_s) s^2
+    + b_s k_t s + k_s k_t:
+    zs/zr = k_t (b_s s + k_s)/D, (zs - zu)/zr = -k_t m_s s^2/D,
+    (zu - zr)/zr = -s^2 (m_s m_u s^2 + (m_s + m_u)(b_s s + k_s))/D.
+    """
+    ms, mu, ks, bs, kt = params.m_s, params.m_u, params.k_s, params.b_s, params.k_t
+    s = 2j * np.pi * np.asarray(f_hz)
+    den = ms * mu * s**4 + (ms + mu) * bs * s**3 + (ms * kt + (ms + mu) * ks) * s**2
+    den = den + bs * kt * s + ks * kt
+    return {
+        "zs_ddot": s**2 * kt * (bs * s + ks) / den,
+        "susp_defl": -kt * ms * s**2 / den,
+        "tyre_defl": -(s**2) * (ms * mu * s**2 + (ms + mu) * (bs * s + ks)) / den,
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# passive: closed form, hand-derived matrices, discrete vs continuous
+
+
+def test_passive_matrices_equal_hand_derived_model_exactly():
+    ms, mu, ks, bs, kt = PAPER.m_s, PAPER.m_u, PAPER.k_s, PAPER.b_s, PAPER.k_t
+    a = np.array(
+        [
+            [0.0, 1.0, 0.0, 0.0],
+            [-ks / ms, -bs / ms, ks / ms, bs / ms],
+            [0.0, 0.0, 0.0, 1.0],
+            [ks / mu, bs / mu, -(ks + kt) / mu, -bs / mu],
+        ]
+    )
+    b = np.array([[0.0], [0.0], [0.0], [kt / mu]])
+    c = np.array(
+        [
+            [1.0, 0, 0, 0],  # zs
+            [0, 0, 1.0, 0],  # zu
+            [0, 1.0, 0, 0],  # zs_dot
+            [0, 0, 0, 1.0],  # zu_dot
+            a[1],  # zs_ddot
+            a[3],  # zu_ddot
+            [1.0, 0, -1.0, 0],  # susp_defl
+            [0, 0, 1.0, 0],  # tyre_defl
+        ]
+    )
+    d = np.array([[0.0], [0], [0], [0], [0], [kt / mu], [0], [-1.0]])
+    model = lin.continuous_passive(PAPER)
+    np.testing.assert_array_equal(model.A, a)
+    np.testing.assert_array_equal(model.B, b)
+    np.testing.assert_array_equal(model.C, c)
+    np.testing.assert_array_equal(model.D, d)
+    assert model.dt == 0.0 and model.state_names == ("zs", "zs_dot", "zu", "zu_dot")
+
+
+@pytest.mark.parametrize("params_name", ["paper", "alleyne1995"])
+def test_passive_transmissibility_equals_closed_form(params_name):
+    params = get_params(params_name)
+    f = np.logspace(-1, 2, 61)
+    model = lin.continuous_passive(params)
+    h = lin.complex_response(model, f)
+    ref = closed_form(params, f)
+    for out, expected in ref.items():
+        rel = np.abs(h[model.output_index(out)] - expected) / np.abs(expected)
+        assert np.max(rel) < 1e-8, (out, np.max(rel))  # measured 7.6e-13
+    bode = lin.frequency_response(model, f, ["road_to_body_acc"])
+    np.testing.assert_allclose(bode["mag"], np.abs(ref["zs_ddot"]), rtol=1e-8)
+
+
+def test_discrete_passive_loop_agrees_with_continuous_model():
+    """The discrete passive loop is RK4 (h = 0.25 ms) with the road linearly interpolated.
+
+    A_d vs expm(A Ts): the RK4 error per period is about n_sub*(h*w_max)^5/120 = 2.5e-11
+    (w_max = 59 rad/s, wheel hop); 1e-8 allows for its growth. Frequency responses: linear
+    interpolation of a sampled sine scales its fundamental by sinc(f Ts)^2 (triangle
+    kernel), which is taken out before comparing; what remains is RK4 error and the images
+    at k/Ts +- f aliased back (measured below 1e-6 up to 20 Hz), checked to 1e-5.
+    The tyre deflection zu - z_r(t_k) uses the sampled road directly, so only zu goes
+    through the interpolation: (H_tyre + 1) is compared.
+    """
+    loop = make_loop("passive", PAPER)
+    disc = lin.linearize(loop, PAPER)
+    cont = lin.continuous_passive(PAPER)
+    assert np.max(np.abs(disc.A - scipy.linalg.expm(cont.A * TS))) < 1e-8
+    f = np.logspace(-1, np.log10(20.0), 40)
+    hd = lin.complex_response(disc, f)
+    hc = lin.complex_response(cont, f)
+    foh = np.sinc(f * TS) ** 2
+    for out in ("zs_ddot", "susp_defl"):
+        r = hd[disc.output_index(out)] / (hc[cont.output_index(out)] * foh)
+        assert np.max(np.abs(r - 1)) < 1e-5, out
+    r = (hd[disc.output_index("tyre_defl")] + 1) / ((hc[cont.output_index("tyre_defl")] + 1) * foh)
+    assert np.max(np.abs(r - 1)) < 1e-5
+
+
+def test_valve_linearisation_at_rest_is_flow_gain_times_sqrt_ps():
+    """d(p_L_dot)/d(x_v) at x_v = 0, p_L = 0 is gamma*sqrt(P_s) (module docstring)."""
+    p = PAPER.to_vector()
+    ps = PAPER.P_s
+    smooth_root = np.sqrt(0.5 * (ps + np.sqrt(ps**2 + EPS_P**2)))  # the smooth sqrt at P_s
+    assert smooth_root / np.sqrt(ps) - 1 < 0.2 * (EPS_P / ps) ** 2
+    for smooth, root in ((True, smooth_root), (False, np.sqrt(ps))):
+        plant = hydraulic_quarter_car(smooth)
+        x = ca.SX.sym("x", plant.nx)
+        jac = ca.Function("j", [x], [ca.jacobian(plant.rhs(x, 0, 0, p), x)])
+        a = np.array(jac(np.zeros(plant.nx)))
+        expected = PAPER.gamma * root * X_SCALE / P_SCALE
+        assert a[4, 5] == pytest.approx(expected, rel=1e-14, abs=0)
+        assert a[4, 4] == pytest.approx(-PAPER.beta, rel=1e-14)  # only leakage acts on p_L
+
+
+# --------------------------------------------------------------------------------------------
+# linear vs nonlinear simulation
+
+FREQS = (0.5, 1.5, 4.0, 10.0, 20.0)
+AMPLITUDE = 1e-3  # m
+FROZEN = {"af": {"alpha_1": 0.0}, "af-afc": {"alpha_1": 0.0, "alpha_2": 0.0}}
+
+
+def steady_amplitude(res, f, out, n_periods):
+    """Least-squares amplitude of ``out`` at ``f`` over the last ``n_periods`` periods.
+
+    Regressors sin, cos, a constant and a linear trend (absorbs the slowest transient).
+    """
+    t = res.t
+    sel = t >= t[-1] - n_periods / f
+    ts = t[sel] - t[sel].mean()
+    x = np.column_stack(
+        [np.sin(2 * np.pi * f * t[sel]), np.cos(2 * np.pi * f * t[sel]), np.ones(ts.size), ts]
+    )
+    c = np.linalg.lstsq(x, res[out][sel], rcond=None)[0]
+    return float(np.hypot(c[0], c[1]))
+
+
+def sine_errors_db(name, gains, freqs=FREQS, settle=8.0):
+    loop = make_loop(name, PAPER)
+    model = lin.linearize(loop, PAPER, gains)
+    h = lin.complex_response(model, np.array(freqs))
+    errors = {}
+    for k, f in enumerate(freqs):
+        n_per = max(4, int(np.ceil(2.0 * f)))
+        road = make_road("sine", settle + n_per / f, TS, amplitude=AMPLITUDE, frequency=f)
+        res = simulate(loop, road, PAPER, gains, jit=False)
+        for out in ("zs_ddot", "susp_defl", "tyre_defl"):
+            a_nl = steady_amplitude(res, f, out, n_per) / AMPLITUDE
+            a_lin = abs(h[model.output_index(out), k])
+            errors[(f, out)] = 20 * np.log10(a_nl / a_lin)
+    return errors
+
+
+@pytest.mark.parametrize("name", CONTROLLER_NAMES)
+def test_linear_response_matches_nonlinear_simulation_within_1db(name):
+    """1 mm road sines at 0.5-20 Hz; learning frozen in the simulation as in the model.
+
+    Measured: passive, skyhook, LQR, AF within 0.02 dB, AF-AFC within 0.1 dB.
+    """
+    errors = sine_errors_db(name, FROZEN.get(name))
+    worst = max(errors.items(), key=lambda kv: abs(kv[1]))
+    assert abs(worst[1]) < 1.0, worst
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["af", "af-afc"])
+def test_learning_on_agrees_above_4hz_only(name):
+    """With the nominal learning rates the rule bases keep adapting during the run.
+
+    The linear model (learning frozen) then still agrees within 1 dB from 4 Hz up, while at
+    0.5-1.5 Hz the adapted loop differs by several dB (measured up to 7 dB): a frozen-learning
+    linearisation describes the adaptive loop only on time scales shorter than its learning.
+    """
+    errors = sine_errors_db(name, None, freqs=(4.0, 10.0, 20.0))
+    assert max(abs(v) for v in errors.values()) < 1.0, errors
+
+
+# --------------------------------------------------------------------------------------------
+# loops, margins, stability summary
+
+
+@pytest.mark.parametrize("name", ["skyhook", "lqr", "af", "af-afc"])
+def test_closing_each_broken_loop_gives_the_closed_loop_poles(name):
+    loop = make_loop(name, PAPER)
+    model = lin.linearize(loop, PAPER)
+    expected = np.sort_complex(model.poles())
+    transfers = lin.loop_transfers(loop, PAPER)
+    assert set(transfers) == {"force_loop", "outer_loop"}
+    for lt in transfers.values():
+        got = np.sort_complex(lt.closed_loop_poles())
+        np.testing.assert_allclose(got, expected, atol=1e-10)
+
+
+@pytest.mark.parametrize("name", ["skyhook", "af-afc"])
+def test_fast_margins_agree_with_python_control(name):
+    loop = make_loop(name, PAPER)
+    full = lin.loop_margins(loop, PAPER)
+    summary = lin.stability_summary(loop, PAPER.to_vector(), loop.controller.gain_vector())
+    for key, tag in (("force_loop", "force"), ("outer_loop", "outer")):
+        for a, b in (("gain_margin_db", "gm_db"), ("phase_margin_deg", "pm_deg")):
+            ref, got = full[key][a], summary[f"{tag}_{b}"]
+            if ref is None:
+                assert got is None
+            else:
+                assert got == pytest.approx(ref, rel=1e-4, abs=1e-6)
+        # disk margin: control.disk_margins on the same loop, on a dense grid
+        dm, _, _ = control.disk_margins(
+            lin.loop_transfers(loop, PAPER)[key].to_ss(),
+            2 * np.pi * lin.margin_grid(TS, 20000),
+        )
+        fast = lin.fast_margins(lin.loop_transfers(loop, PAPER)[key], lin.margin_grid(TS, 600))
+        assert fast["disk_margin"] == pytest.approx(float(dm), rel=1e-3)
+
+
+def test_stability_summary_fields_and_cache():
+    loop = make_loop("af-afc", PAPER)
+    g = loop.controller.gain_vector()
+    s1 = lin.stability_summary(loop, PAPER.to_vector(), g)
+    n_cached = len(lin._COMPILED)
+    s2 = lin.stability_summary(loop, PAPER.with_values(m_s=350.0).to_vector(), g)
+    assert len(lin._COMPILED) == n_cached  # compiled once per loop
+    for s in (s1, s2):
+        assert set(s) >= {"stable", "max_abs_pole", "gain_margin_db", "phase_margin_deg"}
+        assert isinstance(s["stable"], bool) and 0 < s["max_abs_pole"] < 1
+    assert s1["max_abs_pole"] != s2["max_abs_pole"]
+    passive = make_loop("passive", PAPER)
+    s = lin.stability_summary(passive, PAPER.to_vector(), np.zeros(0))
+    assert s["stable"] and s["gain_margin_db"] is None
+
+
+def test_learning_states_are_frozen_and_no_unit_poles():
+    loop = make_loop("af-afc", PAPER)
+    model = lin.linearize(loop, PAPER)
+    assert set(model.frozen) == set(lin.learning_states(loop))
+    assert model.state_names[-3:] == ("e_prev", "a_prev_n", "q_pi")
+    assert len(model.state_names) == 9
+    assert np.all(np.abs(model.poles()) < 1 - 1e-6)
+    poles = lin.eigen_table(model)
+    assert {"z_abs", "f_n_hz", "zeta", "stable"} <= set(poles.columns)
+
+
+@pytest.mark.parametrize("name", ["af", "af-afc"])
+def test_equilibrium_with_learned_state(name):
+    """Learning frozen at the end of a step run; plant and PI moved to the equilibrium."""
+    loop = make_loop(name, PAPER)
+    road = make_road("step", 1.0, TS)
+    res = simulate(loop, road, PAPER, jit=False)
+    x = loop.initial_state(0.0)
+    idx = [loop.state_names.index(n) for n in lin.learning_states(loop)]
+    x[idx] = res.states[idx, -1]
+    with pytest.raises(lin.LinearizationError, match="residual"):
+        lin.linearize(loop, PAPER, None, x)  # rest is no equilibrium of the learned loop
+    x_op = lin.equilibrium(loop, PAPER, None, x)
+    np.testing.assert_array_equal(x_op[idx], x[idx])
+    model = lin.linearize(loop, PAPER, None, x_op)
+    assert model.residual < lin.EQUILIBRIUM_TOL
+    assert abs(model.operating_point()["outputs"]["force"]) > 1.0  # a static force is held
+    expected = np.sort_complex(model.poles())
+    for lt in lin.loop_transfers(loop, PAPER, None, x_op).values():
+        np.testing.assert_allclose(np.sort_complex(lt.closed_loop_poles()), expected, atol=1e-9)
+
+
+# --------------------------------------------------------------------------------------------
+# bad input
+
+
+def test_non_equilibrium_operating_point_is_rejected_with_residual():
+    loop = make_loop("skyhook", PAPER)
+    x = loop.initial_state(0.0)
+    x[0] = 0.01  # body 1 cm up, everything else at rest: springs push it back
+    with pytest.raises(lin.LinearizationError, match=r"^x_op: not an equilibrium.*residual"):
+        lin.linearize(loop, PAPER, x_op=x)
+    settings = RunSettings(params=PAPER, jit=False)
+    with pytest.raises(UserError, match=r"^x_op: .*residual \|\|step\(x_op\) - x_op\|\|_inf"):
+        analyse_controller("skyhook", settings, np.array([1.0, 10.0]), x_op=x)
+
+
+def test_unknown_path_is_rejected():
+    model = lin.linearize(make_loop("passive", PAPER), PAPER)
+    with pytest.raises(lin.LinearizationError, match=r"^paths: unknown transfer path 'foo'"):
+        lin.frequency_response(model, np.array([1.0]), ["foo"])
+    with pytest.raises(lin.LinearizationError, match=r"^freq_hz: .*Nyquist"):
+        lin.frequency_response(model, np.array([600.0]))
+
+
+@pytest.mark.parametrize(
+    "extra, field",
+    [
+        (["--paths", "road_to_body_acc,road_to_nowhere"], "paths"),
+        (["--freq-max", "600"], "freq-max"),
+        (["--at", "end-of:moon"], "at"),
+        (["--controller", "pid"], "controller"),
+    ],
+)
+def test_cli_bad_input_exits_2_with_one_line(tmp_path, capsys, extra, field):
+    rc = cli.main(["linear", "--controller", "passive", "--out", str(tmp_path / "o"), *extra])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert len(err.splitlines()) == 1 and f"error: {field}:" in err
+    assert not (tmp_path / "o").exists()
+
+
+# --------------------------------------------------------------------------------------------
+# command line
+
+
+def test_cli_linear_all_writes_files(tmp_path, capsys):
+    out = tmp_path / "lin"
+    assert cli.main(["linear", "--controller", "all", "--points", "60", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    for name in CONTROLLER_NAMES:
+        assert f"{name} (paper, at initial)" in text
+    assert text.count("verdict:") == 5
+    for f in ("poles.csv", "margins.json", "bode.csv", "bode.png", "poles.png", "manifest.json"):
+        assert (out / f).is_file(), f
+    bode = pd.read_csv(out / "bode.csv")
+    assert list(bode.columns) == ["controller", "path", "freq_hz", "mag", "mag_db", "phase_deg"]
+    assert set(bode["path"]) == set(lin.PATHS)
+    assert set(bode["controller"]) == set(CONTROLLER_NAMES)
+    assert len(bode) == 5 * 4 * 60
+    poles = pd.read_csv(out / "poles.csv")
+    assert set(poles["controller"]) == set(CONTROLLER_NAMES)
+    margins = json.loads((out / "margins.json").read_text())
+    assert margins["passive"]["loops"] == {}
+    for name in ("skyhook", "lqr", "af", "af-afc"):
+        assert set(margins[name]["loops"]) == {"force_loop", "outer_loop"}
+        assert isinstance(margins[name]["stable"], bool)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["command"] == "linear"
+
+
+def test_cli_linear_at_end_of_road(tmp_path, capsys):
+    out = tmp_path / "lin2"
+    argv = ["linear", "--controller", "af", "--at", "end-of:step", "--duration", "1"]
+    assert cli.main([*argv, "--points", "20", "--out", str(out)]) == 0
+    margins = json.loads((out / "margins.json").read_text())
+    op = margins["af"]["operating_point"]
+    assert op["at"] == "end-of:step" and op["residual"] < lin.EQUILIBRIUM_TOL
+    assert "af (paper, at end-of:step)" in capsys.readouterr().out
