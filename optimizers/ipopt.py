@@ -95,10 +95,12 @@ class TuningResult:
 class _Progress(ca.Callback):
     """Ipopt iteration callback: prints one line per iteration (cost, constraint violation)."""
 
-    def __init__(self, nz: int, ng: int, label: str, stream=None):
+    def __init__(self, nz: int, ng: int, label: str, verbose: bool = True, stream=None):
         ca.Callback.__init__(self)
         self.nz, self.ng, self.label, self.k = nz, ng, label, 0
+        self.verbose = verbose
         self.stream = stream or sys.stdout
+        self.reset()
         self.construct(f"progress_{abs(hash(label)) % 10**8}", {})
 
     def get_n_in(self) -> int:
@@ -123,15 +125,23 @@ class _Progress(ca.Callback):
             return ca.Sparsity.dense(1)
         return ca.Sparsity(0, 0)
 
+    def reset(self) -> None:
+        """Forget the iterates of the previous start."""
+        self.k = 0
+        self.best_f, self.best_z, self.best_k = np.inf, None, -1
+
     def eval(self, arg):
         f = float(arg[1])
         g = np.array(arg[2]).ravel()
         viol = float(max(0.0, np.max(g, initial=-np.inf) - 1.0)) if g.size else 0.0
-        print(
-            f"   {self.label} iter {self.k:3d}  cost {f:.6f}  constraint violation {viol:.3e}",
-            file=self.stream,
-            flush=True,
-        )
+        if self.verbose:
+            print(
+                f"   {self.label} iter {self.k:3d}  cost {f:.6f}  constraint violation {viol:.3e}",
+                file=self.stream,
+                flush=True,
+            )
+        if np.isfinite(f) and viol <= FEAS_TOL and f < self.best_f:
+            self.best_f, self.best_z, self.best_k = f, np.array(arg[0]).ravel(), self.k
         self.k += 1
         return [0]
 
@@ -208,11 +218,13 @@ def solve(
                 },
             }
         )
-    progress = None
-    if print_level > 0:
-        progress = _Progress(parts.z.numel(), parts.constraints.numel(), problem.controller.name)
-        opts["iteration_callback"] = progress
-        opts["ipopt.print_level"] = 0
+    # The callback prints progress and remembers the best feasible iterate: Ipopt returns
+    # its last iterate, which after an iteration or time limit can be worse than an earlier one.
+    progress = _Progress(
+        parts.z.numel(), parts.constraints.numel(), problem.controller.name, print_level > 0
+    )
+    opts["iteration_callback"] = progress
+    opts["ipopt.print_level"] = 0
     nlp = {"x": parts.z, "f": parts.cost, "g": parts.constraints}
     solver_name = f"tune_{problem.controller.name.replace('-', '_')}"
     try:
@@ -232,9 +244,8 @@ def solve(
     runs: list[dict] = []
     best = None
     for k, zs in enumerate(candidates):
-        if progress is not None:
-            progress.k = 0
-            progress.label = problem.controller.name + (f" start {k}" if starts > 1 else "")
+        progress.reset()
+        progress.label = problem.controller.name + (f" start {k}" if starts > 1 else "")
         sol = solver(x0=zs, lbx=lbz, ubx=ubz, lbg=-np.inf, ubg=1.0)
         st = solver.stats()
         it = st.get("iterations", {})
@@ -253,6 +264,12 @@ def solve(
         z = np.array(sol["x"]).ravel()
         f, g, sc = (np.array(v).ravel() for v in evaluate(z))
         feasible = bool(np.all(np.isfinite(g)) and np.max(g, initial=-np.inf) <= 1 + FEAS_TOL)
+        picked = "last iterate"
+        if progress.best_z is not None and (not feasible or progress.best_f < float(f[0])):
+            z = progress.best_z
+            f, g, sc = (np.array(v).ravel() for v in evaluate(z))
+            feasible = bool(np.all(np.isfinite(g)) and np.max(g, initial=-np.inf) <= 1 + FEAS_TOL)
+            picked = f"best feasible iterate ({progress.best_k})"
         run = {
             "start": k,
             "status": st["return_status"],
@@ -260,6 +277,7 @@ def solve(
             "cost": float(f[0]),
             "feasible": feasible,
             "z": z.tolist(),
+            "picked": picked,
         }
         runs.append(run)
         key = (not feasible, st["return_status"] not in SUCCESS_STATUSES, float(f[0]))
@@ -304,7 +322,9 @@ def solve(
     elif not usable_status:
         msg = f"Ipopt failed ({run['status']})"
     elif not converged:
-        msg = f"feasible and better than the start, but not converged ({run['status']})"
+        msg = f"feasible and no worse than the start, but not converged ({run['status']})"
+    if run["picked"] != "last iterate":
+        msg = (msg + "; " if msg else "") + f"result is Ipopt's {run['picked']}"
     return TuningResult(
         controller=problem.controller.name,
         status=run["status"],
