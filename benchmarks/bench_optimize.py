@@ -8,13 +8,15 @@ the same bound-constrained problem through the same compiled CasADi cost.
 
 Contenders, side by side in one run:
 
-- Ipopt, exact first derivatives (CasADi AD), L-BFGS Hessian;
+- Ipopt, exact first derivatives (CasADi AD), L-BFGS Hessian (its time to the target is read
+  from the wall time of each iteration);
 - scipy L-BFGS-B with the same AD gradient;
 - scipy Nelder-Mead and Powell without gradients.
 
 Each method is run ``--repeats`` times; the script prints the median wall time until the
 best cost so far is within 1 % (of the improvement from the start) of Ipopt's optimum, and
-the ratios to Ipopt. A method that never gets there within its budget is reported as such.
+the ratios to Ipopt. A method that never gets there within its budget is reported as such,
+and one that finds a lower cost than Ipopt's is visible in the last column.
 
 Run: ``.venv/bin/python benchmarks/bench_optimize.py [--repeats 3] [--budget 120]``.
 """
@@ -90,6 +92,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--budget", type=float, default=120.0, help="seconds per scipy run")
     ap.add_argument("--duration", type=float, default=2.0, help="scenario length, s")
+    ap.add_argument("--max-iter", type=int, default=100, help="Ipopt iteration limit")
     args = ap.parse_args()
 
     prob, loop, passive = make_problem(args.duration)
@@ -100,15 +103,20 @@ def main() -> None:
     bounds = [d.z_bounds for d in prob.decisions]
     f0 = float(f(z0))
 
-    ipopt_times, ipopt_best = [], None
+    runs = []
     for _ in range(args.repeats):
         t = time.perf_counter()
-        r = solve(prob, loop, passive, max_iter=200, print_level=0, parts=parts)
-        ipopt_times.append(time.perf_counter() - t)
-        ipopt_best = r.cost_final if ipopt_best is None else min(ipopt_best, r.cost_final)
+        r = solve(prob, loop, passive, max_iter=args.max_iter, print_level=0, parts=parts)
+        runs.append((r, time.perf_counter() - t))
+    ipopt_best = min(r.cost_final for r, _ in runs)
     target = ipopt_best + 0.01 * (f0 - ipopt_best)
-    print(f"start cost {f0:.5f}, Ipopt optimum {ipopt_best:.5f} ({r.status}, {r.iterations} "
-          f"iterations); target = within 1 % of the improvement: {target:.5f}")
+    print(f"start cost {f0:.5f}, Ipopt optimum {ipopt_best:.5f} ({runs[0][0].status}, "
+          f"{runs[0][0].iterations} iterations, {runs[0][1]:.1f} s in all); target = within 1 % "
+          f"of the improvement from the start: {target:.5f}")
+    ipopt_times = []
+    for r, _ in runs:
+        hits = [h["wall_s"] for h in r.history if h["objective"] <= target]
+        ipopt_times.append(min(hits) if hits else float("inf"))
 
     rows = [("Ipopt (AD gradient, L-BFGS)", ipopt_times, ipopt_best)]
     for label, method in (("L-BFGS-B (AD gradient)", "L-BFGS-B"), ("Nelder-Mead", "Nelder-Mead"),
@@ -134,7 +142,8 @@ def main() -> None:
         rows.append((label, times, min(bests)))
 
     t_ip = float(np.median(ipopt_times))
-    print(f"\n{'method':30s} {'median s to target':>20s} {'ratio to Ipopt':>15s} {'best cost':>10s}")
+    head = f"{'method':30s} {'median s to target':>20s} {'ratio to Ipopt':>15s}"
+    print(f"\n{head} {'best cost':>10s}")
     for label, times, best in rows:
         med = float(np.median(times))
         ratio = med / t_ip if np.isfinite(med) else float("inf")

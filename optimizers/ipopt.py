@@ -60,7 +60,8 @@ class TuningResult:
     scenario_costs_initial, scenario_costs_final : list of float
         Raw cost per scenario (m/s^2), in scenario order.
     history : list of dict
-        Ipopt iteration log of every start (start, iter, objective, inf_pr, inf_du).
+        Ipopt iteration log of every start (start, iter, objective, inf_pr, inf_du, and
+        wall_s: seconds since that start began).
     starts : list of dict
         Status, cost and feasibility of each start.
     """
@@ -129,6 +130,8 @@ class _Progress(ca.Callback):
         """Forget the iterates of the previous start."""
         self.k = 0
         self.best_f, self.best_z, self.best_k = np.inf, None, -1
+        self.t0 = time.perf_counter()
+        self.times: list[float] = []
 
     def eval(self, arg):
         f = float(arg[1])
@@ -140,6 +143,7 @@ class _Progress(ca.Callback):
                 file=self.stream,
                 flush=True,
             )
+        self.times.append(time.perf_counter() - self.t0)
         if np.isfinite(f) and viol <= FEAS_TOL and f < self.best_f:
             self.best_f, self.best_z, self.best_k = f, np.array(arg[0]).ravel(), self.k
         self.k += 1
@@ -259,6 +263,7 @@ def solve(
                     "objective": float(obj),
                     "inf_pr": float(pr),
                     "inf_du": float(du),
+                    "wall_s": progress.times[i] if i < len(progress.times) else float("nan"),
                 }
             )
         z = np.array(sol["x"]).ravel()

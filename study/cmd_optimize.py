@@ -358,7 +358,7 @@ def run(args: argparse.Namespace) -> int:
         kept = _write_gains(target / "gains.toml", out, results, settings, cfg, extra)
         history = pd.DataFrame(
             [{"controller": n, **h} for n, r in results.items() for h in r.history],
-            columns=["controller", "start", "iter", "objective", "inf_pr", "inf_du"],
+            columns=["controller", "start", "iter", "objective", "inf_pr", "inf_du", "wall_s"],
         )
         history.to_csv(out.path("history.csv"), index=False)
         if not history.empty:
