@@ -15,6 +15,8 @@ from study import (
     cmd_linear,
     cmd_montecarlo,
     cmd_optimize,
+    cmd_report,
+    cmd_run,
     cmd_simulate,
 )
 from study.cli_common import common_options
@@ -30,6 +32,8 @@ COMMANDS = [
     cmd_export,
     cmd_linear,
     cmd_montecarlo,
+    cmd_run,
+    cmd_report,
 ]
 
 
