@@ -15,6 +15,7 @@ JIT: with ``jit=True`` the rollout is compiled with the system C compiler (CasAD
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import tempfile
@@ -77,30 +78,37 @@ def rollout_function(loop: ClosedLoop, n_steps: int, jit: bool = False) -> ca.Fu
             p = ca.MX.sym("p", loop.step.size1_in(2))
             g = ca.MX.sym("g", loop.step.size1_in(3))
             xs, ys = roll(x0, w, p, g)
-            roll = ca.Function(
-                "rollout_jit",
-                [x0, w, p, g],
-                [xs, ys],
-                ["x0", "W", "p", "g"],
-                ["X", "Y"],
-                {
-                    "jit": True,
-                    "compiler": "shell",
-                    "jit_name": "suspension_rollout",
-                    "jit_temp_suffix": True,
-                    "jit_options": {
-                        "flags": ["-O2", "-w"],
-                        "directory": tempfile.gettempdir() + os.sep,
-                        "verbose": False,
-                    },
-                },
-            )
+            # CasADi writes the generated source into the working directory: build there in
+            # the temporary directory instead, so no jit_tmp*.c is left in the user's folder
+            with contextlib.chdir(tempfile.gettempdir()):
+                roll = _jit_function(x0, w, p, g, xs, ys)
         except RuntimeError:
             roll = loop.step.mapaccum("rollout", int(n_steps))
     # keep the loop alive while its id is a cache key
     _CACHE[key] = roll
     _LOOPS.append(loop)
     return roll
+
+
+def _jit_function(x0, w, p, g, xs, ys) -> ca.Function:
+    return ca.Function(
+        "rollout_jit",
+        [x0, w, p, g],
+        [xs, ys],
+        ["x0", "W", "p", "g"],
+        ["X", "Y"],
+        {
+            "jit": True,
+            "compiler": "shell",
+            "jit_name": "suspension_rollout",
+            "jit_temp_suffix": True,
+            "jit_options": {
+                "flags": ["-O2", "-w"],
+                "directory": tempfile.gettempdir() + os.sep,
+                "verbose": False,
+            },
+        },
+    )
 
 
 _LOOPS: list[ClosedLoop] = []

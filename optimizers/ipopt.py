@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import tempfile
@@ -232,7 +233,9 @@ def solve(
     nlp = {"x": parts.z, "f": parts.cost, "g": parts.constraints}
     solver_name = f"tune_{problem.controller.name.replace('-', '_')}"
     try:
-        solver = ca.nlpsol(solver_name, "ipopt", nlp, opts)
+        # CasADi's JIT writes its C source into the working directory: build in the temp dir
+        with contextlib.chdir(tempfile.gettempdir()):
+            solver = ca.nlpsol(solver_name, "ipopt", nlp, opts)
     except RuntimeError:
         if not opts.get("jit"):
             raise

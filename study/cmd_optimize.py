@@ -13,6 +13,7 @@ import pandas as pd
 import tomli_w
 
 from optimizers.ipopt import TuningResult, solve
+from optimizers.problem import TuningError
 from reports.figures import convergence_figure, pareto_figure, save
 from study.cli_common import positive_float, positive_int, settings_from_args
 from study.errors import RunFailed, UserError
@@ -185,7 +186,10 @@ def tune_one(
         hessian=args.hessian,
         jit=settings.jit,
     )
-    res = solve(problem, loop, passive, starts=args.starts, **solve_kw)
+    try:
+        res = solve(problem, loop, passive, starts=args.starts, **solve_kw)
+    except TuningError as exc:
+        raise UserError(str(exc)) from None
     extra: dict[str, Any] = {}
     if args.robust:
         sets = robust_params(settings.params, args.robust, args.seed, args.scatter)

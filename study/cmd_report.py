@@ -1,0 +1,378 @@
+"""``study report``: report.html and report.pdf from the results in a study folder.
+
+Reads only files (``reports.loader``), never simulates. Says which sections have no
+results and which command would produce them, in the terminal and in the report. Refuses
+(exit 2) a folder without results and one whose results come from different parameter
+sets. Both files are written to temporary names and renamed into place only when both are
+complete, so a report is never replaced by a half-written one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shlex
+import time
+import uuid
+from importlib import metadata
+from pathlib import Path
+
+from models import controllers as ctl
+from models.catalog import make_controller
+from models.metrics import METRIC_DESCRIPTIONS, METRIC_UNITS
+from models.parameters import PARAM_DESCRIPTIONS, PARAM_UNITS, PARAMETER_SETS
+from reports.html import SECTIONS, Missing, ReportContext, build_html
+from reports.loader import Study, load_study
+from study.errors import RunFailed, UserError
+from study.runs import ACTUATOR_METRIC_UNITS
+
+#: Factory of each controller (its docstring's first line describes the structure).
+_FACTORIES = {
+    "passive": ctl.passive,
+    "skyhook": ctl.skyhook,
+    "lqr": ctl.lqr,
+    "af": ctl.af,
+    "af-afc": ctl.af_afc,
+}
+
+#: Report file names.
+HTML_NAME = "report.html"
+PDF_NAME = "report.pdf"
+
+
+def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "report",
+        help="build report.html and report.pdf from the results in a study folder",
+        description="Build the study report from whatever results exist in --from (the "
+        "folder of 'study run', or any folder whose subfolders hold results of force-tracking, "
+        "optimize, compare, linear and montecarlo): one self-contained report.html (figures "
+        "inline as SVG, no network needed) and report.pdf (the same content, A4). Sections "
+        "without results are listed with the command that would produce them. Nothing is "
+        "simulated.",
+    )
+    p.add_argument("--from", dest="source", required=True, metavar="DIR", help="study folder")
+    p.add_argument(
+        "--out", default=None, metavar="DIR", help="report folder (default: <from>/report)"
+    )
+    p.add_argument(
+        "--no-pdf", action="store_true", help="write report.html only (no WeasyPrint needed)"
+    )
+    p.set_defaults(func=run)
+
+
+# ------------------------------------------------------------------------------ checks
+
+
+def _check_not_empty(study: Study, root: Path) -> None:
+    if not study.empty:
+        return
+    entries = sorted(p.name + ("/" if p.is_dir() else "") for p in root.iterdir())
+    shown = ", ".join(entries[:8]) + (", ..." if len(entries) > 8 else "")
+    found = f"it holds {len(entries)} entries ({shown})" if entries else "it is empty"
+    problems = f"; {study.notes[0]}" if study.notes else ""
+    raise UserError(
+        f"from: {root} has no study results: no result folder of force-tracking, optimize, "
+        f"compare, linear or montecarlo (a folder with manifest.json); {found}{problems}; "
+        f"run 'study run --out {root}' to produce them"
+    )
+
+
+def _check_one_parameter_set(study: Study, root: Path) -> None:
+    sets = study.parameter_sets()
+    if len(sets) <= 1:
+        return
+    names = [k.split(" (", 1)[0] for k in sets]
+    parts = []
+    for i, folders in enumerate(sets.values()):
+        label = names[i] if names.count(names[i]) == 1 else f"{names[i]} (other values, #{i + 1})"
+        shown = ", ".join(folders[:6]) + (", ..." if len(folders) > 6 else "")
+        parts.append(f"{label} in {shown}")
+    raise UserError(
+        f"from: {root} mixes results of different parameter sets: {'; '.join(parts)}; "
+        "re-run the odd ones with the same --params, or report each set from its own folder"
+    )
+
+
+# ------------------------------------------------------------------------------ what is missing
+
+
+def _available_commands() -> set[str]:
+    from study.cmd_run import subcommands
+
+    return set(subcommands())
+
+
+def _params_arg(study: Study) -> str:
+    for f in study.folders:
+        p = f.arguments.get("params")
+        if p:
+            return str(p)
+    return "paper"
+
+
+def missing_parts(study: Study, root: Path) -> list[Missing]:
+    """The sections (or parts) without results and the commands that would produce them."""
+    from study.cmd_run import COMPARE_ROADS
+
+    params = _params_arg(study)
+    pa = [] if params == "paper" else ["--params", params]
+    gains = root / "optimize" / "gains.toml"
+    if study.optimize is not None:
+        gains = study.optimize.folder.path / "gains.toml"
+    ga = ["--gains", str(gains)]
+    avail = _available_commands()
+
+    def cmd(*argv: str) -> str:
+        return shlex.join(["study", *argv])
+
+    durations = {c.duration for c in study.comparisons if c.duration is not None}
+    da = ["--duration", f"{durations.pop():g}"] if len(durations) == 1 else []
+    if da == ["--duration", "5"]:
+        da = []
+    out: list[Missing] = []
+    if not study.comparisons:
+        out.append(
+            Missing(
+                "summary",
+                "comparison results for the headline table",
+                cmd("run", "--out", str(root), *pa),
+            )
+        )
+    if study.force is None:
+        out.append(
+            Missing(
+                "force-tracking",
+                "force-tracking results",
+                cmd("force-tracking", *pa, "--out", str(root / "force")),
+            )
+        )
+    for kind in ("nominal", "tuned"):
+        for road, road_args in COMPARE_ROADS:
+            if study.comparison(road, kind == "tuned") is not None:
+                continue
+            extra = ga if kind == "tuned" else []
+            after = " (after the tuning)" if kind == "tuned" and not gains.is_file() else ""
+            out.append(
+                Missing(
+                    "time-responses",
+                    f"the comparison on the {road} road with {kind} gains{after}",
+                    cmd(
+                        "compare",
+                        *road_args,
+                        *da,
+                        *pa,
+                        *extra,
+                        "--out",
+                        str(root / f"compare-{kind}-{road}"),
+                    ),
+                )
+            )
+    if study.optimize is None:
+        out.append(
+            Missing(
+                "optimisation",
+                "tuning results",
+                cmd("optimize", "--controller", "all", *pa, "--out", str(root / "optimize")),
+            )
+        )
+    if study.linear is None:
+        extra = ga if gains.is_file() else []
+        out.append(
+            Missing(
+                "linear",
+                "linear-analysis results",
+                cmd("linear", "--controller", "all", *pa, *extra, "--out", str(root / "linear")),
+            )
+        )
+    if study.montecarlo is None:
+        extra = ga if gains.is_file() else []
+        if "montecarlo" in avail:
+            out.append(
+                Missing(
+                    "monte-carlo",
+                    "Monte Carlo results",
+                    cmd(
+                        "montecarlo",
+                        "--n",
+                        "500",
+                        *pa,
+                        *extra,
+                        "--out",
+                        str(root / "montecarlo"),
+                    ),
+                )
+            )
+        else:
+            out.append(
+                Missing(
+                    "monte-carlo",
+                    "Monte Carlo results (the 'montecarlo' command is not available in this "
+                    "installation)",
+                )
+            )
+    return out
+
+
+# ------------------------------------------------------------------------------ context
+
+
+def _controllers(study: Study) -> dict[str, dict]:
+    """Structure and nominal gains of every controller (values from the nominal runs)."""
+    nominal: dict[str, dict[str, float]] = {}
+    for cm in study.comparisons:
+        if not cm.tuned:
+            for c, g in cm.gains.items():
+                nominal.setdefault(c, g or {})
+    base = PARAMETER_SETS["paper"]
+    out = {}
+    for name, factory in _FACTORIES.items():
+        try:
+            controller = make_controller(name, base)
+        except Exception:  # describing a controller must never stop the report
+            continue
+        doc = (factory.__doc__ or "").strip().splitlines()
+        summary = doc[0].replace("``", "") if doc else ""
+        values = nominal.get(name, {})
+        out[name] = {
+            "summary": summary,
+            "gains": [
+                {
+                    "name": s.name,
+                    "default": values.get(s.name, s.default),
+                    "unit": "" if s.unit == "1" else s.unit,
+                    "description": s.description,
+                    "tunable": s.tunable,
+                }
+                for s in controller.gains
+            ],
+        }
+    return out
+
+
+def _builder_versions() -> dict[str, str]:
+    out = {}
+    for pkg in ("suspension-study", "matplotlib", "pandas", "weasyprint"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def report_context(study: Study, root: Path) -> ReportContext:
+    """Model facts and the missing parts, as plain data for :func:`reports.html.build_html`."""
+    return ReportContext(
+        param_units=dict(PARAM_UNITS),
+        param_descriptions=dict(PARAM_DESCRIPTIONS),
+        parameter_sets={
+            name: {"values": p.as_dict(), "provenance": dict(p.provenance)}
+            for name, p in PARAMETER_SETS.items()
+        },
+        metric_units={**METRIC_UNITS, **ACTUATOR_METRIC_UNITS},
+        metric_descriptions=dict(METRIC_DESCRIPTIONS),
+        controllers=_controllers(study),
+        missing=missing_parts(study, root),
+        generated_at=time.strftime("%Y-%m-%d %H:%M:%S %z"),
+        builder_versions=_builder_versions(),
+    )
+
+
+# ------------------------------------------------------------------------------ build
+
+
+def _write_atomically(files: dict[Path, bytes]) -> None:
+    """Write every file to a temporary name first, then rename them all into place."""
+    tmps = {}
+    try:
+        for path, data in files.items():
+            tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
+            tmp.write_bytes(data)
+            tmps[path] = tmp
+        for path, tmp in tmps.items():
+            os.replace(tmp, path)
+    finally:
+        for tmp in tmps.values():
+            tmp.unlink(missing_ok=True)
+
+
+def build_report(source: str | Path, out: str | Path | None = None, pdf: bool = True) -> list[Path]:
+    """Build the report of the study in ``source`` into ``out``.
+
+    Parameters
+    ----------
+    source : path
+        Study folder.
+    out : path, optional
+        Report folder (default ``<source>/report``).
+    pdf : bool
+        Also write report.pdf (WeasyPrint).
+
+    Returns
+    -------
+    list of Path
+        The files written.
+
+    Raises
+    ------
+    UserError
+        ``source`` is not a folder, has no results, or mixes parameter sets.
+    RunFailed
+        The PDF cannot be rendered (WeasyPrint or Pango missing); nothing is written.
+    """
+    root = Path(source)
+    if not root.is_dir():
+        raise UserError(f"from: {root} is not a folder")
+    target = Path(out) if out is not None else root / "report"
+    if target.exists() and not target.is_dir():
+        raise UserError(f"out: {target} exists and is not a folder")
+    study = load_study(root, exclude=(target,))
+    _check_not_empty(study, root)
+    _check_one_parameter_set(study, root)
+    ctx = report_context(study, root)
+    document = build_html(study, ctx)
+    files = {target / HTML_NAME: document.encode("utf-8")}
+    if pdf:
+        from reports.pdf import PdfUnavailable, render_pdf
+
+        try:
+            files[target / PDF_NAME] = render_pdf(document)
+        except PdfUnavailable as exc:
+            raise RunFailed(f"pdf: {exc}; or add --no-pdf for the HTML report only") from None
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"out: cannot create {target} ({exc.strerror})") from None
+    _write_atomically(files)
+    _print_sections(study, ctx.missing)
+    if not pdf and (target / PDF_NAME).exists():
+        print(f"note: {target / PDF_NAME} is from an earlier build (--no-pdf)")
+    return list(files)
+
+
+def _print_sections(study: Study, missing: list[Missing]) -> None:
+    have = {
+        "summary": bool(study.comparisons),
+        "setup": True,
+        "force-tracking": study.force is not None,
+        "time-responses": bool(study.comparisons),
+        "optimisation": study.optimize is not None,
+        "linear": study.linear is not None,
+        "monte-carlo": study.montecarlo is not None,
+        "reproducibility": True,
+    }
+    with_data = [f"{n} {t}" for sid, n, t in SECTIONS if have[sid]]
+    print(f"report: sections with results: {', '.join(with_data)}")
+    for sid, n, t in SECTIONS:
+        for m in missing:
+            if m.section == sid:
+                how = f"; run: {m.command}" if m.command else ""
+                print(f"report: missing in {n} {t}: {m.what}{how}")
+    for line in study.notes:
+        print(f"report: note: {line}")
+
+
+def run(args: argparse.Namespace) -> int:
+    written = build_report(args.source, args.out, pdf=not args.no_pdf)
+    print(f"wrote {', '.join(str(p) for p in written)}")
+    return 0

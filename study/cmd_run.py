@@ -1,0 +1,661 @@
+"""``study run``: the whole study (every step into its own subfolder), then the report.
+
+Steps and their folders under ``--out``:
+
+==========================  ==============================================================
+``force``                   ``study force-tracking`` (paper Fig. 8)
+``optimize``                ``study optimize --controller all``
+``compare-nominal-<road>``  ``study compare`` with nominal gains, road step, sine, iso8608
+``compare-tuned-<road>``    the same with ``--gains <out>/optimize/gains.toml``
+``linear``                  ``study linear --controller all`` with the tuned gains
+``montecarlo``              ``study montecarlo --n N`` with the tuned gains
+``report``                  ``study report``: report.html and report.pdf
+==========================  ==============================================================
+
+Each step calls its subcommand's ``run(args)`` in-process with a Namespace from the real
+parser, so the defaults are exactly the commands'. A step is reused when its inputs have
+not changed: the key is a SHA-256 of its argument list (with the output folder written as
+``<out>``), the package version and the content of the files it reads (parameter file,
+tuned gains), stored with the command line, wall time and exit code in
+``<out>/<step>/.step.json``. A step that runs again is written into a fresh folder; the
+previous one is kept aside and put back if the step fails, so a failure never destroys an
+earlier result. ``<out>/run.json`` records what happened to every step in the last run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import hashlib
+import json
+import shlex
+import shutil
+import sys
+import time
+import traceback
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from models.controllers import ControllerError
+from models.parameters import PARAMETER_SETS, ParameterError
+from models.roads import RoadError
+from study.cli_common import positive_float, positive_int
+from study.config import load_gains_file, load_params
+from study.errors import RunFailed, UserError
+from study.output import versions, write_json
+
+#: Roads of the comparison steps: (folder suffix, compare arguments).
+COMPARE_ROADS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("step", ("--road", "step")),
+    ("sine", ("--road", "sine")),
+    (
+        "iso8608",
+        ("--road", "iso8608", "--road-class", "C", "--speed", "20", "--seed", "1"),
+    ),
+)
+
+#: Files whose presence means a step's results are complete, per subcommand.
+OUTPUTS: dict[str, tuple[str, ...]] = {
+    "force-tracking": ("metrics.json", "manifest.json"),
+    "optimize": ("result.json", "history.csv", "manifest.json"),
+    "compare": ("metrics.json", "manifest.json"),
+    "linear": ("poles.csv", "margins.json", "bode.csv", "manifest.json"),
+    "montecarlo": ("summary.json", "samples.parquet", "manifest.json"),
+}
+
+#: Names accepted by ``--skip`` besides the step names themselves.
+SKIP_GROUPS: dict[str, str] = {
+    "compare": "compare-",
+    "compare-nominal": "compare-nominal-",
+    "compare-tuned": "compare-tuned-",
+}
+
+#: Settings of ``--quick`` (for tests): short runs, few iterations, few samples.
+QUICK = {"duration": 1.0, "max_iter": 2, "n": 8, "force_duration": 1.0, "points": 60}
+
+#: Options that change what a step prints, never its results (left out of the cache key).
+OUTPUT_ONLY = frozenset({"--no-progress", "--quiet"})
+
+STEP_RECORD = ".step.json"
+RUN_RECORD = "run.json"
+GAINS_FILE = "gains.toml"
+
+
+def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "run",
+        help="the whole study with defaults (every step), then the report",
+        description="Run the complete study with defaults: force tracking; tuning of every "
+        "controller; comparisons with nominal and tuned gains on the paper's step and sine "
+        "and an ISO 8608 class C road at 20 m/s (seed 1); linear analysis; Monte Carlo; then "
+        "build report.html and report.pdf in OUT/report. Each step writes into its own "
+        "subfolder of OUT and is reused when its inputs have not changed (keyed by a hash "
+        "of its inputs in OUT/<step>/.step.json). Exit code 1 if any step failed.",
+    )
+    p.add_argument("--out", required=True, metavar="DIR", help="study folder")
+    p.add_argument(
+        "--params",
+        default="paper",
+        metavar="NAME|FILE",
+        help="plant parameter set: 'paper' (default), 'alleyne1995' or a TOML file of "
+        "overrides (SI units)",
+    )
+    p.add_argument(
+        "--n",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="Monte Carlo samples (default 500; 8 with --quick)",
+    )
+    p.add_argument(
+        "--duration",
+        type=positive_float,
+        default=None,
+        metavar="S",
+        help="length of each comparison, tuning and Monte Carlo scenario, s "
+        "(default 5; 1 with --quick)",
+    )
+    p.add_argument(
+        "--max-iter",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="Ipopt iterations per controller (default: the optimize command's, 60; "
+        "2 with --quick)",
+    )
+    p.add_argument(
+        "--skip",
+        default="",
+        metavar="STEP[,STEP]",
+        help="steps not to run: force, optimize, compare, compare-nominal, compare-tuned, "
+        "a single compare-<kind>-<road>, linear, montecarlo, report",
+    )
+    p.add_argument(
+        "--rerun",
+        action="store_true",
+        help="run every step again even if its inputs have not changed",
+    )
+    p.add_argument(
+        "--no-jit",
+        action="store_true",
+        help="do not compile with the C compiler (CasADi's virtual machine)",
+    )
+    p.add_argument(
+        "--no-pdf", action="store_true", help="write report.html only (no WeasyPrint needed)"
+    )
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="a small study for tests: 1 s scenarios, 2 Ipopt iterations, 8 Monte Carlo "
+        "samples in this process, no JIT",
+    )
+    p.set_defaults(func=run)
+
+
+# ------------------------------------------------------------------------------ the steps
+
+
+@dataclass(frozen=True)
+class Step:
+    """One step of the study.
+
+    Attributes
+    ----------
+    name : str
+        Step and folder name.
+    command : str
+        Subcommand (``compare``, ``optimize``, ...).
+    argv : tuple of str
+        Arguments after the subcommand, without ``--out``, ``--params`` and ``--gains``.
+    tuned : bool
+        Whether the step takes ``--gains <out>/optimize/gains.toml``.
+    needs_gains : bool
+        Skip the step when that gains file does not exist (the tuned comparisons).
+    """
+
+    name: str
+    command: str
+    argv: tuple[str, ...]
+    tuned: bool = False
+    needs_gains: bool = False
+
+
+@dataclass
+class StepOutcome:
+    """What happened to one step in this run (``run.json``)."""
+
+    name: str
+    status: str  # ran | reused | failed | skipped | unavailable
+    exit_code: int | None = None
+    wall_s: float | None = None
+    command: str = ""
+    hash: str = ""
+    message: str = ""
+    kept_previous: bool = False
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able form."""
+        return {
+            "name": self.name,
+            "status": self.status,
+            "exit_code": self.exit_code,
+            "wall_s": self.wall_s,
+            "command": self.command,
+            "hash": self.hash,
+            "message": self.message,
+            "kept_previous": self.kept_previous,
+            **self.extra,
+        }
+
+
+def plan_steps(
+    duration: float | None,
+    max_iter: int | None,
+    n: int,
+    quick: bool,
+    no_jit: bool,
+    has_option: Callable[[str, str], bool],
+) -> list[Step]:
+    """The steps of a study, in order (without the report).
+
+    Parameters
+    ----------
+    duration : float or None
+        Scenario length for compare, optimize and montecarlo, s (None: each command's
+        default, or 1 s with ``quick``).
+    max_iter : int or None
+        Ipopt iterations (None: the optimize default, or 2 with ``quick``).
+    n : int
+        Monte Carlo samples.
+    quick : bool
+        Short settings for tests.
+    no_jit : bool
+        Pass ``--no-jit`` to every step.
+    has_option : callable
+        ``has_option(command, option)``: whether a subcommand takes an option (so that the
+        steps only pass what the installed commands understand).
+    """
+    if quick:
+        duration = duration or QUICK["duration"]
+        max_iter = max_iter or QUICK["max_iter"]
+    common: tuple[str, ...] = ("--no-jit",) if no_jit else ()
+    dur = ("--duration", f"{duration:g}") if duration else ()
+    steps = []
+    force: tuple[str, ...] = ()
+    if quick:
+        force = ("--duration", f"{QUICK['force_duration']:g}", "--settle", "0.5")
+    steps.append(Step("force", "force-tracking", (*force, *common)))
+    opt: tuple[str, ...] = ("--controller", "all", *dur)
+    if max_iter:
+        opt += ("--max-iter", str(max_iter))
+    if quick:
+        opt += ("--quiet",)
+    steps.append(Step("optimize", "optimize", (*opt, *common)))
+    for kind in ("nominal", "tuned"):
+        for road, road_args in COMPARE_ROADS:
+            steps.append(
+                Step(
+                    f"compare-{kind}-{road}",
+                    "compare",
+                    (*road_args, *dur, *common),
+                    tuned=kind == "tuned",
+                    needs_gains=kind == "tuned",
+                )
+            )
+    lin: tuple[str, ...] = ("--controller", "all")
+    if quick:
+        lin += ("--points", str(QUICK["points"]))
+    steps.append(Step("linear", "linear", (*lin, *common), tuned=True))
+    mc: tuple[str, ...] = ("--n", str(n))
+    if dur and has_option("montecarlo", "--duration"):
+        mc += dur
+    if quick and has_option("montecarlo", "--workers"):
+        mc += ("--workers", "1")
+    if has_option("montecarlo", "--no-progress") and not sys.stderr.isatty():
+        mc += ("--no-progress",)
+    steps.append(Step("montecarlo", "montecarlo", (*mc, *common), tuned=True))
+    return steps
+
+
+def parse_skip(text: str, names: list[str]) -> set[str]:
+    """Step names selected by ``--skip`` (step names or the groups of :data:`SKIP_GROUPS`).
+
+    Raises
+    ------
+    UserError
+        For an unknown name.
+    """
+    out: set[str] = set()
+    for item in (s.strip() for s in text.split(",")):
+        if not item:
+            continue
+        if item in names or item == "report":
+            out.add(item)
+        elif item in SKIP_GROUPS:
+            out.update(n for n in names if n.startswith(SKIP_GROUPS[item]))
+        else:
+            allowed = ", ".join([*names, *SKIP_GROUPS, "report"])
+            raise UserError(f"skip: unknown step {item!r} (allowed: {allowed})")
+    return out
+
+
+# ------------------------------------------------------------------------------ hashing
+
+
+def file_digest(path: Path) -> str:
+    """SHA-256 of a file's bytes."""
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def gains_digest(path: Path) -> str:
+    """SHA-256 of the gains a gains file holds (not of its timestamps and versions).
+
+    The tables ``[<controller>.gains]`` and ``meta.params`` are what a step reads from it.
+    """
+    import tomllib
+
+    try:
+        doc = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError):
+        return file_digest(path)
+    gains = load_gains_file(path)
+    data = {"params": doc.get("meta", {}).get("params"), "gains": gains}
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
+
+
+def package_version() -> str:
+    """Installed version of this package."""
+    try:
+        return metadata.version("suspension-study")
+    except metadata.PackageNotFoundError:  # pragma: no cover - running from a source tree
+        return "unknown"
+
+
+def step_hash(argv: list[str], out: Path, inputs: dict[str, str]) -> str:
+    """The cache key of a step: its arguments, the package version and its input files.
+
+    Parameters
+    ----------
+    argv : list of str
+        Full argument list (subcommand first).
+    out : Path
+        The study folder; written as ``<out>`` so that a moved folder keeps its keys.
+    inputs : dict
+        Input file role -> SHA-256 of its content.
+    """
+    prefix = str(out)
+    norm = [
+        a.replace(prefix, "<out>", 1) if a.startswith(prefix) else a
+        for a in argv
+        if a not in OUTPUT_ONLY
+    ]
+    key = {"argv": norm, "version": package_version(), "inputs": inputs}
+    return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()
+
+
+def read_record(folder: Path) -> dict[str, Any] | None:
+    """The ``.step.json`` of a step folder, or None."""
+    try:
+        return json.loads((folder / STEP_RECORD).read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def outputs_complete(folder: Path, command: str) -> bool:
+    """Whether the files that make a step's results are all there."""
+    return all((folder / f).is_file() for f in OUTPUTS.get(command, ("manifest.json",)))
+
+
+# ------------------------------------------------------------------------------ execution
+
+
+def subcommands() -> dict[str, argparse.ArgumentParser]:
+    """The installed subcommands and their parsers."""
+    from study.cli import build_parser
+
+    parser = build_parser()
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return dict(action.choices)
+    return {}  # pragma: no cover
+
+
+def _option_checker(subs: dict[str, argparse.ArgumentParser]) -> Callable[[str, str], bool]:
+    def has_option(command: str, option: str) -> bool:
+        sub = subs.get(command)
+        return sub is not None and option in sub._option_string_actions
+
+    return has_option
+
+
+def execute(argv: list[str]) -> tuple[int, str]:
+    """Run ``study ARGV`` in this process; returns (exit code, one-line message).
+
+    The Namespace comes from the real parser (:func:`study.cli.build_parser`), so every
+    default is the command's own. ``sys.argv`` is set to the step's command line while it
+    runs, so that its manifest records the command that produced it.
+    """
+    from study import output
+    from study.cli import build_parser
+
+    parser = build_parser()
+    saved = sys.argv
+    recorded = getattr(output, "_ARGV", None)  # the CLI's record of its command line
+    saved_recorded = dict(recorded) if recorded is not None else None
+    sys.argv = ["study", *argv]
+    if recorded is not None:
+        recorded["argv"] = ["study", *argv]
+    try:
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else 2
+            return code, "invalid arguments (see the message above)"
+        try:
+            return int(args.func(args) or 0), ""
+        except (UserError, ParameterError, RoadError, ControllerError) as exc:
+            sys.stderr.write(f"study {argv[0]}: error: {exc}\n")
+            return 2, str(exc)
+        except RunFailed as exc:
+            sys.stderr.write(f"study {argv[0]}: failed: {exc}\n")
+            return 1, str(exc)
+        except (KeyboardInterrupt, SystemExit):
+            raise
+        except Exception as exc:  # a bug in a step must not stop the other steps
+            traceback.print_exc()
+            return 1, f"internal error: {type(exc).__name__}: {exc}"
+    finally:
+        sys.argv = saved
+        if recorded is not None and saved_recorded is not None:
+            recorded.clear()
+            recorded.update(saved_recorded)
+        sys.stdout.flush()
+        sys.stderr.flush()
+
+
+def _aside(folder: Path) -> Path | None:
+    """Move an existing step folder out of the way; returns where it went."""
+    if not folder.exists():
+        return None
+    prev = folder.with_name(f".{folder.name}.previous-{uuid.uuid4().hex[:8]}")
+    folder.rename(prev)
+    return prev
+
+
+def _restore(folder: Path, prev: Path | None) -> None:
+    if folder.exists():
+        shutil.rmtree(folder, ignore_errors=True)
+    if prev is not None:
+        prev.rename(folder)
+
+
+def run_step(
+    step: Step,
+    argv: list[str],
+    folder: Path,
+    key: str,
+    inputs: dict[str, str],
+    rerun: bool,
+    label: str,
+) -> StepOutcome:
+    """Reuse or run one step into ``folder`` and record it.
+
+    Returns
+    -------
+    StepOutcome
+        ``reused`` (inputs unchanged), ``ran`` (exit code 0 or 1 with complete outputs) or
+        ``failed``.
+    """
+    command = shlex.join(["study", *argv])
+    record = read_record(folder)
+    if (
+        not rerun
+        and record is not None
+        and record.get("hash") == key
+        and record.get("exit_code") in (0, 1)
+        and outputs_complete(folder, step.command)
+    ):
+        code = int(record["exit_code"])
+        note = "" if code == 0 else f"; it had exit code {code} then"
+        print(f"{label} reuse {step.name} (inputs unchanged{note})", flush=True)
+        return StepOutcome(
+            step.name,
+            "reused" if code == 0 else "failed",
+            code,
+            record.get("wall_s"),
+            command,
+            key,
+            record.get("message", ""),
+        )
+    print(f"{label} {step.name}: running ...  ({command})", flush=True)
+    prev = _aside(folder)
+    t0 = time.time()
+    try:
+        code, message = execute(argv)
+    except BaseException:
+        _restore(folder, prev)
+        raise
+    wall = round(time.time() - t0, 3)
+    complete = code in (0, 1) and outputs_complete(folder, step.command)
+    if not complete:
+        _restore(folder, prev)
+        if not message:
+            message = f"exit code {code} without complete results"
+        kept = " (the earlier results are kept)" if prev is not None else ""
+        print(f"{label} {step.name}: FAILED (exit code {code}) after {wall:.1f} s{kept}")
+        return StepOutcome(
+            step.name, "failed", code, wall, command, key, message, kept_previous=prev is not None
+        )
+    if prev is not None:
+        shutil.rmtree(prev, ignore_errors=True)
+    if code != 0 and not message:
+        message = f"the command finished with exit code {code} (see its output)"
+    write_json(
+        folder / STEP_RECORD,
+        {
+            "step": step.name,
+            "hash": key,
+            "command": command,
+            "argv": ["study", *argv],
+            "inputs": inputs,
+            "version": package_version(),
+            "exit_code": code,
+            "message": message,
+            "wall_s": wall,
+            "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        },
+    )
+    verdict = "done" if code == 0 else f"finished with exit code {code}"
+    print(f"{label} {step.name}: {verdict} in {wall:.1f} s", flush=True)
+    return StepOutcome(
+        step.name, "ran" if code == 0 else "failed", code, wall, command, key, message
+    )
+
+
+def _write_run_record(
+    out: Path, started: float, argv: list[str], outcomes: list[StepOutcome]
+) -> None:
+    write_json(
+        out / RUN_RECORD,
+        {
+            "command": shlex.join(["study", *argv]),
+            "started_at": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
+            "wall_s": round(time.time() - started, 3),
+            "versions": versions(),
+            "steps": [o.to_dict() for o in outcomes],
+        },
+    )
+
+
+def own_command(args: argparse.Namespace) -> list[str]:
+    """The ``study run`` arguments that reproduce this run (defaults left out)."""
+    argv = ["run", "--out", str(args.out)]
+    if args.params != "paper":
+        argv += ["--params", args.params]
+    for opt, value in (
+        ("--n", args.n),
+        ("--duration", args.duration),
+        ("--max-iter", args.max_iter),
+    ):
+        if value is not None:
+            argv += [opt, f"{value:g}" if isinstance(value, float) else str(value)]
+    if args.skip:
+        argv += ["--skip", args.skip]
+    argv += [
+        f
+        for f, on in (
+            ("--rerun", args.rerun),
+            ("--no-jit", args.no_jit),
+            ("--no-pdf", args.no_pdf),
+            ("--quick", args.quick),
+        )
+        if on
+    ]
+    return argv
+
+
+def run(args: argparse.Namespace) -> int:
+    load_params(args.params)  # bad --params: exit 2 before anything runs
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"out: {out} exists and is not a folder")
+    subs = subcommands()
+    has_option = _option_checker(subs)
+    n = args.n or (QUICK["n"] if args.quick else 500)
+    no_jit = args.no_jit or args.quick
+    steps = plan_steps(args.duration, args.max_iter, n, args.quick, no_jit, has_option)
+    skip = parse_skip(args.skip, [s.name for s in steps])
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"out: cannot create {out} ({exc.strerror})") from None
+    params_inputs: dict[str, str] = {}
+    if args.params not in PARAMETER_SETS:
+        params_inputs["params"] = file_digest(Path(args.params))
+    gains_path = out / "optimize" / GAINS_FILE
+    total = len(steps) + 1
+    started = time.time()
+    own_argv = own_command(args)
+    outcomes: list[StepOutcome] = []
+    print(f"study run: {total} steps into {out}/ ({args.params} parameters)", flush=True)
+    for k, step in enumerate(steps, start=1):
+        label = f"[{k}/{total}]"
+        if step.name in skip:
+            print(f"{label} skip {step.name} (--skip)", flush=True)
+            outcomes.append(StepOutcome(step.name, "skipped", message="--skip"))
+            continue
+        if step.command not in subs:
+            msg = f"the '{step.command}' command is not available in this installation"
+            print(f"{label} skip {step.name} ({msg})", flush=True)
+            outcomes.append(StepOutcome(step.name, "unavailable", message=msg))
+            continue
+        argv = [step.command, *step.argv, "--params", args.params]
+        inputs = dict(params_inputs)
+        if step.tuned and gains_path.is_file():
+            argv += ["--gains", str(gains_path)]
+            inputs["gains"] = gains_digest(gains_path)
+        elif step.needs_gains:
+            msg = f"no tuned gains ({gains_path} does not exist)"
+            print(f"{label} skip {step.name} ({msg})", flush=True)
+            outcomes.append(StepOutcome(step.name, "skipped", message=msg))
+            continue
+        argv += ["--out", str(out / step.name)]
+        key = step_hash(argv, out, inputs)
+        outcomes.append(run_step(step, argv, out / step.name, key, inputs, args.rerun, label))
+        _write_run_record(out, started, own_argv, outcomes)
+    label = f"[{total}/{total}]"
+    if "report" in skip:
+        print(f"{label} skip report (--skip)")
+        outcomes.append(StepOutcome("report", "skipped", message="--skip"))
+        _write_run_record(out, started, own_argv, outcomes)
+    else:
+        from study.cmd_report import build_report
+
+        print(f"{label} report: building ...", flush=True)
+        _write_run_record(out, started, own_argv, outcomes)
+        t0 = time.time()
+        try:
+            written = build_report(out, out / "report", pdf=not args.no_pdf)
+            outcomes.append(StepOutcome("report", "ran", 0, round(time.time() - t0, 3), message=""))
+            print(f"{label} report: wrote {', '.join(str(p) for p in written)}", flush=True)
+        except (UserError, RunFailed) as exc:
+            print(f"{label} report: FAILED: {exc}", flush=True)
+            outcomes.append(
+                StepOutcome("report", "failed", 1, round(time.time() - t0, 3), message=str(exc))
+            )
+        _write_run_record(out, started, own_argv, outcomes)
+    failed = [o for o in outcomes if o.status == "failed"]
+    wall = time.time() - started
+    if failed:
+        names = ", ".join(f"{o.name} (exit {o.exit_code})" for o in failed)
+        print(f"study run: finished in {wall:.0f} s; failed steps: {names}")
+        return 1
+    print(f"study run: finished in {wall:.0f} s; all steps ok")
+    with contextlib.suppress(OSError):
+        sys.stdout.flush()
+    return 0

@@ -1,0 +1,358 @@
+"""``study run`` and ``study report``: a small study rendered to HTML and PDF, and bad input.
+
+One quick study (``study run --quick``: 1 s scenarios, 2 Ipopt iterations, 8 Monte Carlo
+samples, no JIT) is built once per module and read by the tests. The HTML must hold every
+section and figure with no external resource; the PDF must have text for every section
+(pypdf) and render with pdftoppm; headless Chromium must load the HTML with no console
+message and draw every figure (screenshot kept in the test's temporary folder).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from reports.html import SECTIONS
+from study.cli import main
+
+CHROMIUM_FLAGS = (
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+)
+
+STEP_FOLDERS = (
+    "force",
+    "optimize",
+    "compare-nominal-step",
+    "compare-nominal-sine",
+    "compare-nominal-iso8608",
+    "compare-tuned-step",
+    "compare-tuned-sine",
+    "compare-tuned-iso8608",
+    "linear",
+)
+
+#: Caption fragments of the figures every complete quick study must have, with counts.
+FIGURES = {
+    "Change of the RMS body acceleration": 1,
+    "paper Fig. 8": 1,
+    "paper Figs 10-11": 6,
+    "paper Fig. 9": 3,
+    "Ipopt convergence": 1,
+    "Bode magnitudes": 1,
+    "Closed-loop poles": 1,
+}
+MC_FIGURES = {
+    "Distribution of rms_body_acc": 1,
+    "Empirical CDF of rms_body_acc": 1,
+    "Distribution of iso2631_awk": 1,
+    "Distribution of peak_susp_defl": 1,
+    "Distribution of max_dyn_tyre_load_ratio": 1,
+    "Empirical CDF of max_dyn_tyre_load_ratio": 1,
+    "Sensitivity of the RMS body acceleration": 1,
+    "Convergence of the Monte Carlo": 1,
+}
+
+
+def run_main(argv: list[str]) -> tuple[int, str, str]:
+    """Run the CLI in-process; return (exit code, stdout, stderr)."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(argv)
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else 1
+    return int(code), out.getvalue(), err.getvalue()
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory) -> dict:
+    """A complete quick study with its report."""
+    root = tmp_path_factory.mktemp("study") / "study"
+    code, out, err = run_main(["run", "--quick", "--out", str(root)])
+    return {"root": root, "code": code, "out": out, "err": err}
+
+
+def has_montecarlo() -> bool:
+    from study.cmd_run import subcommands
+
+    return "montecarlo" in subcommands()
+
+
+def test_run_writes_every_step_with_progress_and_records(study):
+    root, out = study["root"], study["out"]
+    record = json.loads((root / "run.json").read_text())
+    failed = [s for s in record["steps"] if s["status"] == "failed"]
+    assert study["code"] == (1 if failed else 0), out
+    assert all(s["name"] == "optimize" for s in failed), failed  # 2 iterations may not converge
+    for k, name in enumerate(STEP_FOLDERS, start=1):
+        assert f"[{k}/11] {name}: running ..." in out
+        step = json.loads((root / name / ".step.json").read_text())
+        assert re.fullmatch(r"[0-9a-f]{64}", step["hash"])
+        assert step["command"].startswith("study ")
+        assert step["exit_code"] in (0, 1)
+        assert step["wall_s"] > 0
+        manifest = json.loads((root / name / "manifest.json").read_text())
+        assert manifest["argv"] == step["argv"]  # the step's own command, not 'study run'
+    if has_montecarlo():
+        assert (root / "montecarlo" / "summary.json").is_file()
+    assert "[11/11] report" in out
+    assert (root / "report" / "report.html").is_file()
+    assert (root / "report" / "report.pdf").is_file()
+    assert not list(root.glob(".*")), "staging or previous folders left behind"
+
+
+def test_html_has_every_section_and_figure_and_nothing_external(study):
+    text = (study["root"] / "report" / "report.html").read_text()
+    for sid, num, title in SECTIONS:
+        assert f'<section id="{sid}">' in text
+        assert re.search(rf'<h2><span class="num">{num}</span> {re.escape(title)}</h2>', text)
+    n_fig = text.count("<figure ")
+    assert n_fig == text.count("<svg ") == len(re.findall(r"<figcaption><b>Figure \d+\.", text))
+    expected = dict(FIGURES, **(MC_FIGURES if has_montecarlo() else {}))
+    for caption, count in expected.items():
+        assert text.count(caption) >= count, caption
+    assert n_fig >= sum(expected.values())
+    assert "<script" not in text and "<link" not in text and " src=" not in text
+    refs = {h for h in re.findall(r'href="([^"]*)"', text) if not h.startswith("data:image/")}
+    assert refs <= {f"#{m}" for m in _ids(text)}  # in-page links and inline images only
+    ids = re.findall(r'\bid="([^"]+)"', text)
+    assert len(ids) == len(set(ids)), "duplicate ids across the inline SVGs"
+    assert "Missing:" not in text or not has_montecarlo()
+    # the summary is made of numbers from the files
+    metrics = json.loads((study["root"] / "compare-tuned-sine" / "metrics.json").read_text())
+    assert f"{metrics['af-afc']['rms_body_acc']:.3g} m/s²" in text
+
+
+def _ids(text: str) -> list[str]:
+    return re.findall(r'\bid="([^"]+)"', text)
+
+
+def test_pdf_has_text_of_every_section(study):
+    pypdf = pytest.importorskip("pypdf")
+    reader = pypdf.PdfReader(str(study["root"] / "report" / "report.pdf"))
+    assert len(reader.pages) > 5
+    text = " ".join(" ".join((p.extract_text() or "").split()) for p in reader.pages)
+    for _, num, title in SECTIONS:
+        assert f"{num} {title}" in text, title
+    assert "Figure 1." in text
+    assert "AF-AFC" in text
+
+
+def test_pdftoppm_renders_every_page(study, tmp_path):
+    if shutil.which("pdftoppm") is None:
+        pytest.skip("pdftoppm not installed (Debian package poppler-utils)")
+    pypdf = pytest.importorskip("pypdf")
+    pdf = study["root"] / "report" / "report.pdf"
+    n = len(pypdf.PdfReader(str(pdf)).pages)
+    subprocess.run(
+        ["pdftoppm", "-r", "30", "-png", str(pdf), str(tmp_path / "page")],
+        check=True,
+        capture_output=True,
+        timeout=120,
+    )
+    pages = sorted(tmp_path.glob("page-*.png"))
+    assert len(pages) == n
+    from PIL import Image
+
+    for page in pages:
+        lo, hi = Image.open(page).convert("L").getextrema()
+        assert hi - lo > 100, f"{page.name} is blank"
+
+
+def _chromium(args: list[str], profile: Path) -> subprocess.CompletedProcess:
+    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    assert exe is not None
+    return subprocess.run(
+        [
+            exe,
+            *CHROMIUM_FLAGS,
+            f"--user-data-dir={profile}",
+            "--enable-logging=stderr",
+            "--v=0",
+            *args,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+
+
+CHECK_SCRIPT = """<script>
+window.addEventListener('load', function () {
+  var svgs = document.querySelectorAll('figure svg'), drawn = 0;
+  svgs.forEach(function (s) {
+    var r = s.getBoundingClientRect();
+    if (r.width > 100 && r.height > 50 && s.querySelectorAll('path').length > 0) drawn++;
+  });
+  var imgs = document.images, ok = 0;
+  for (var i = 0; i < imgs.length; i++) if (imgs[i].complete && imgs[i].naturalWidth > 0) ok++;
+  document.body.setAttribute('data-check',
+    'svgs=' + svgs.length + ';drawn=' + drawn + ';imgs=' + imgs.length + ';imgs_ok=' + ok);
+});
+</script>"""
+
+
+def test_chromium_loads_report_without_console_errors(study, tmp_path):
+    if shutil.which("chromium") is None and shutil.which("chromium-browser") is None:
+        pytest.skip("chromium not installed (Debian package chromium; .ci/run installs it)")
+    html = study["root"] / "report" / "report.html"
+    shot = tmp_path / "shot.png"
+    res = _chromium(
+        [f"--screenshot={shot}", "--window-size=1280,2000", html.resolve().as_uri()],
+        tmp_path / "profile1",
+    )
+    console = [line for line in res.stderr.splitlines() if ":CONSOLE" in line]
+    assert not console, console
+    assert "Uncaught" not in res.stderr
+    assert shot.is_file()
+    from PIL import Image
+
+    lo, hi = Image.open(shot).convert("L").getextrema()
+    assert hi - lo > 100, "blank screenshot"
+    # the same page with a probe script: every figure has a drawn box
+    probe = tmp_path / "probe.html"
+    probe.write_text(html.read_text().replace("</body>", CHECK_SCRIPT + "</body>"))
+    res = _chromium(
+        ["--dump-dom", "--virtual-time-budget=10000", probe.resolve().as_uri()],
+        tmp_path / "profile2",
+    )
+    m = re.search(r'data-check="svgs=(\d+);drawn=(\d+);imgs=(\d+);imgs_ok=(\d+)"', res.stdout)
+    assert m, res.stderr[-2000:]
+    svgs, drawn, imgs, imgs_ok = map(int, m.groups())
+    assert svgs == html.read_text().count("<svg ") and svgs > 0
+    assert drawn == svgs
+    assert imgs_ok == imgs
+
+
+def test_second_run_reuses_steps_also_after_moving_the_folder(study, tmp_path):
+    moved = tmp_path / "moved"
+    shutil.copytree(study["root"], moved)
+    code, out, _ = run_main(["run", "--quick", "--out", str(moved), "--skip", "report"])
+    for name in STEP_FOLDERS:
+        assert f"reuse {name} (inputs unchanged" in out, out
+    assert "running" not in out
+    record = json.loads((moved / "run.json").read_text())
+    assert code == (1 if any(s["status"] == "failed" for s in record["steps"]) else 0)
+    # a changed input runs the step again, into a fresh folder
+    before = json.loads((moved / "compare-nominal-step" / ".step.json").read_text())
+    code, out, _ = run_main(
+        [
+            "run",
+            "--quick",
+            "--out",
+            str(moved),
+            "--duration",
+            "0.8",
+            "--skip",
+            "force,optimize,compare-tuned,compare-nominal-sine,compare-nominal-iso8608,"
+            "linear,montecarlo,report",
+        ]
+    )
+    assert "compare-nominal-step: running ..." in out
+    after = json.loads((moved / "compare-nominal-step" / ".step.json").read_text())
+    assert after["hash"] != before["hash"]
+    manifest = json.loads((moved / "compare-nominal-step" / "manifest.json").read_text())
+    assert manifest["arguments"]["duration"] == 0.8
+
+
+def _partial(study: dict, tmp_path: Path, names: tuple[str, ...]) -> Path:
+    root = tmp_path / "partial"
+    root.mkdir()
+    for name in names:
+        shutil.copytree(study["root"] / name, root / name)
+    return root
+
+
+def test_report_names_missing_sections_and_their_commands(study, tmp_path):
+    root = _partial(study, tmp_path, ("force", "compare-nominal-step"))
+    code, out, err = run_main(["report", "--from", str(root), "--no-pdf"])
+    assert code == 0, err
+    assert "missing in 5 Optimisation" in out and "study optimize --controller all" in out
+    assert "missing in 6 Linear analysis" in out and "study linear --controller all" in out
+    assert "missing in 4 Time responses: the comparison on the sine road" in out
+    text = (root / "report" / "report.html").read_text()
+    for sid, _, _ in SECTIONS:
+        assert f'<section id="{sid}">' in text
+    assert "<b>Missing:</b> tuning results" in text
+    assert "study optimize --controller all" in text
+    assert not (root / "report" / "report.pdf").exists()
+
+
+def test_report_refuses_empty_and_mixed_folders(study, tmp_path):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (empty / "notes.txt").write_text("nothing here")
+    code, _, err = run_main(["report", "--from", str(empty)])
+    assert code == 2
+    assert "from:" in err and "no study results" in err and "notes.txt" in err
+    assert not (empty / "report").exists()
+    code, _, err = run_main(["report", "--from", str(tmp_path / "nope")])
+    assert code == 2 and "not a folder" in err
+    mixed = _partial(study, tmp_path, ("force", "compare-nominal-step"))
+    path = mixed / "force" / "manifest.json"
+    manifest = json.loads(path.read_text())
+    manifest["settings"]["params"]["name"] = "alleyne1995"
+    manifest["settings"]["params"]["alpha"] = 4.515e13
+    path.write_text(json.dumps(manifest))
+    code, _, err = run_main(["report", "--from", str(mixed)])
+    assert code == 2
+    assert "mixes results of different parameter sets" in err
+    assert "alleyne1995 in force" in err and "paper in compare-nominal-step" in err
+    assert len(err.strip().splitlines()) == 1
+    assert not (mixed / "report").exists()
+
+
+def test_report_never_replaced_by_a_half_written_one(study, tmp_path, monkeypatch):
+    root = _partial(study, tmp_path, ("force",))
+    code, _, err = run_main(["report", "--from", str(root), "--no-pdf"])
+    assert code == 0, err
+    html = root / "report" / "report.html"
+    first = html.read_bytes()
+    (root / "report" / "report.pdf").write_bytes(b"%PDF-earlier")
+
+    import reports.pdf
+
+    def broken(document: str) -> bytes:
+        raise reports.pdf.PdfUnavailable("simulated: Pango missing")
+
+    monkeypatch.setattr(reports.pdf, "render_pdf", broken)
+    code, _, err = run_main(["report", "--from", str(root)])
+    assert code == 1 and "Pango missing" in err
+    assert html.read_bytes() == first
+    assert (root / "report" / "report.pdf").read_bytes() == b"%PDF-earlier"
+    assert sorted(p.name for p in (root / "report").iterdir()) == ["report.html", "report.pdf"]
+
+
+def test_run_bad_input_exits_2(tmp_path):
+    code, _, err = run_main(["run", "--quick", "--out", str(tmp_path / "s"), "--skip", "bogus"])
+    assert code == 2 and "skip: unknown step 'bogus'" in err
+    code, _, err = run_main(["run", "--out", str(tmp_path / "s"), "--params", "nosuch"])
+    assert code == 2 and err.startswith("study run: error: params:")
+    assert not (tmp_path / "s").exists()
+
+
+@pytest.mark.slow
+def test_full_length_study_report(tmp_path):
+    """Default durations (5 s) with few iterations and samples: the figures of real runs."""
+    root = tmp_path / "full"
+    code, _, err = run_main(["run", "--out", str(root), "--max-iter", "5", "--n", "32"])
+    assert code in (0, 1), err
+    text = (root / "report" / "report.html").read_text()
+    for sid, _, _ in SECTIONS:
+        assert f'<section id="{sid}">' in text
+    assert len(text) < 20_000_000  # decimated time series keep the file small
