@@ -13,6 +13,7 @@ import pandas as pd
 import tomli_w
 
 from optimizers.ipopt import TuningResult, solve
+from optimizers.powell import solve_powell
 from optimizers.problem import TuningError
 from reports.figures import convergence_figure, pareto_figure, save
 from study.cli_common import positive_float, positive_int, settings_from_args
@@ -106,6 +107,14 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
         help="wall-time limit per start, s (default none)",
     )
     p.add_argument(
+        "--method",
+        choices=("ipopt", "powell"),
+        default="ipopt",
+        help="ipopt (default: exact gradients through the simulation) or powell "
+        "(scipy, derivative-free, constraints as an exact penalty; often better on "
+        "these piecewise-smooth costs, see benchmarks/bench_optimize.py)",
+    )
+    p.add_argument(
         "--hessian",
         choices=("limited-memory", "exact"),
         default="limited-memory",
@@ -187,7 +196,17 @@ def tune_one(
         jit=settings.jit,
     )
     try:
-        res = solve(problem, loop, passive, starts=args.starts, **solve_kw)
+        if args.method == "powell":
+            res = solve_powell(
+                problem,
+                loop,
+                passive,
+                max_iter=args.max_iter,
+                max_time=args.max_time,
+                print_level=solve_kw["print_level"],
+            )
+        else:
+            res = solve(problem, loop, passive, starts=args.starts, **solve_kw)
     except TuningError as exc:
         raise UserError(str(exc)) from None
     extra: dict[str, Any] = {}

@@ -1,0 +1,150 @@
+"""Derivative-free alternative: scipy's Powell on an exact-penalty form of the same problem.
+
+The closed loop is full of clips, so the tuning cost is only piecewise smooth; on such costs
+Powell's line searches often do better than gradient methods (see
+``benchmarks/bench_optimize.py``). The constraints ``g <= 1`` enter as an exact L1 penalty
+``cost + PENALTY*sum(max(0, g - 1))``; the result is judged on the true cost and constraints,
+exactly as the Ipopt result is.
+"""
+
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+import numpy as np
+from scipy import optimize
+
+from models.closed_loop import ClosedLoop
+from optimizers.ipopt import FEAS_TOL, TuningResult
+from optimizers.problem import NlpParts, TuningProblem, build_nlp
+
+PENALTY = 100.0  #: weight of the L1 constraint penalty (cost is O(1), so violations dominate)
+
+
+def solve_powell(
+    problem: TuningProblem,
+    loop: ClosedLoop,
+    passive_loop: ClosedLoop,
+    max_iter: int = 60,
+    max_time: float | None = None,
+    print_level: int = 3,
+    parts: NlpParts | None = None,
+) -> TuningResult:
+    """Tune ``problem`` with scipy's Powell method (bounds as box, constraints as penalty).
+
+    Parameters mirror :func:`optimizers.ipopt.solve`; ``max_iter`` counts Powell iterations
+    (one sweep of line searches over all directions each).
+    """
+    t0 = time.perf_counter()
+    parts = parts or build_nlp(problem, loop, passive_loop)
+    fg = ca.Function(
+        "cost_constraints", [parts.z], [parts.cost, parts.constraints, parts.scenario_costs]
+    )
+    bounds = [d.z_bounds for d in problem.decisions]
+    z0 = problem.start_z()
+
+    def evaluate(z):
+        f, g, sc = (np.array(v).ravel() for v in fg(z))
+        return float(f[0]), g, sc
+
+    def penalised(z):
+        f, g, _ = evaluate(z)
+        if not (np.isfinite(f) and np.all(np.isfinite(g))):
+            return 1e6
+        return f + PENALTY * float(np.sum(np.maximum(g - 1.0, 0.0)))
+
+    history: list[dict] = []
+    last = {"z": z0}
+
+    class _Stop(Exception):
+        pass
+
+    def callback(zk):
+        last["z"] = np.array(zk, float)
+        f, g, _ = evaluate(zk)
+        viol = float(max(0.0, np.max(g, initial=-np.inf) - 1.0))
+        k = len(history)
+        history.append(
+            {
+                "start": 0,
+                "iter": k,
+                "objective": f,
+                "inf_pr": viol,
+                "inf_du": float("nan"),
+                "wall_s": time.perf_counter() - t0,
+            }
+        )
+        if print_level > 0:
+            print(
+                f"   {problem.controller.name} powell iter {k:3d}  cost {f:.6f}  "
+                f"constraint violation {viol:.3e}",
+                flush=True,
+            )
+        if max_time is not None and time.perf_counter() - t0 > max_time:
+            raise _Stop
+
+    f0, g0, s0 = evaluate(z0)
+    status = "Powell: "
+    try:
+        res = optimize.minimize(
+            penalised,
+            z0,
+            method="Powell",
+            bounds=bounds,
+            callback=callback,
+            options={"maxiter": int(max_iter), "xtol": 1e-4, "ftol": 1e-6},
+        )
+        z = np.asarray(res.x, float)
+        status += res.message if isinstance(res.message, str) else str(res.message)
+        converged = bool(res.success) and len(history) < max_iter
+        n_it = int(res.nit)
+    except _Stop:
+        z = last["z"]
+        status += "maximum wall time exceeded"
+        converged, n_it = False, len(history)
+    f, g, sc = evaluate(z)
+    feasible0 = bool(np.all(np.isfinite(g0)) and np.max(g0, initial=-np.inf) <= 1 + FEAS_TOL)
+    feasible = bool(np.all(np.isfinite(g)) and np.max(g, initial=-np.inf) <= 1 + FEAS_TOL)
+    improved = (not feasible0) or f <= f0 + 1e-12
+    success = feasible and improved and np.isfinite(f)
+    msg = (
+        ""
+        if success
+        else ("result violates a constraint" if not feasible else "result is worse than the start")
+    )
+    if success and not converged:
+        msg = "feasible and no worse than the start, but not converged"
+    return TuningResult(
+        controller=problem.controller.name,
+        status=status,
+        success=bool(success),
+        converged=converged,
+        cost_initial=f0,
+        cost_final=f,
+        iterations=n_it,
+        wall_s=time.perf_counter() - t0,
+        gains=problem.gains_of(z),
+        start_gains=problem.gains_of(z0),
+        decisions=[d.name for d in problem.decisions],
+        z=z.tolist(),
+        feasible_initial=feasible0,
+        feasible_final=feasible,
+        constraints_initial=dict(zip(parts.constraint_names, g0.tolist(), strict=True)),
+        constraints_final=dict(zip(parts.constraint_names, g.tolist(), strict=True)),
+        scenario_costs_initial=s0.tolist(),
+        scenario_costs_final=sc.tolist(),
+        history=history,
+        starts=[
+            {
+                "start": 0,
+                "status": status,
+                "iterations": n_it,
+                "cost": f,
+                "feasible": feasible,
+                "z": z.tolist(),
+                "picked": "powell result",
+            }
+        ],
+        message=msg,
+    )
