@@ -201,3 +201,19 @@ def test_cli_optimize_writes_outputs_and_never_overwrites_good_gains(tmp_path, c
     if not r2["success"]:
         assert code == 1
         assert after["skyhook"]["gains"]["c_sky"] == 1234.0
+
+
+def test_powell_alternative_judged_like_ipopt():
+    """Powell on the same problem: result judged on the true cost and constraints."""
+    from optimizers.powell import solve_powell
+
+    prob, loop, passive = _problem("skyhook", duration=0.5, tune=("c_sky", "Kp"))
+    res = solve_powell(prob, loop, passive, max_iter=2, print_level=0)
+    assert res.status.startswith("Powell")
+    parts = build_nlp(prob, loop, passive)
+    f = ca.Function("f", [parts.z], [parts.cost, parts.constraints])
+    cost, g = (np.array(v).ravel() for v in f(np.array(res.z)))
+    assert np.isclose(cost[0], res.cost_final, rtol=1e-12)
+    assert res.feasible_final == bool(np.max(g) <= 1 + 1e-4)
+    if res.success:
+        assert res.cost_final <= res.cost_initial + 1e-12
