@@ -20,6 +20,7 @@ Bad input raises :class:`MetricError` (a :class:`ValueError`).
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 from typing import Any
@@ -196,6 +197,7 @@ def _check_signal(name: str, x: Any, min_len: int = 1) -> np.ndarray:
     return arr
 
 
+@functools.lru_cache(maxsize=16)
 def _wk_sos(dt: float) -> np.ndarray:
     """Discrete Wk as second-order sections (bilinear transform, prewarped per section)."""
     w_max = _PREWARP_MAX_FRACTION * math.pi / dt

@@ -225,7 +225,7 @@ def simulate(
     x0 = loop.initial_state(float(road.z_r[0])) if x0 is None else np.asarray(x0, float)
     roll = rollout_function(loop, n, jit)
     xs, ys = roll(x0, w, params.to_vector(), g)
-    xs, ys = np.array(xs), np.array(ys)
+    xs, ys = xs.full(), ys.full()  # DM.full() avoids a slow round trip through lists
     t = road.t[:-1]
     names = loop.output_names
     found = find_divergence(ys, names, params.P_s)

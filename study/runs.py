@@ -99,8 +99,12 @@ def run_controller(
 
 
 def metrics_of(res: SimResult, params: PlantParams) -> dict[str, float]:
-    """Ride metrics (models.metrics.ride_metrics) of a simulation result."""
-    return ride_metrics(
+    """Ride metrics (models.metrics.ride_metrics) of a simulation result, plus actuator use.
+
+    Adds ``max_valve_current`` (A) and ``max_pressure_ratio`` = max |p_L| / P_s (above 1 the
+    model has built more pressure than the supply: a real actuator's relief valve would open).
+    """
+    out = ride_metrics(
         res.t,
         res["zs"],
         res["zu"],
@@ -111,3 +115,6 @@ def metrics_of(res: SimResult, params: PlantParams) -> dict[str, float]:
         params.m_u,
         params.k_t,
     )
+    out["max_valve_current"] = float(np.max(np.abs(res["i_v"])))
+    out["max_pressure_ratio"] = float(np.max(np.abs(res["p_L"])) / params.P_s)
+    return out

@@ -1,0 +1,564 @@
+"""Tests of ``study montecarlo``: scatter, sampling, batched evaluation, execution, resume.
+
+The runs here are short (1 s of simulated time, a handful of samples, CasADi's virtual
+machine instead of the JIT) so that the whole file stays within a few tens of seconds; the
+full-size timings are in ``benchmarks/bench_montecarlo.py``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from models.catalog import make_loop
+from models.controllers import CONTROLLER_NAMES
+from models.metrics import ride_metrics
+from models.parameters import PARAM_NAMES, get_params
+from models.roads import make_road
+from models.simulator import simulate
+from study import montecarlo as mc
+from study.cli import main
+from study.errors import UserError
+from study.runs import RunSettings
+from study.scatter import (
+    DEFAULT_SCATTER,
+    check_sample_size,
+    default_scatter,
+    draw_samples,
+    load_scatter,
+    scatter_from_dict,
+)
+
+NOMINAL = get_params("paper")
+FAST = ["--no-jit", "--duration", "1", "--no-progress"]
+
+
+def make_spec(**kw) -> mc.MonteCarloSpec:
+    """A small, fast run specification (1 s runs, no JIT)."""
+    jit = kw.pop("jit", False)
+    scatter = kw.pop("scatter", None) or default_scatter(NOMINAL)
+    defaults = dict(n=6, sampler="random", seed=3, duration=1.0, chunk_size=2)
+    defaults.update(kw)
+    return mc.MonteCarloSpec(
+        scatter=scatter, settings=RunSettings(params=NOMINAL, jit=jit), **defaults
+    )
+
+
+def run(spec: mc.MonteCarloSpec, out: Path, **kw) -> mc.MonteCarloResult:
+    kw.setdefault("workers", 1)
+    kw.setdefault("progress", False)
+    return mc.run_montecarlo(spec, out, log=open(os.devnull, "w"), **kw)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> mc.MonteCarloResult:
+    """Five controllers, three scenarios, six samples, in this process."""
+    return run(make_spec(), tmp_path_factory.mktemp("mc") / "ref")
+
+
+def cli(argv: list[str], capsys) -> tuple[int, str, str]:
+    code = main(argv)
+    cap = capsys.readouterr()
+    return code, cap.out, cap.err
+
+
+# --------------------------------------------------------------------------- scatter
+
+
+def test_default_scatter_is_the_passenger_car_one() -> None:
+    s = default_scatter(NOMINAL)
+    by = {p.name: p for p in s.params}
+    assert set(by) == set(DEFAULT_SCATTER)
+    assert (by["m_s"].lower, by["m_s"].upper) == (250.0, 350.0)
+    assert by["k_s"].lower == pytest.approx(0.9 * NOMINAL.k_s)
+    assert by["alpha"].upper == pytest.approx(1.2 * NOMINAL.alpha)
+    assert "A" not in by and "P_s" not in by
+    for p in s.params:
+        assert p.lower <= p.nominal <= p.upper
+
+
+@pytest.mark.parametrize("sampler", ["random", "lhs", "sobol"])
+def test_same_seed_same_samples_other_seed_other_samples(sampler: str) -> None:
+    s = default_scatter(NOMINAL)
+    a = draw_samples(s, 16, sampler, 7)
+    b = draw_samples(s, 16, sampler, 7)
+    c = draw_samples(s, 16, sampler, 8)
+    np.testing.assert_array_equal(a.P, b.P)
+    assert not np.allclose(a.P, c.P)
+    for p in s.params:
+        col = a.P[:, PARAM_NAMES.index(p.name)]
+        assert np.all((col >= p.lower) & (col <= p.upper)), p.name
+    # unscattered parameters keep their nominal values
+    np.testing.assert_array_equal(a.P[:, PARAM_NAMES.index("A")], NOMINAL.A)
+
+
+def test_lhs_has_one_point_per_stratum() -> None:
+    s = default_scatter(NOMINAL)
+    smp = draw_samples(s, 10, "lhs", 1)
+    strata = np.floor(smp.unit * 10).astype(int)
+    for j in range(smp.unit.shape[1]):
+        assert sorted(strata[:, j]) == list(range(10))
+
+
+def test_truncated_normal_and_lognormal_stay_in_bounds_and_centre() -> None:
+    s = scatter_from_dict(
+        {
+            "base": "none",
+            "params": {
+                "k_s": {"dist": "normal", "rel_std": 0.05, "rel": 0.1},
+                "tau": {"dist": "lognormal", "sigma": 0.1, "rel": 0.3},
+            },
+        },
+        NOMINAL,
+    )
+    smp = draw_samples(s, 4000, "random", 0)
+    k_s = smp.P[:, PARAM_NAMES.index("k_s")]
+    tau = smp.P[:, PARAM_NAMES.index("tau")]
+    assert k_s.min() >= 0.9 * NOMINAL.k_s and k_s.max() <= 1.1 * NOMINAL.k_s
+    assert np.mean(k_s) == pytest.approx(NOMINAL.k_s, rel=0.005)
+    # truncation at +-2 std shrinks the std to 0.88 of the untruncated one
+    assert np.std(k_s) == pytest.approx(0.88 * 0.05 * NOMINAL.k_s, rel=0.05)
+    assert np.median(tau) == pytest.approx(NOMINAL.tau, rel=0.01)
+    assert tau.min() >= 0.7 * NOMINAL.tau and tau.max() <= 1.3 * NOMINAL.tau
+
+
+def test_road_scatter_draws_classes_and_speeds(tmp_path: Path) -> None:
+    f = tmp_path / "s.toml"
+    f.write_text(
+        'base = "none"\n[road]\nclasses = ["B", "D"]\nweights = [1.0, 3.0]\n'
+        '[road.speed]\ndist = "uniform"\nlower = 10.0\nupper = 30.0\n'
+    )
+    s = load_scatter(f, NOMINAL)
+    assert s.variable_names == ("road_class", "road_speed")
+    smp = draw_samples(s, 2000, "random", 0)
+    assert set(smp.road_class) == {"B", "D"}
+    assert np.mean(smp.road_class == "D") == pytest.approx(0.75, abs=0.03)
+    assert smp.road_speed.min() >= 10 and smp.road_speed.max() <= 30
+
+
+@pytest.mark.parametrize(
+    ("data", "field"),
+    [
+        ({"params": {"m_x": {"rel": 0.1}}}, "scatter.params.m_x: unknown plant parameter"),
+        ({"params": {"k_s": {"lower": 1.0, "upper": 2.0}}}, "exclude the nominal value"),
+        ({"params": {"k_s": {"lower": 2e4, "upper": 1e4}}}, "scatter.params.k_s.upper: width"),
+        ({"params": {"k_s": {"dist": "normal", "std": -1.0}}}, "scatter.params.k_s.std: width"),
+        ({"params": {"tau": {"dist": "lognormal", "sigma": 0.0}}}, "tau.sigma: width must be"),
+        ({"params": {"k_s": {"dist": "beta"}}}, "k_s.dist: unknown distribution"),
+        ({"params": {"k_s": {"rel": 0.1, "foo": 1}}}, "k_s.foo: unknown key"),
+        ({"params": {"k_s": {"rel": 1.5}}}, "k_s.rel: must be in (0, 1)"),
+        ({"params": {"m_u": {"lower": -5.0, "upper": 100.0}}}, "m_u.lower: must be > 0"),
+        ({"limits": {"travel": 0.0}}, "scatter.limits.travel: must be > 0"),
+        ({"road": {"classes": ["Z"]}}, "scatter.road.classes: unknown class"),
+        ({"bogus": 1}, "scatter.bogus: unknown key"),
+    ],
+)
+def test_bad_scatter_is_a_one_line_user_error(data: dict, field: str) -> None:
+    with pytest.raises(UserError) as err:
+        scatter_from_dict(data, NOMINAL)
+    msg = str(err.value)
+    assert field in msg and "\n" not in msg
+
+
+def test_everything_fixed_is_refused() -> None:
+    data = {"base": "none", "params": {"k_s": {"dist": "fixed"}}}
+    with pytest.raises(UserError, match="nothing is scattered"):
+        scatter_from_dict(data, NOMINAL)
+
+
+def test_sobol_needs_a_power_of_two_and_says_which() -> None:
+    with pytest.raises(UserError) as err:
+        check_sample_size(500, "sobol")
+    assert "power of two" in str(err.value) and "256" in str(err.value)
+    assert "512" in str(err.value)
+    assert check_sample_size(512, "sobol") == 512
+    assert check_sample_size(500, "lhs") == 500
+    with pytest.raises(UserError, match="n: must be an integer >= 1"):
+        check_sample_size(0, "random")
+
+
+def test_saltelli_design_has_n_times_d_plus_2_points() -> None:
+    s = default_scatter(NOMINAL)
+    smp = draw_samples(s, 8, "saltelli", 1)
+    assert smp.n_points == 8 * (s.dimension + 2)
+
+
+# --------------------------------------------------------------------------- evaluation
+
+
+@pytest.mark.parametrize("controller", ["passive", "lqr", "af-afc"])
+def test_batched_metrics_equal_study_simulate(controller: str) -> None:
+    """A sample at the nominal plant gives exactly the metrics of ``study simulate``."""
+    spec = make_spec(controllers=(controller,), scenarios=("step",))
+    jobs = mc.build_jobs(spec)
+    payload = mc.build_payload(spec, jobs, "test")
+    P = np.vstack([NOMINAL.to_vector(), NOMINAL.to_vector()])
+    df = mc.evaluate_chunk(payload, mc.ChunkTask(0, 0, 2, P))
+    loop = make_loop(controller, NOMINAL)
+    res = simulate(loop, make_road("step", 1.0, 1e-3, height=0.06, t_step=0.5), NOMINAL)
+    ref = ride_metrics(
+        res.t, res["zs"], res["zu"], res["zr"], res["zs_ddot"], res["force"],
+        NOMINAL.m_s, NOMINAL.m_u, NOMINAL.k_t,
+    )  # fmt: skip
+    for i in range(2):
+        for k, v in ref.items():
+            assert df[k].iloc[i] == pytest.approx(v, rel=1e-12, abs=1e-15), k
+    assert df["max_pressure_ratio"].iloc[0] == pytest.approx(
+        np.max(np.abs(res["p_L"])) / NOMINAL.P_s, rel=1e-12
+    )
+    assert (df["status"] == "ok").all()
+
+
+def test_payload_pickles_and_gives_the_same_numbers() -> None:
+    spec = make_spec(controllers=("skyhook", "af"), scenarios=("sine",))
+    payload = mc.build_payload(spec, mc.build_jobs(spec), "a")
+    copy = pickle.loads(pickle.dumps(payload))
+    copy = mc.WorkerPayload("b", copy.controllers, copy.scenarios, copy.dt, copy.duration,
+                            copy.n_steps)  # fmt: skip
+    smp = draw_samples(spec.scatter, 3, "random", 0)
+    task = mc.make_tasks(smp, 3)[0]
+    pd.testing.assert_frame_equal(
+        mc.evaluate_chunk(payload, task), mc.evaluate_chunk(copy, task), check_exact=True
+    )
+
+
+def test_stability_adapter_without_linearize(monkeypatch) -> None:
+    monkeypatch.setattr(mc, "_stability_backend", lambda: (None, "unavailable (test)"))
+    loop = make_loop("passive", NOMINAL)
+    out = mc.linearised_stability(loop, NOMINAL.to_vector(), np.zeros(0))
+    assert out["lin_status"] == "unknown" and out["lin_stable"] is None
+    assert math.isnan(out["lin_max_abs_pole"])
+
+
+def test_stability_adapter_records_failures(monkeypatch) -> None:
+    def boom(*_):
+        raise RuntimeError("no")
+
+    monkeypatch.setattr(mc, "_stability_backend", lambda: (boom, "test"))
+    loop = make_loop("passive", NOMINAL)
+    assert mc.linearised_stability(loop, NOMINAL.to_vector(), np.zeros(0))["lin_status"] == (
+        "failed"
+    )
+
+
+# --------------------------------------------------------------------------- a whole run
+
+
+def test_reference_run_outputs(reference: mc.MonteCarloResult) -> None:
+    out = reference.out
+    for name in (
+        "samples.parquet", "summary.json", "summary.csv", "sensitivity.csv", "convergence.csv",
+        "columns.json", "manifest.json", "run.json", "box_rms_body_acc.png",
+        "ecdf_rms_body_acc.png",
+    ):  # fmt: skip
+        assert (out / name).is_file(), name
+    df = pd.read_parquet(out / "samples.parquet")
+    assert len(df) == 6 * 5 * 3
+    assert not df.duplicated(["sample", "controller", "scenario"]).any()
+    for col in (
+        "m_s",
+        "k_v",
+        "rms_body_acc",
+        "vdv",
+        "status",
+        "lin_stable",
+        "lin_phase_margin_deg",
+    ):
+        assert col in df.columns
+    assert set(df["status"]) <= set(mc.STATUSES)
+    # the sampled values are those of the design, by sample index
+    smp = draw_samples(default_scatter(NOMINAL), 6, "random", 3)
+    got = df.drop_duplicates("sample").set_index("sample")["m_s"].to_numpy()
+    np.testing.assert_array_equal(got, smp.P[:, 0])
+    summ = reference.summary
+    g = summ["groups"]["af-afc"]["step"]
+    assert set(g["exceedance"]) == {"travel", "tyre_lift_off", "force"}
+    m = g["metrics"]["rms_body_acc"]
+    assert m["mean_ci_low"] <= m["mean"] <= m["mean_ci_high"]
+    assert m["p5"] <= m["p50"] <= m["p95"] <= m["max"]
+    refs = {(p["reference"], p["scenario"]) for p in summ["pairwise"]}
+    assert ("lqr", "step") in refs and ("passive", "iso8608") in refs
+    csv = pd.read_csv(out / "summary.csv")
+    assert set(csv["kind"]) == {"status", "metric", "exceedance", "pairwise"}
+    conv = pd.read_csv(out / "convergence.csv")
+    assert conv["n"].max() == 6
+    sens = pd.read_csv(out / "sensitivity.csv")
+    assert set(sens["parameter"]) == set(DEFAULT_SCATTER)
+
+
+def test_same_results_on_one_and_two_workers(reference, tmp_path: Path) -> None:
+    two = run(make_spec(), tmp_path / "two", workers=2)
+    pd.testing.assert_frame_equal(reference.samples, two.samples, check_exact=True)
+    assert two.summary == reference.summary
+
+
+def test_chunk_size_does_not_change_the_numbers(reference, tmp_path: Path) -> None:
+    other = run(make_spec(chunk_size=5), tmp_path / "c5")
+    pd.testing.assert_frame_equal(reference.samples, other.samples, check_exact=True)
+
+
+def test_diverging_samples_are_recorded_and_the_run_goes_on(tmp_path: Path) -> None:
+    # a stiff tyre beyond what RK4 at h = 0.25 ms can integrate (k_t > ~7e9 N/m) diverges
+    scatter = scatter_from_dict(
+        {"base": "none", "params": {"k_t": {"lower": 1.9e5, "upper": 2e10}}}, NOMINAL
+    )
+    spec = make_spec(
+        n=8, scatter=scatter, controllers=("passive", "af-afc"), scenarios=("step",),
+        chunk_size=3,
+    )  # fmt: skip
+    res = run(spec, tmp_path / "div")
+    df = res.samples
+    assert len(df) == 16
+    div = df[df["status"] == "diverged"]
+    assert 0 < len(div) < len(df)
+    assert div["rms_body_acc"].isna().all() and div["t_diverged"].notna().all()
+    assert div["status_detail"].str.startswith("diverged at t =").all()
+    assert (df.loc[df["status"] == "ok", "rms_body_acc"].notna()).all()
+    g = res.summary["groups"]["passive"]["step"]
+    assert g["status"]["diverged"] == len(div[div["controller"] == "passive"])
+    # diverged rows count as exceeding every limit
+    assert g["exceedance"]["travel"]["k"] >= g["status"]["diverged"]
+
+
+def test_saltelli_gives_sobol_indices(tmp_path: Path) -> None:
+    scatter = scatter_from_dict(
+        {"base": "none", "params": {"m_s": {"lower": 250.0, "upper": 350.0},
+                                     "k_s": {"rel": 0.1}}},
+        NOMINAL,
+    )  # fmt: skip
+    spec = make_spec(
+        n=8, sampler="saltelli", scatter=scatter, controllers=("passive",), scenarios=("step",),
+        chunk_size=8,
+    )  # fmt: skip
+    res = run(spec, tmp_path / "sal")
+    assert res.n_points == 8 * 4
+    s = res.sensitivity
+    row = s[(s["metric"] == "rms_body_acc") & (s["parameter"] == "m_s")].iloc[0]
+    assert np.isfinite(row["S1"]) and np.isfinite(row["ST"])
+    assert np.isfinite(row["spearman_rho"])
+
+
+def test_scattered_road_is_synthesised_per_sample(tmp_path: Path) -> None:
+    scatter = scatter_from_dict(
+        {"base": "none", "road": {"classes": ["B", "D"],
+                                  "speed": {"lower": 10.0, "upper": 30.0}}},
+        NOMINAL,
+    )  # fmt: skip
+    spec = make_spec(n=4, scatter=scatter, controllers=("passive",), scenarios=("iso8608",))
+    res = run(spec, tmp_path / "road")
+    df = res.samples
+    loop = make_loop("passive", NOMINAL)
+    for i in (0, 3):
+        row = df[df["sample"] == i].iloc[0]
+        road = make_road(
+            "iso8608", 1.0, 1e-3, road_class=row["road_class"], speed=float(row["road_speed"]),
+            seed=1,
+        )  # fmt: skip
+        r = simulate(loop, road, NOMINAL, jit=False)
+        ref = ride_metrics(r.t, r["zs"], r["zu"], r["zr"], r["zs_ddot"], r["force"],
+                           NOMINAL.m_s, NOMINAL.m_u, NOMINAL.k_t)  # fmt: skip
+        assert row["rms_body_acc"] == pytest.approx(ref["rms_body_acc"], rel=1e-12)
+
+
+def test_statistics_helpers() -> None:
+    p, lo, hi = mc.wilson(0, 10)
+    assert p == 0 and lo == 0 and 0.2 < hi < 0.35  # Wilson 95 %: [0, 0.278]
+    assert mc.wilson(5, 10)[1] == pytest.approx(0.2366, abs=1e-4)
+    m, lo, hi = mc.mean_ci(np.array([1.0, 2.0, 3.0, 4.0]))
+    assert m == 2.5 and hi - m == pytest.approx(3.182446 * np.std([1, 2, 3, 4], ddof=1) / 2)
+    d = np.random.default_rng(0).normal(1.0, 1.0, 400)
+    a = mc.bootstrap_mean_ci(d, np.random.default_rng(5))
+    b = mc.bootstrap_mean_ci(d, np.random.default_rng(5))
+    assert a == b and a[0] < np.mean(d) < a[1]
+    assert mc.convergence_steps(500) == [10, 20, 50, 100, 200, 500]
+    assert mc.convergence_steps(7) == [7]
+
+
+def test_progress_line() -> None:
+    import io
+
+    buf = io.StringIO()
+    bar = mc.Progress(100, 20, stream=buf)
+    bar.update(30)
+    text = buf.getvalue()
+    assert "50/100 samples" in text and "samples/s" in text and "left" in text
+
+
+# --------------------------------------------------------------------------- resume
+
+
+def test_existing_run_needs_resume(reference, capsys) -> None:
+    argv = ["montecarlo", "--n", "6", "--seed", "3", "--chunk-size", "2", "--workers", "1",
+            "--out", str(reference.out), *FAST]  # fmt: skip
+    code, _, err = cli(argv, capsys)
+    assert code == 2 and "--resume" in err and err.count("\n") == 1
+
+
+def test_resume_refuses_different_arguments(reference, capsys) -> None:
+    argv = ["montecarlo", "--n", "6", "--seed", "4", "--chunk-size", "2", "--workers", "1",
+            "--out", str(reference.out), "--resume", "--controllers", "passive,lqr",
+            *FAST]  # fmt: skip
+    code, _, err = cli(argv, capsys)
+    assert code == 2 and err.count("\n") == 1
+    assert "seed (stored 3, given 4)" in err and "controllers" in err
+
+
+def test_resume_of_a_finished_run_recomputes_nothing(reference, tmp_path: Path) -> None:
+    res = run(make_spec(), reference.out, resume=True)
+    assert res.chunks_resumed == res.chunks_total
+    pd.testing.assert_frame_equal(reference.samples, res.samples, check_exact=True)
+
+
+def test_kill_mid_way_then_resume_gives_the_uninterrupted_run(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "killed"
+    args = ["montecarlo", "--n", "64", "--seed", "11", "--chunk-size", "4", "--workers", "1",
+            "--controllers", "passive,skyhook,af-afc", *FAST]  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "study.cli", *args, "--out", str(out)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    chunks = out / "chunks"
+    deadline = time.monotonic() + 60
+    try:
+        while time.monotonic() < deadline:
+            if chunks.is_dir() and len(list(chunks.glob("chunk-*.parquet"))) >= 3:
+                break
+            if proc.poll() is not None:
+                break
+            time.sleep(0.01)
+        os.killpg(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+    done = len(list(chunks.glob("chunk-*.parquet")))
+    assert proc.returncode == -signal.SIGKILL, "the run finished before it could be killed"
+    assert 3 <= done < 16
+    assert not (out / "samples.parquet").exists()
+
+    code, _, _ = cli([*args, "--out", str(out), "--resume"], capsys)
+    assert code == 0
+    code, _, _ = cli([*args, "--out", str(tmp_path / "whole")], capsys)
+    assert code == 0
+    resumed = pd.read_parquet(out / "samples.parquet")
+    whole = pd.read_parquet(tmp_path / "whole" / "samples.parquet")
+    assert len(resumed) == 64 * 3 * 3
+    assert resumed["sample"].nunique() == 64
+    assert not resumed.duplicated(["sample", "controller", "scenario"]).any()
+    pd.testing.assert_frame_equal(resumed, whole, check_exact=True)
+    import json
+
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["chunks"]["resumed"] == done
+
+
+# --------------------------------------------------------------------------- bad input
+
+
+@pytest.mark.parametrize(
+    ("extra", "expected"),
+    [
+        (["--n", "0"], "n: must be an integer >= 1"),
+        (["--n", "-3"], "n: must be an integer >= 1"),
+        (["--n", "6", "--sampler", "sobol"], "power of two"),
+        (["--n", "4", "--controllers", "passive,foo"], "controllers: unknown controller 'foo'"),
+        (["--n", "4", "--scenarios", "bump"], "scenarios: unknown scenario 'bump'"),
+        (["--n", "4", "--scheduler", "tcp://127.0.0.1:1"], "scheduler: cannot reach tcp://127"),
+        (["--n", "4", "--scheduler", "nohost.invalid:8786"], "scheduler: cannot reach tcp://"),
+        (["--n", "4", "--scatter", "missing.toml"], "scatter: file not found"),
+        (["--n", "4", "--resume"], "resume: no run to resume"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line(extra, expected, tmp_path: Path, capsys) -> None:
+    argv = ["montecarlo", *extra, "--out", str(tmp_path / "o"), *FAST]
+    t0 = time.monotonic()
+    code, _, err = cli(argv, capsys)
+    assert code == 2
+    assert expected in err, err
+    assert err.count("\n") == 1, err
+    assert time.monotonic() - t0 < 15  # fails fast (no evaluation, no long connect timeout)
+
+
+@pytest.mark.parametrize(
+    ("toml", "expected"),
+    [
+        ("[params.m_x]\nrel = 0.1\n", "scatter.params.m_x: unknown plant parameter"),
+        ("[params.k_s]\nlower = 1.0\nupper = 2.0\n", "exclude the nominal value 16812"),
+        ('[params.k_s]\ndist = "normal"\nstd = 0.0\n', "k_s.std: width must be > 0"),
+        ("[params.k_s]\nlower = 17000.0\nupper = 16000.0\n", "k_s.upper: width must be > 0"),
+    ],
+)
+def test_bad_scatter_file_exits_2(toml: str, expected: str, tmp_path: Path, capsys) -> None:
+    f = tmp_path / "scatter.toml"
+    f.write_text(toml)
+    argv = ["montecarlo", "--n", "4", "--scatter", str(f), "--out", str(tmp_path / "o"), *FAST]
+    code, _, err = cli(argv, capsys)
+    assert code == 2 and expected in err and err.count("\n") == 1, err
+
+
+def test_cli_run_prints_the_summary_table(tmp_path: Path, capsys) -> None:
+    argv = ["montecarlo", "--n", "4", "--controllers", "lqr,af-afc", "--scenarios", "step",
+            "--workers", "1", "--out", str(tmp_path / "o"), *FAST]  # fmt: skip
+    code, out, _ = cli(argv, capsys)
+    assert code == 0
+    assert "scenario step" in out and "af-afc vs lqr" in out and "P(lift-off)" in out
+
+
+# --------------------------------------------------------------------------- Dask
+
+
+def test_local_cluster_equals_local_run(reference, tmp_path: Path) -> None:
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        res = run(make_spec(), tmp_path / "dask", scheduler=cluster.scheduler_address)
+    pd.testing.assert_frame_equal(reference.samples, res.samples, check_exact=True)
+    assert res.summary == reference.summary
+
+
+# --------------------------------------------------------------------------- slow tier
+
+
+@pytest.mark.slow
+def test_ctrl_c_then_resume(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "int"
+    args = ["montecarlo", "--n", "200", "--seed", "2", "--chunk-size", "4", "--workers", "2",
+            "--controllers", "passive,af-afc", *FAST]  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "study.cli", *args, "--out", str(out)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+    )
+    chunks = out / "chunks"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if chunks.is_dir() and len(list(chunks.glob("chunk-*.parquet"))) >= 4:
+            break
+        time.sleep(0.01)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert b"--resume" in err
+    code, _, _ = cli([*args, "--out", str(out), "--resume"], capsys)
+    assert code == 0
+    df = pd.read_parquet(out / "samples.parquet")
+    assert df["sample"].nunique() == 200 and len(df) == 200 * 2 * 3
+
+
+@pytest.mark.slow
+def test_jit_run_equals_simulate(tmp_path: Path) -> None:
+    res = run(make_spec(n=4, jit=True, controllers=CONTROLLER_NAMES, duration=2.0), tmp_path / "j")
+    assert len(res.samples) == 4 * 5 * 3
+    assert (res.samples["status"] != "failed").all()
