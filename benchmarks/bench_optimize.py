@@ -110,17 +110,22 @@ def main() -> None:
         runs.append((r, time.perf_counter() - t))
     ipopt_best = min(r.cost_final for r, _ in runs)
     target = ipopt_best + 0.01 * (f0 - ipopt_best)
-    print(f"start cost {f0:.5f}, Ipopt optimum {ipopt_best:.5f} ({runs[0][0].status}, "
-          f"{runs[0][0].iterations} iterations, {runs[0][1]:.1f} s in all); target = within 1 % "
-          f"of the improvement from the start: {target:.5f}")
+    print(
+        f"start cost {f0:.5f}, Ipopt optimum {ipopt_best:.5f} ({runs[0][0].status}, "
+        f"{runs[0][0].iterations} iterations, {runs[0][1]:.1f} s in all); target = within 1 % "
+        f"of the improvement from the start: {target:.5f}"
+    )
     ipopt_times = []
     for r, _ in runs:
         hits = [h["wall_s"] for h in r.history if h["objective"] <= target]
         ipopt_times.append(min(hits) if hits else float("inf"))
 
     rows = [("Ipopt (AD gradient, L-BFGS)", ipopt_times, ipopt_best)]
-    for label, method in (("L-BFGS-B (AD gradient)", "L-BFGS-B"), ("Nelder-Mead", "Nelder-Mead"),
-                          ("Powell", "Powell")):
+    for label, method in (
+        ("L-BFGS-B (AD gradient)", "L-BFGS-B"),
+        ("Nelder-Mead", "Nelder-Mead"),
+        ("Powell", "Powell"),
+    ):
         times, bests = [], []
         for _ in range(args.repeats):
             tr = Tracker(f, fg)
@@ -131,11 +136,19 @@ def main() -> None:
 
             opts = {"maxiter": 100000}
             if method == "L-BFGS-B":
-                res = optimize.minimize(tr.cost_grad, z0, jac=True, method=method,
-                                        bounds=bounds, callback=stop, options=opts)
+                res = optimize.minimize(
+                    tr.cost_grad,
+                    z0,
+                    jac=True,
+                    method=method,
+                    bounds=bounds,
+                    callback=stop,
+                    options=opts,
+                )
             else:
-                res = optimize.minimize(tr.cost, z0, method=method, bounds=bounds,
-                                        callback=stop, options=opts)
+                res = optimize.minimize(
+                    tr.cost, z0, method=method, bounds=bounds, callback=stop, options=opts
+                )
             del res
             times.append(tr.time_to(target))
             bests.append(tr.best)
