@@ -67,7 +67,7 @@ def rollout_function(loop: ClosedLoop, n_steps: int, jit: bool = False) -> ca.Fu
     """
     if not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
         raise ValueError(f"n_steps: must be an integer >= 1, got {n_steps!r}")
-    key = (id(loop), int(n_steps), bool(jit and compiler_available()))
+    key = (loop, int(n_steps), bool(jit and compiler_available()))  # loops hash by identity
     if key in _CACHE:
         return _CACHE[key]
     roll = loop.step.mapaccum("rollout", int(n_steps))
@@ -84,10 +84,26 @@ def rollout_function(loop: ClosedLoop, n_steps: int, jit: bool = False) -> ca.Fu
                 roll = _jit_function(x0, w, p, g, xs, ys)
         except RuntimeError:
             roll = loop.step.mapaccum("rollout", int(n_steps))
-    # keep the loop alive while its id is a cache key
     _CACHE[key] = roll
-    _LOOPS.append(loop)
     return roll
+
+
+def jit_options(opt_level: str = "-O2", name: str | None = None) -> dict:
+    """CasADi options to JIT-compile a Function with the system C compiler (quietly, in the
+    temporary directory)."""
+    opts = {
+        "jit": True,
+        "compiler": "shell",
+        "jit_temp_suffix": True,
+        "jit_options": {
+            "flags": [opt_level, "-w"],
+            "directory": tempfile.gettempdir() + os.sep,
+            "verbose": False,
+        },
+    }
+    if name:
+        opts["jit_name"] = name
+    return opts
 
 
 def _jit_function(x0, w, p, g, xs, ys) -> ca.Function:
@@ -97,21 +113,8 @@ def _jit_function(x0, w, p, g, xs, ys) -> ca.Function:
         [xs, ys],
         ["x0", "W", "p", "g"],
         ["X", "Y"],
-        {
-            "jit": True,
-            "compiler": "shell",
-            "jit_name": "suspension_rollout",
-            "jit_temp_suffix": True,
-            "jit_options": {
-                "flags": ["-O2", "-w"],
-                "directory": tempfile.gettempdir() + os.sep,
-                "verbose": False,
-            },
-        },
+        jit_options("-O2", "suspension_rollout"),
     )
-
-
-_LOOPS: list[ClosedLoop] = []
 
 
 def road_inputs(road: Road, ref: np.ndarray | float = 0.0) -> np.ndarray:

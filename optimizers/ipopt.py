@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import os
 import sys
 import tempfile
 import time
@@ -13,7 +12,7 @@ import casadi as ca
 import numpy as np
 
 from models.closed_loop import ClosedLoop
-from models.simulator import compiler_available
+from models.simulator import compiler_available, jit_options
 from optimizers.problem import NlpParts, TuningProblem, build_nlp
 
 #: Ipopt return statuses counted as converged.
@@ -211,18 +210,7 @@ def solve(
     if max_time is not None:
         opts["ipopt.max_wall_time"] = float(max_time)
     if jit and compiler_available():
-        opts.update(
-            {
-                "jit": True,
-                "compiler": "shell",
-                "jit_temp_suffix": True,
-                "jit_options": {
-                    "flags": ["-O1", "-w"],
-                    "directory": tempfile.gettempdir() + os.sep,
-                    "verbose": False,
-                },
-            }
-        )
+        opts.update(jit_options("-O1"))
     # The callback prints progress and remembers the best feasible iterate: Ipopt returns
     # its last iterate, which after an iteration or time limit can be worse than an earlier one.
     progress = _Progress(

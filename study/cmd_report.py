@@ -14,7 +14,6 @@ import os
 import shlex
 import time
 import uuid
-from importlib import metadata
 from pathlib import Path
 
 from models import controllers as ctl
@@ -24,6 +23,7 @@ from models.parameters import PARAM_DESCRIPTIONS, PARAM_UNITS, PARAMETER_SETS
 from reports.html import SECTIONS, Missing, ReportContext, build_html
 from reports.loader import Study, load_study
 from study.errors import RunFailed, UserError
+from study.output import versions
 from study.runs import ACTUATOR_METRIC_UNITS
 
 #: Factory of each controller (its docstring's first line describes the structure).
@@ -251,13 +251,7 @@ def _controllers(study: Study) -> dict[str, dict]:
 
 
 def _builder_versions() -> dict[str, str]:
-    out = {}
-    for pkg in ("suspension-study", "matplotlib", "pandas", "weasyprint"):
-        try:
-            out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            out[pkg] = "not installed"
-    return out
+    return versions(("suspension-study", "matplotlib", "pandas", "weasyprint"))
 
 
 def report_context(study: Study, root: Path) -> ReportContext:

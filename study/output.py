@@ -36,10 +36,10 @@ _PACKAGES = (
 _ARGV: dict[str, list[str]] = {}
 
 
-def versions() -> dict[str, str]:
+def versions(packages: tuple[str, ...] = _PACKAGES) -> dict[str, str]:
     """Versions of Python and the packages that shape the numbers."""
     out = {"python": platform.python_version()}
-    for pkg in _PACKAGES:
+    for pkg in packages:
         try:
             out[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:
