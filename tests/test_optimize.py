@@ -217,3 +217,40 @@ def test_powell_alternative_judged_like_ipopt():
     assert res.feasible_final == bool(np.max(g) <= 1 + 1e-4)
     if res.success:
         assert res.cost_final <= res.cost_initial + 1e-12
+
+
+def test_cli_robust_and_pareto(tmp_path, capsys):
+    """--robust K reports nominal and robust designs side by side; --pareto writes the front."""
+    out = tmp_path / "rob"
+    main(
+        [
+            "optimize",
+            "--controller",
+            "skyhook",
+            "--tune",
+            "c_sky",
+            "--duration",
+            "1",
+            "--max-iter",
+            "2",
+            "--robust",
+            "2",
+            "--pareto",
+            "2",
+            "--quiet",
+            "--out",
+            str(out),
+        ]
+    )
+    capsys.readouterr()
+    r = json.loads((out / "result.json").read_text())["controllers"]["skyhook"]
+    side = r["robust"]["side_by_side"]
+    assert set(side) == {"nominal", "robust"}
+    for v in side.values():
+        assert np.isfinite(v["cost_on_nominal"]) and np.isfinite(v["cost_on_scatter_mean"])
+    assert r["robust"]["k"] == 2
+    import pandas as pd
+
+    front = pd.read_csv(out / "pareto.csv")
+    assert list(front["travel_factor"]) == [1.0, 0.5]
+    assert (out / "pareto.png").is_file()
