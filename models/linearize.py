@@ -274,9 +274,6 @@ def _compiled(loop: ClosedLoop, frozen: tuple[str, ...]) -> _Compiled:
     g = ca.SX.sym("g", loop.step.size1_in(3))
     w = ca.SX.sym("w", 3)
     x_next, y = loop.step(x, w, p, g)
-    # loops without extra outputs return one spurious trailing row (vertcat of a 1x0 slice in
-    # build_closed_loop); keep the named outputs only
-    y = y[: len(loop.output_names)]
     xk = ca.vertcat(*[x[int(i)] for i in keep]) if keep.size else ca.SX(0, 1)
     xn_k = x_next[keep.tolist()] if keep.size else ca.SX(0, 1)
     outs = [

@@ -196,14 +196,13 @@ def ks_peak(v: ca.MX) -> ca.MX:
 
 
 def wk_filter_matrices(dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Discrete state space (bilinear) of the ISO 2631-1 Wk weighting at sample time dt."""
+    """Discrete state space of the ISO 2631-1 Wk weighting at sample time dt: the same
+    prewarped sections :func:`models.metrics.iso2631_awk` uses, so passive scores 1.0."""
     from scipy import signal
 
-    from models.metrics import wk_weighting_tf
+    from models.metrics import _wk_sos
 
-    num, den = wk_weighting_tf()
-    a, b, c, d, _ = signal.cont2discrete(signal.tf2ss(num, den), dt, method="bilinear")
-    return a, b, c, d
+    return signal.zpk2ss(*signal.sos2zpk(_wk_sos(dt)))
 
 
 @dataclass(frozen=True, eq=False)

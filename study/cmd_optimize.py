@@ -302,10 +302,15 @@ def _write_gains(
             doc = tomllib.loads(path_existing.read_text())
         except tomllib.TOMLDecodeError:
             doc = {}
-    meta_params = doc.get("meta", {}).get("params")
-    if meta_params not in (None, settings.params.name):
-        doc = {}  # a file for another parameter set is replaced only by new successes below
-    kept = []
+    meta = doc.get("meta") if isinstance(doc.get("meta"), dict) else {}
+    if (meta.get("params"), meta.get("dt")) not in (
+        (None, None),
+        (settings.params.name, settings.dt),
+    ):
+        doc = {}  # sections tuned for another parameter set or dt are not kept under this meta
+    kept = [n for n, r in results.items() if not r.success and n in doc]
+    if not any(r.success for r in results.values()):
+        return kept  # nothing new: leave an existing gains.toml untouched
     doc["meta"] = {
         "params": settings.params.name,
         "dt": settings.dt,
@@ -317,8 +322,6 @@ def _write_gains(
     }
     for name, r in results.items():
         if not r.success:
-            if name in doc:
-                kept.append(name)
             continue
         spec = {s: None for s in r.decisions}
         doc[name] = {
@@ -345,6 +348,8 @@ def run(args: argparse.Namespace) -> int:
     names = list(TUNABLE) if args.controller == "all" else [args.controller]
     if args.tune and len(names) > 1:
         raise UserError("tune: a gain list needs a single --controller")
+    if args.method == "powell" and (args.robust or args.pareto or args.starts > 1):
+        raise UserError("method: --robust, --pareto and --starts run Ipopt; use --method ipopt")
     results: dict[str, TuningResult] = {}
     metrics: dict[str, Any] = {}
     stability: dict[str, Any] = {}

@@ -45,7 +45,7 @@ def load_params(spec: str) -> PlantParams:
         )
     data = _read_toml(path, "params")
     base_name = data.pop("base", "paper")
-    if base_name not in PARAMETER_SETS:
+    if not isinstance(base_name, str) or base_name not in PARAMETER_SETS:
         allowed = ", ".join(PARAMETER_SETS)
         raise UserError(f"params.base: unknown parameter set {base_name!r} (allowed: {allowed})")
     table = data.pop("params", {})
@@ -83,6 +83,8 @@ def load_gains_file(path: str | Path | None) -> dict[str, dict[str, float]]:
         if not isinstance(section, dict) or "gains" not in section:
             raise UserError(f"gains.{name}: expected a [{name}.gains] table")
         gains = section["gains"]
+        if not isinstance(gains, dict):
+            raise UserError(f"gains.{name}.gains: must be a table of gain = value")
         for k, v in gains.items():
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
                 raise UserError(f"gains.{name}.{k}: must be a finite number, got {v!r}")
@@ -94,4 +96,10 @@ def gains_file_meta(path: str | Path | None) -> dict[str, Any]:
     """The ``[meta]`` table of a gains file (empty if none)."""
     if path is None:
         return {}
-    return dict(_read_toml(Path(path), "gains").get("meta", {}))
+    meta = _read_toml(Path(path), "gains").get("meta", {})
+    if not isinstance(meta, dict):
+        raise UserError("gains.meta: must be a table")
+    dt = meta.get("dt", 1.0)
+    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
+        raise UserError(f"gains.meta.dt: must be a number > 0 s, got {dt!r}")
+    return dict(meta)

@@ -729,9 +729,6 @@ def _outputs_only(roll: ca.Function, loop: ClosedLoop, n_steps: int) -> ca.Funct
     p = ca.MX.sym("p", roll.size1_in(2))
     g = ca.MX.sym("g", roll.size1_in(3))
     _, ys = roll(x0, w, p, g)
-    # keep the named outputs only: loops without extra outputs have one spurious trailing row
-    # (vertcat of a 1x0 slice in models.closed_loop.build_closed_loop)
-    ys = ys[: len(loop.output_names), :]
     return ca.Function("rollout_outputs", [x0, w, p, g], [ys], ["x0", "W", "p", "g"], ["Y"])
 
 

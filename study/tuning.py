@@ -100,6 +100,11 @@ def load_tuning_config(path: str | None) -> TuningConfig:
     for k in data:
         if k not in _CONFIG_KEYS:
             raise UserError(f"config.{k}: unknown setting (allowed: {', '.join(_CONFIG_KEYS)})")
+    for k in ("bounds", "start", "tune", "limits"):
+        _table(f"config.{k}", data.get(k, {}))
+    for k in ("bounds", "start"):
+        for ctrl, table in data.get(k, {}).items():
+            _table(f"config.{k}.{ctrl}", table)
     bounds: dict[str, dict[str, tuple[float, float]]] = {}
     for ctrl, table in data.get("bounds", {}).items():
         _check_controller(f"config.bounds.{ctrl}", ctrl)
@@ -128,6 +133,7 @@ def load_tuning_config(path: str | None) -> TuningConfig:
         if not isinstance(s, dict) or "road" not in s:
             raise UserError(f"config.scenarios[{i}]: needs at least road = '<name>'")
         s.setdefault("name", s["road"])
+        _table(f"config.scenarios[{i}].settings", s.get("settings", {}))
         _num(f"config.scenarios[{i}].weight", s.get("weight", 1.0))
     lim = data.get("limits", {})
     for k in lim:
@@ -155,6 +161,12 @@ def load_tuning_config(path: str | None) -> TuningConfig:
         cost=str(data.get("cost", "rms_body_acc")),
         limits=Limits(travel=travel, tyre_lift_off=tyre, force=force),
     )
+
+
+def _table(field_name: str, v: Any) -> dict:
+    if not isinstance(v, dict):
+        raise UserError(f"{field_name}: must be a table, got {v!r}")
+    return v
 
 
 def _check_controller(field_name: str, name: str) -> bool:

@@ -126,6 +126,9 @@ def _run_cli(args, capsys):
         ("[limits]\ntravel = -1.0\n", "limits.travel"),
         ('colour = "red"\n', "config.colour"),
         ("[bounds.skyhook\n", "config"),
+        ("bounds = 3\n", "config.bounds"),
+        ("limits = 3\n", "config.limits"),
+        ('[[scenarios]]\nroad = "sine"\nsettings = "x"\n', "config.scenarios[0].settings"),
     ],
 )
 def test_cli_bad_config(tmp_path, capsys, config, field):
@@ -254,3 +257,70 @@ def test_cli_robust_and_pareto(tmp_path, capsys):
     front = pd.read_csv(out / "pareto.csv")
     assert list(front["travel_factor"]) == [1.0, 0.5]
     assert (out / "pareto.png").is_file()
+
+
+@pytest.mark.parametrize(
+    ("text", "field"),
+    [
+        ("[skyhook]\ngains = 3\n", "gains.skyhook.gains"),
+        ("meta = 3\n", "gains.meta"),
+        ('[meta]\ndt = "fast"\n', "gains.meta.dt"),
+    ],
+)
+def test_bad_gains_file_types_are_user_errors(tmp_path, capsys, text, field):
+    gains = tmp_path / "g.toml"
+    gains.write_text(text)
+    code, err = _run_cli(
+        [
+            "simulate",
+            "--controller",
+            "skyhook",
+            "--road",
+            "sine",
+            "--duration",
+            "0.2",
+            "--gains",
+            str(gains),
+            "--out",
+            str(tmp_path / "o"),
+        ],
+        capsys,
+    )
+    assert code == 2 and len(err) == 1 and field in err[0], err
+
+
+def test_failed_run_leaves_existing_gains_file_untouched(tmp_path, capsys):
+    """A failing tuning for another parameter set must not drop gains tuned before."""
+    import tomli_w
+
+    out = tmp_path / "opt"
+    out.mkdir()
+    good = {
+        "meta": {"params": "paper", "dt": 0.001},
+        "skyhook": {"success": True, "gains": {"c_sky": 1234.0}},
+    }
+    (out / "gains.toml").write_bytes(tomli_w.dumps(good).encode())
+    before = (out / "gains.toml").read_bytes()
+    code = main(
+        [
+            "optimize",
+            "--controller",
+            "skyhook",
+            "--tune",
+            "c_sky",
+            "--duration",
+            "1",
+            "--max-iter",
+            "1",
+            "--travel",
+            "0.0005",
+            "--params",
+            "alleyne1995",
+            "--quiet",
+            "--out",
+            str(out),
+        ]
+    )
+    capsys.readouterr()
+    assert code == 1
+    assert (out / "gains.toml").read_bytes() == before
