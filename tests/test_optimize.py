@@ -175,9 +175,13 @@ def test_cli_optimize_writes_outputs_and_never_overwrites_good_gains(tmp_path, c
     for key in ("status", "success", "cost_initial", "cost_final", "iterations", "wall_s", "gains"):
         assert key in r
     assert (out / "history.csv").is_file() and (out / "manifest.json").is_file()
-    gains = tomllib.loads((out / "gains.toml").read_text())
-    assert gains["meta"]["params"] == "paper"
-    assert ("skyhook" in gains) == r["success"]
+    if r["success"]:
+        gains = tomllib.loads((out / "gains.toml").read_text())
+        assert gains["meta"]["params"] == "paper"
+        assert gains["meta"]["dt"] == 0.001
+        assert "skyhook" in gains
+    else:  # nothing usable: no gains file is written at all
+        assert not (out / "gains.toml").exists()
     assert code == (0 if r["success"] else 1)
     # A run that cannot succeed (max-iter 1) must not replace an existing good section.
     good = {"meta": {"params": "paper"}, "skyhook": {"success": True, "gains": {"c_sky": 1234.0}}}
