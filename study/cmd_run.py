@@ -15,7 +15,7 @@ Steps and their folders under ``--out``:
 Each step calls its subcommand's ``run(args)`` in-process with a Namespace from the real
 parser, so the defaults are exactly the commands'. A step is reused when its inputs have
 not changed: the key is a SHA-256 of its argument list (with the output folder written as
-``<out>``), the package version and the content of the files it reads (parameter file,
+``<out>``), the package version with a hash of its code and the content of the files it reads (parameter file,
 tuned gains), stored with the command line, wall time and exit code in
 ``<out>/<step>/.step.json``. A step that runs again is written into a fresh folder; the
 previous one is kept aside and put back if the step fails, so a failure never destroys an
@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import hashlib
 import json
 import shlex
@@ -329,11 +330,32 @@ def gains_digest(path: Path) -> str:
 
 
 def package_version() -> str:
-    """Installed version of this package."""
+    """Installed version of this package plus a hash of the code that computes the results.
+
+    The hash covers every source file of ``models``, ``optimizers`` and ``study``, so that a
+    changed model or command invalidates the cached steps even when the version number
+    stays the same (as it does in an editable install).
+    """
     try:
-        return metadata.version("suspension-study")
+        version = metadata.version("suspension-study")
     except metadata.PackageNotFoundError:  # pragma: no cover - running from a source tree
-        return "unknown"
+        version = "unknown"
+    return f"{version}+{_code_hash()}"
+
+
+@functools.lru_cache(maxsize=1)
+def _code_hash() -> str:
+    import models
+    import optimizers
+    import study
+
+    h = hashlib.sha256()
+    for pkg in (models, optimizers, study):
+        root = Path(pkg.__file__).parent
+        for f in sorted(root.glob("*.py")):
+            h.update(f.name.encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:16]
 
 
 def step_hash(argv: list[str], out: Path, inputs: dict[str, str]) -> str:
