@@ -15,8 +15,8 @@ Steps and their folders under ``--out``:
 Each step calls its subcommand's ``run(args)`` in-process with a Namespace from the real
 parser, so the defaults are exactly the commands'. A step is reused when its inputs have
 not changed: the key is a SHA-256 of its argument list (with the output folder written as
-``<out>``), the package version with a hash of its code and the content of the files it reads (parameter file,
-tuned gains), stored with the command line, wall time and exit code in
+``<out>``), the package version with a hash of its code and the content of the files it
+reads (parameter file, tuned gains), stored with the command line, wall time and exit code in
 ``<out>/<step>/.step.json``. A step that runs again is written into a fresh folder; the
 previous one is kept aside and put back if the step fails, so a failure never destroys an
 earlier result. ``<out>/run.json`` records what happened to every step in the last run.
