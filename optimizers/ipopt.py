@@ -29,6 +29,12 @@ LIMIT_STATUSES = (
 FEAS_TOL = 1e-4
 
 
+def is_feasible(g: np.ndarray) -> bool:
+    """Whether normalised constraint values are all finite and ``<= 1`` within FEAS_TOL."""
+    g = np.asarray(g, float)
+    return bool(np.all(np.isfinite(g)) and np.max(g, initial=-np.inf) <= 1 + FEAS_TOL)
+
+
 @dataclass(frozen=True)
 class TuningResult:
     """Outcome of tuning one controller.
@@ -259,12 +265,12 @@ def solve(
             )
         z = np.array(sol["x"]).ravel()
         f, g, sc = (np.array(v).ravel() for v in evaluate(z))
-        feasible = bool(np.all(np.isfinite(g)) and np.max(g, initial=-np.inf) <= 1 + FEAS_TOL)
+        feasible = is_feasible(g)
         picked = "last iterate"
         if progress.best_z is not None and (not feasible or progress.best_f < float(f[0])):
             z = progress.best_z
             f, g, sc = (np.array(v).ravel() for v in evaluate(z))
-            feasible = bool(np.all(np.isfinite(g)) and np.max(g, initial=-np.inf) <= 1 + FEAS_TOL)
+            feasible = is_feasible(g)
             picked = f"best feasible iterate ({progress.best_k})"
         run = {
             "start": k,
@@ -280,7 +286,7 @@ def solve(
         if np.isfinite(f[0]) and (best is None or key < best[0]):
             best = (key, run, z, f, g, sc)
     wall = time.perf_counter() - t0
-    feasible0 = bool(np.all(np.isfinite(g0)) and np.max(g0, initial=-np.inf) <= 1 + FEAS_TOL)
+    feasible0 = is_feasible(g0)
     if best is None:
         run = runs[0]
         return TuningResult(

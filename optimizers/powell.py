@@ -16,7 +16,7 @@ import numpy as np
 from scipy import optimize
 
 from models.closed_loop import ClosedLoop
-from optimizers.ipopt import FEAS_TOL, TuningResult
+from optimizers.ipopt import TuningResult, is_feasible
 from optimizers.problem import NlpParts, TuningProblem, build_nlp
 
 PENALTY = 100.0  #: weight of the L1 constraint penalty (cost is O(1), so violations dominate)
@@ -104,8 +104,8 @@ def solve_powell(
         status += "maximum wall time exceeded"
         converged, n_it = False, len(history)
     f, g, sc = evaluate(z)
-    feasible0 = bool(np.all(np.isfinite(g0)) and np.max(g0, initial=-np.inf) <= 1 + FEAS_TOL)
-    feasible = bool(np.all(np.isfinite(g)) and np.max(g, initial=-np.inf) <= 1 + FEAS_TOL)
+    feasible0 = is_feasible(g0)
+    feasible = is_feasible(g)
     improved = (not feasible0) or f <= f0 + 1e-12
     success = feasible and improved and np.isfinite(f)
     msg = (
