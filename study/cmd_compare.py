@@ -78,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
             out.path("manifest.json"),
             out.manifest(
                 "compare",
-                {k: v for k, v in vars(args).items() if k != "func"},
+                vars(args),
                 controllers=names,
                 gains=gains,
                 road={"name": road.name, **road.settings},

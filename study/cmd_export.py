@@ -211,7 +211,7 @@ def run(args: argparse.Namespace) -> int:
             od.path("manifest.json"),
             od.manifest(
                 "export",
-                {k: v for k, v in vars(args).items() if k != "func"},
+                vars(args),
                 controller=args.controller,
                 gains=exp.gains,
                 settings=settings.describe(),

@@ -80,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
             out.path("manifest.json"),
             out.manifest(
                 "force-tracking",
-                {k: v for k, v in vars(args).items() if k != "func"},
+                vars(args),
                 gains=next(iter(runs.values()))[0].gains,
                 settings=settings.describe(),
             ),

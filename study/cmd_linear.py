@@ -344,7 +344,7 @@ def run(args: argparse.Namespace) -> int:
             out.path("manifest.json"),
             out.manifest(
                 "linear",
-                {k: v for k, v in vars(args).items() if k != "func"},
+                vars(args),
                 controllers=names,
                 gains={n: settings.gains.get(n, {}) for n in names},
                 settings=settings.describe(),

@@ -175,7 +175,7 @@ def run(args: argparse.Namespace) -> int:
         scheduler=args.scheduler,
         resume=args.resume,
         progress=not args.no_progress,
-        arguments={k: v for k, v in vars(args).items() if k != "func"},
+        arguments=vars(args),
     )
     print(summary_text(result))
     t = result.timings

@@ -417,7 +417,7 @@ def run(args: argparse.Namespace) -> int:
             out.path("manifest.json"),
             out.manifest(
                 "optimize",
-                {k: v for k, v in vars(args).items() if k != "func"},
+                vars(args),
                 settings=settings.describe(),
             ),
         )

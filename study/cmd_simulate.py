@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
             out.path("manifest.json"),
             out.manifest(
                 "simulate",
-                {k: v for k, v in vars(args).items() if k != "func"},
+                vars(args),
                 controller=args.controller,
                 gains=res.gains,
                 road={"name": road.name, **road.settings},
