@@ -93,6 +93,13 @@ def default_design(ts: float = 1e-3, params: PlantParams | None = None) -> Force
     return design_force_loop(params or get_params("paper"), ts)
 
 
+#: Tuning range of the PI gains: a factor of the designed values either way. Far outside it
+#: the force loop leaves the region its linearised margins describe: at 24 times the designed
+#: Kp (AF, paper set) the valve saturates into a chaotic cycle whose sensitivities overflow
+#: and Ipopt stops with Invalid_Number_Detected (docs/MODEL.md, tuning).
+PI_RANGE = 4.0
+
+
 def force_loop_specs(design: ForceLoopDesign, paper: bool = False) -> list[GainSpec]:
     """Gains of the force loop of ``design``; ``paper``: the paper's loop (K_ff 0, Kp 1, Ki 0.5).
 
@@ -102,8 +109,16 @@ def force_loop_specs(design: ForceLoopDesign, paper: bool = False) -> list[GainS
     ki = PAPER_FORCE_LOOP["Ki"] if paper else design.Ki
     k_ff = PAPER_FORCE_LOOP["K_ff"] if paper else design.K_ff
     return [
-        GainSpec("Kp", kp, "1", "PI proportional gain (normalised)", 0.01, 20.0, positive=True),
-        GainSpec("Ki", ki, "1/s", "PI integral gain (normalised)", 1e-3, 2000.0),
+        GainSpec(
+            "Kp",
+            kp,
+            "1",
+            "PI proportional gain (normalised)",
+            kp / PI_RANGE,
+            kp * PI_RANGE,
+            positive=True,
+        ),
+        GainSpec("Ki", ki, "1/s", "PI integral gain (normalised)", ki / PI_RANGE, ki * PI_RANGE),
         GainSpec(
             "f_max",
             design.f_max,
@@ -471,10 +486,28 @@ def _af2_estimator_specs(params: PlantParams) -> list[GainSpec]:
     0 < m' < 2 m_s for any true mass above 0.8 nominal m_s.
     """
     m_nom = params.m_s
+    # K_sa and K_sd scale the estimator's inputs: they set how it learns the mass, not the
+    # control law, so they are not tuned against comfort by default (``--tune`` still can)
     return [
-        GainSpec("K_sa", 0.2, "s^2/m", "AF2 body-acceleration scale", 1e-3, 10.0, positive=True),
         GainSpec(
-            "K_sd", 20.0, "1/m", "AF2 suspension-deflection scale", 0.5, 1000.0, positive=True
+            "K_sa",
+            0.2,
+            "s^2/m",
+            "AF2 body-acceleration scale",
+            1e-3,
+            10.0,
+            tunable=False,
+            positive=True,
+        ),
+        GainSpec(
+            "K_sd",
+            20.0,
+            "1/m",
+            "AF2 suspension-deflection scale",
+            0.5,
+            1000.0,
+            tunable=False,
+            positive=True,
         ),
         GainSpec(
             "K_o2",

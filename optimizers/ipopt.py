@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -18,6 +19,12 @@ from suspension_study.optimizers.problem import (
     violations,
 )
 from suspension_study.optimizers.result import FEAS_TOL, TuningResult, is_feasible
+
+#: Acceptable-level stop of Ipopt (see :func:`solve`): scaled optimality error, relative cost
+#: change per iteration, consecutive iterations.
+ACCEPTABLE_TOL = 1e-2
+ACCEPTABLE_OBJ_CHANGE = 1e-4
+ACCEPTABLE_ITER = 5
 
 #: Ipopt return statuses counted as converged.
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
@@ -71,19 +78,28 @@ class _Progress(IterationCallback):
             self.interrupt = exc
             return [1]
 
+    def line(self, k: int, f: float, viol: float) -> str:
+        """One interpreted line of an iteration: cost against passive, violation, feasible."""
+        state = "feasible" if viol <= FEAS_TOL else "infeasible"
+        if not np.isfinite(f):
+            gain = "no cost"
+        else:
+            gain = f"{abs(1.0 - f) * 100:.1f} % {'better' if f <= 1 else 'worse'} than passive"
+        best = f", best feasible {self.best_f:.4f}" if np.isfinite(self.best_f) else ""
+        return (
+            f"   {self.label} iter {k:3d}  cost {f:.4f} ({gain})  "
+            f"max constraint violation {viol:.1e} ({state}{best})"
+        )
+
     def _record(self, arg):
         f = float(arg[1])
         g = np.array(arg[2]).ravel()
         viol = float(max(0.0, np.max(g, initial=-np.inf) - 1.0)) if g.size else 0.0
-        if self.verbose:
-            print(
-                f"   {self.label} iter {self.k:3d}  cost {f:.6f}  constraint violation {viol:.3e}",
-                file=self.stream,
-                flush=True,
-            )
         self.times.append(time.perf_counter() - self.t0)
         if np.isfinite(f) and viol <= FEAS_TOL and f < self.best_f:
             self.best_f, self.best_z, self.best_k = f, np.array(arg[0]).ravel(), self.k
+        if self.verbose:
+            print(self.line(self.k, f, viol), file=self.stream, flush=True)
         self.k += 1
         return [0]
 
@@ -209,6 +225,7 @@ def solve(
     jit: bool = False,
     margin_start: bool = True,
     should_stop: Callable[[], object] | None = None,
+    log_file: str | Path | None = None,
 ) -> TuningResult:
     """Tune ``problem`` with Ipopt.
 
@@ -242,6 +259,9 @@ def solve(
         Polled at every Ipopt iteration; when it returns true Ipopt is stopped and
         ``KeyboardInterrupt`` is raised (the command line passes its signal flag). A
         ``KeyboardInterrupt`` raised inside the iteration callback (Ctrl-C) does the same.
+    log_file : path, optional
+        Ipopt's own iteration log (print level 5) goes to this file; the console gets one
+        interpreted line per iteration (``print_level > 0``).
     """
     t0 = time.perf_counter()
     parts = parts or build_nlp(problem, loop, passive_loop, jit=jit)
@@ -254,14 +274,23 @@ def solve(
         "ipopt.print_level": int(print_level),
         "ipopt.sb": "yes",
         "ipopt.tol": 1e-6,
-        "ipopt.acceptable_tol": 1e-4,
-        "ipopt.acceptable_iter": 5,
+        # Solved_To_Acceptable_Level: for ACCEPTABLE_ITER consecutive iterations the cost
+        # changes by less than ACCEPTABLE_OBJ_CHANGE (relative), the constraints hold and the
+        # scaled optimality error is below ACCEPTABLE_TOL (the cost of a simulated, smoothed
+        # loop is not resolved to Ipopt's default 1e-6 optimality)
+        "ipopt.acceptable_tol": ACCEPTABLE_TOL,
+        "ipopt.acceptable_iter": ACCEPTABLE_ITER,
+        "ipopt.acceptable_obj_change_tol": ACCEPTABLE_OBJ_CHANGE,
+        "ipopt.acceptable_constr_viol_tol": FEAS_TOL,
         "ipopt.constr_viol_tol": FEAS_TOL,
         "ipopt.nlp_scaling_method": "gradient-based",
         "print_time": False,
     }
     if max_time is not None:
         opts["ipopt.max_wall_time"] = float(max_time)
+    if log_file is not None:
+        opts["ipopt.output_file"] = str(log_file)
+        opts["ipopt.file_print_level"] = 5
     # The callback prints progress and remembers the best feasible iterate: Ipopt returns
     # its last iterate, which after an iteration or time limit can be worse than an earlier one.
     progress = _Progress(

@@ -93,6 +93,12 @@ class Limits:
         Peak actuator force limit, N (None: no force constraint).
     travel_factor : float
         Multiplier of the travel limit (for Pareto sweeps; 1 = the limit itself).
+    peak_allowance : float
+        Fraction by which the peaks referenced to the passive suspension (travel with
+        ``travel='passive'``, lift-off where passive lifts off) may exceed passive's, >= 0.
+        Default 0.05: the active hardware with its controller switched off already exceeds
+        passive's peaks on the 6 cm step (docs/MODEL.md), so 0 poses a problem no design of
+        some controllers can meet.
     mean_power : float or None
         Limit of the mean hydraulic supply power P_s |Q_L| on every scenario, W (None: none).
     disk_margin : float or None
@@ -108,6 +114,7 @@ class Limits:
     tyre_lift_off: bool = True
     force: float | None = 2000.0
     travel_factor: float = 1.0
+    peak_allowance: float = 0.05
     mean_power: float | None = None
     disk_margin: float | None = 0.3
     min_damping: float | None = 0.1
@@ -206,6 +213,8 @@ class TuningProblem:
         lim = self.limits
         if not np.isfinite(lim.travel_factor) or lim.travel_factor <= 0:
             raise TuningError(f"limits.travel_factor: must be > 0, got {lim.travel_factor}")
+        if not np.isfinite(lim.peak_allowance) or not 0 <= lim.peak_allowance < 1:
+            raise TuningError(f"limits.peak_allowance: must be in [0, 1), got {lim.peak_allowance}")
         if lim.force is not None and (not np.isfinite(lim.force) or lim.force <= 0):
             raise TuningError(f"limits.force: must be > 0 N, got {lim.force}")
         if lim.mean_power is not None and not lim.mean_power > 0:
@@ -228,10 +237,14 @@ class TuningProblem:
         return np.array([d.to_z(d.start) for d in self.decisions])
 
     def gains_of(self, z: np.ndarray) -> dict[str, float]:
-        """Full gain dict (fixed + decoded decision variables) of a scaled point."""
+        """Full gain dict (fixed + decoded decision variables) of a scaled point.
+
+        Each gain is clipped to its bounds: Ipopt may end a hair outside them (its bounds are
+        relaxed by ``bound_relax_factor``, 1e-8), which would give e.g. H = -1e-8.
+        """
         out = dict(self.fixed_gains)
         for d, zi in zip(self.decisions, np.asarray(z, float), strict=True):
-            out[d.name] = float(d.from_z(float(zi)))
+            out[d.name] = float(np.clip(d.from_z(float(zi)), d.lower, d.upper))
         return out
 
 
@@ -362,7 +375,8 @@ def build_nlp(
             cost = cost + s.weight / total_w / len(problem.params) * value / ref["cost"]
             tag = f"{s.name}#{k}" if len(problem.params) > 1 else s.name
             lim = problem.limits
-            travel = ref["peak_susp_defl"] if lim.travel == "passive" else float(lim.travel)
+            allow = 1.0 + lim.peak_allowance
+            travel = allow * ref["peak_susp_defl"] if lim.travel == "passive" else float(lim.travel)
             travel *= lim.travel_factor
             cons.append(ks_peak((y[i_susp, :] / travel) ** 2))
             cons_names.append(f"travel[{tag}] (peak |zs-zu| <= {travel:.4g} m)")
@@ -370,7 +384,8 @@ def build_nlp(
             limits.append(travel)
             senses.append("<=")
             if lim.tyre_lift_off:
-                lift_lim = max(1.0, ref["lift_off_ratio"])
+                lift_ref = ref["lift_off_ratio"]
+                lift_lim = allow * lift_ref if lift_ref > 1 else 1.0
                 lift = params.k_t * y[i_tyre, :] / params.static_tyre_load / lift_lim
                 cons.append(ks_peak(lift))
                 cons_names.append(f"lift_off[{tag}] (k_t(zu-zr)/static load <= {lift_lim:.3g})")

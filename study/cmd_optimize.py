@@ -101,6 +101,14 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
         "(default: none)",
     )
     p.add_argument(
+        "--peak-allowance",
+        type=_margin_arg(1.0),
+        metavar="F",
+        help="fraction by which peak travel and tyre lift-off may exceed passive's where they "
+        "are referenced to passive (default 0.05: the active hardware with its controller off "
+        "already exceeds passive's peaks, see docs/MODEL.md)",
+    )
+    p.add_argument(
         "--disk-margin",
         type=_margin_arg(2.0),
         metavar="A",
@@ -228,6 +236,8 @@ def _config(args: argparse.Namespace) -> TuningConfig:
         lim = replace(lim, travel=travel)
     if args.force_limit:
         lim = replace(lim, force=args.force_limit)
+    if getattr(args, "peak_allowance", None) is not None:
+        lim = replace(lim, peak_allowance=args.peak_allowance)
     if getattr(args, "max_mean_power", None):
         lim = replace(lim, mean_power=args.max_mean_power)
     changes["limits"] = lim
@@ -310,7 +320,7 @@ def run(args: argparse.Namespace) -> int:
         OutputDir(target, command="optimize", force=args.force) as out,
     ):
         for name in names:
-            r, m, st = tune_one(name, settings, cfg, options)
+            r, m, st = tune_one(name, settings, cfg, options, log_dir=out.path("."))
             signals.check()  # an interrupt CasADi swallowed: stop before the next controller
             results[name], metrics[name], stability[name] = r, m, st
             verdict = (

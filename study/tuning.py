@@ -63,7 +63,7 @@ class TuningConfig:
     limits: Limits = field(default_factory=Limits)
 
 
-_LIMIT_KEYS = ("travel", "force", "tyre_lift_off", "disk_margin", "min_damping")
+_LIMIT_KEYS = ("travel", "force", "tyre_lift_off", "peak_allowance", "disk_margin", "min_damping")
 _CONFIG_KEYS = ("bounds", "start", "tune", "scenarios", "duration", "cost", "limits")
 
 
@@ -84,6 +84,7 @@ def load_tuning_config(path: str | None) -> TuningConfig:
         travel = "passive"             # or a number in m
         force = 2000.0                 # N, or false for none
         tyre_lift_off = true
+        peak_allowance = 0.05          # peaks referenced to passive may exceed it by 5 %
         disk_margin = 0.3              # force and outer loop, skew 0; false for none
         min_damping = 0.1              # closed-loop poles; false for none
         [tune]
@@ -155,6 +156,11 @@ def load_tuning_config(path: str | None) -> TuningConfig:
     for k in ("disk_margin", "min_damping"):
         if k in lim:
             margins[k] = None if lim[k] is False else _num(f"config.limits.{k}", lim[k])
+    if "peak_allowance" in lim:
+        allowance = _num("config.limits.peak_allowance", lim["peak_allowance"])
+        if not 0 <= allowance < 1:
+            raise UserError(f"config.limits.peak_allowance: must be in [0, 1), got {allowance}")
+        margins["peak_allowance"] = allowance
     duration = _num("config.duration", data.get("duration", 5.0))
     if duration <= 0:
         raise UserError(f"config.duration: must be > 0 s, got {duration}")
@@ -347,9 +353,16 @@ class SolverOptions:
 
 
 def tune_one(
-    name: str, settings: RunSettings, cfg: TuningConfig, args: SolverOptions
+    name: str,
+    settings: RunSettings,
+    cfg: TuningConfig,
+    args: SolverOptions,
+    log_dir: Path | None = None,
 ) -> tuple[TuningResult, dict[str, Any], dict[str, Any]]:
     """Tune controller ``name``; returns the result, per-scenario metrics and stability.
+
+    With ``log_dir`` Ipopt's raw iteration log goes to ``ipopt-<name>.log`` there (and
+    ``ipopt-<name>-robust.log`` for the robust solve).
 
     Raises
     ------
@@ -388,7 +401,14 @@ def tune_one(
             )
         else:
             with signals.deferred():  # Ipopt polls the flag: stops, then Interrupted is raised
-                res = solve(problem, loop, passive, starts=args.starts, **solve_kw)
+                res = solve(
+                    problem,
+                    loop,
+                    passive,
+                    starts=args.starts,
+                    log_file=_log(log_dir, name),
+                    **solve_kw,
+                )
     except TuningError as exc:
         raise UserError(str(exc)) from None
     extra: dict[str, Any] = {}
@@ -401,7 +421,13 @@ def tune_one(
         print(f"   {name}: robust tuning over {len(sets)} scattered parameter sets", flush=True)
         with signals.deferred():
             robust = solve(
-                robust_problem, loop, passive, starts=1, z_start=np.array(res.z), **solve_kw
+                robust_problem,
+                loop,
+                passive,
+                starts=1,
+                z_start=np.array(res.z),
+                log_file=_log(log_dir, f"{name}-robust"),
+                **solve_kw,
             )
         designs = {"nominal": res.gains, "robust": robust.gains}
         extra["robust"] = {
@@ -453,6 +479,10 @@ def tune_one(
     if extra:
         stability = {**stability, "_extra": extra}
     return res, per_scenario, stability
+
+
+def _log(log_dir: Path | None, stem: str) -> Path | None:
+    return None if log_dir is None else Path(log_dir) / f"ipopt-{stem}.log"
 
 
 def pareto_sweep(problem, loop, passive, start: TuningResult, n: int, solve_kw: dict) -> list:

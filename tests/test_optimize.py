@@ -178,6 +178,7 @@ def _run_cli(args, capsys):
         ("[start.skyhook]\nc_sky = 1e6\n", "start.skyhook.c_sky"),
         ('[tune]\nskyhook = ["bogus"]\n', "tune"),
         ("[limits]\ntravel = -1.0\n", "limits.travel"),
+        ("[limits]\npeak_allowance = 1.5\n", "config.limits.peak_allowance"),
         ('colour = "red"\n', "config.colour"),
         ("[bounds.skyhook\n", "config"),
         ("bounds = 3\n", "config.bounds"),
@@ -235,6 +236,9 @@ def test_cli_optimize_writes_outputs_and_never_overwrites_good_gains(tmp_path, c
     for key in ("status", "success", "cost_initial", "cost_final", "iterations", "wall_s", "gains"):
         assert key in r
     assert (out / "history.csv").is_file() and (out / "manifest.json").is_file()
+    # Ipopt's own log (print level 5) is kept in a file, one iteration row per iteration
+    log = (out / "ipopt-skyhook.log").read_text()
+    assert "iter    objective    inf_pr" in log and "EXIT:" in log
     # From the feasible nominal start 6 iterations give a usable, better result: success,
     # exit 0, a gains file with the tuned section.
     assert r["success"] and code == 0, r["status"]
@@ -465,7 +469,10 @@ def test_powell_budget_stops_inside_an_iteration():
     np.testing.assert_array_equal(res.z, prob.start_z())
 
 
-@pytest.mark.parametrize(("value", "field"), [("2.5", "--disk-margin"), ("x", "--min-damping")])
+@pytest.mark.parametrize(
+    ("value", "field"),
+    [("2.5", "--disk-margin"), ("x", "--min-damping"), ("-0.1", "--peak-allowance")],
+)
 def test_cli_bad_margin_options(tmp_path, capsys, value, field):
     with pytest.raises(SystemExit) as exc:
         main(["optimize", field, value, "--out", str(tmp_path / "o")])
@@ -481,10 +488,13 @@ def test_margin_feasible_start_meets_the_margins_off_the_grid():
     from suspension_study.optimizers.margins import margin_verdict
 
     prob, loop, passive = _problem("skyhook", duration=0.3, tune=("c_sky", "Kp", "Ki"))
-    # a fragile start: the designed loop's PI at the paper's Kp = 1 (disk margin < 0.3)
+    # a fragile start: the designed loop's PI at the paper's Kp = 1 (disk margin < 0.3),
+    # outside the default tuning range (PI_RANGE around the design), so the range is widened
     prob = replace(
         prob,
-        decisions=tuple(replace(d, start=1.0) if d.name == "Kp" else d for d in prob.decisions),
+        decisions=tuple(
+            replace(d, start=1.0, upper=2.0) if d.name == "Kp" else d for d in prob.decisions
+        ),
     )
     parts = build_nlp(prob, loop, passive)
     lbz = np.array([d.z_bounds[0] for d in prob.decisions])
@@ -521,3 +531,36 @@ def test_margin_verdict_calls_fragile_and_unstable_by_name():
     bad = margin_verdict(loop, PARAMS, {"Kp": 10.0})
     assert bad.verdict == "unstable" and bad.max_abs_pole >= 1
     assert "unstable" in bad.summary()
+
+
+def test_zero_command_active_hardware_exceeds_passive_peaks_within_the_allowance():
+    """Why the peak limits referenced to passive carry an allowance: skyhook with its
+    controller off (c_sky ~ 0; the force loop holds f_a near 0) still exceeds passive's
+    peak travel on every default scenario (measured +0.15 % step, +0.07 % sine, +0.03 % ISO
+    C). With no allowance no skyhook design could meet them; the default 5 % covers it with
+    room for the KS aggregate (<= 2 % above the true peak of the travel)."""
+    from suspension_study.optimizers.problem import Limits
+    from suspension_study.study.runs import RunSettings, run_controller
+    from suspension_study.study.tuning import TuningConfig, make_scenarios
+
+    off = RunSettings(params=PARAMS, gains={"skyhook": {"c_sky": 1e-9}})
+    passive = RunSettings(params=PARAMS)
+    allowance = Limits().peak_allowance
+    for s in make_scenarios(TuningConfig(), 1e-3):
+        _, m_off = run_controller("skyhook", s.road, off)
+        _, m_p = run_controller("passive", s.road, passive)
+        ratio = m_off["peak_susp_defl"] / m_p["peak_susp_defl"]
+        assert 1.0 < ratio < 1.0 + allowance / 2, (s.name, ratio)
+
+
+def test_progress_line_interprets_an_iteration():
+    """One console line per iteration: cost against passive, largest violation, feasible."""
+    from suspension_study.optimizers.ipopt import _Progress
+
+    p = _Progress(1, 1, "skyhook", verbose=False)
+    assert "8.0 % better than passive" in p.line(3, 0.92, 0.0) and "(feasible" in p.line(
+        3, 0.92, 0.0
+    )
+    assert "(infeasible" in p.line(3, 1.02, 0.5) and "2.0 % worse than passive" in p.line(
+        3, 1.02, 0.5
+    )
