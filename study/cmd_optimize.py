@@ -177,9 +177,18 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
         "the nominal design is tuned too and both are reported side by side",
     )
     p.add_argument(
+        "--margin-plants",
+        type=positive_int,
+        metavar="M",
+        help="margin-robust tuning: the disk-margin and damping constraints also hold at M "
+        "plants drawn (Latin hypercube, --seed) from the scatter; cost and peaks at the "
+        "nominal plant (cheap: no simulation at those plants; study run uses it)",
+    )
+    p.add_argument(
         "--scatter",
         metavar="FILE",
-        help="scatter config TOML for --robust (default: the Monte Carlo defaults)",
+        help="scatter config TOML for --robust and --margin-plants (default: the Monte Carlo "
+        "defaults)",
     )
     p.add_argument(
         "--pareto",
@@ -293,6 +302,7 @@ def solver_options(args: argparse.Namespace) -> SolverOptions:
         robust=args.robust,
         scatter=args.scatter,
         pareto=args.pareto,
+        margin_plants=args.margin_plants,
     )
 
 

@@ -337,6 +337,10 @@ class SolverOptions:
         Scatter TOML of the robust sets (None: the Monte Carlo defaults).
     pareto : int or None
         Steps of the travel-limit sweep after tuning.
+    margin_plants : int or None
+        Margin-robust tuning: the margin and damping constraints also hold at this many
+        plants drawn (Latin hypercube, ``seed``) from the scatter; cost and peaks stay at the
+        nominal plant. Cheap (no rollouts at those plants), unlike ``robust``.
     """
 
     method: str = "ipopt"
@@ -350,6 +354,7 @@ class SolverOptions:
     robust: int | None = None
     scatter: str | None = None
     pareto: int | None = None
+    margin_plants: int | None = None
 
 
 def tune_one(
@@ -375,9 +380,18 @@ def tune_one(
     problem = make_problem(
         loop.controller, cfg, scenarios, (settings.params,), settings.gains.get(name), tune
     )
+    margin_sets: tuple[PlantParams, ...] = ()
+    if args.margin_plants:
+        margin_sets = tuple(
+            replace(q, name=q.name.replace("-scatter-", "-margin-"))
+            for q in robust_params(settings.params, args.margin_plants, args.seed, args.scatter)
+        )
+        problem = replace(problem, margin_params=margin_sets)
+    at = f"; margins also at {len(margin_sets)} scattered plants" if margin_sets else ""
     print(
         f"\n== {name}: tuning {', '.join(d.name for d in problem.decisions)} over "
-        f"{', '.join(s.name for s in scenarios)} ({cfg.duration:g} s each, cost {cfg.cost})",
+        f"{', '.join(s.name for s in scenarios)} ({cfg.duration:g} s each, cost {cfg.cost}"
+        f"{at})",
         flush=True,
     )
     solve_kw = dict(
@@ -476,6 +490,17 @@ def tune_one(
         stability["at_robust_plants"] = verdict_at_plants(
             loop, sets, res.gains, lim.disk_margin, lim.min_damping
         )
+    if margin_sets:
+        stability["margin_plants"] = {
+            "m": len(margin_sets),
+            "seed": args.seed,
+            "sampler": "lhs",
+            "scatter": args.scatter or "Monte Carlo defaults",
+            "plants": [q.as_dict() for q in margin_sets],
+            "verdicts": verdict_at_plants(
+                loop, margin_sets, res.gains, lim.disk_margin, lim.min_damping
+            ),
+        }
     if extra:
         stability = {**stability, "_extra": extra}
     return res, per_scenario, stability
