@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -14,7 +15,7 @@ from suspension_study.models import registry
 from suspension_study.optimizers.costs import cost_names
 from suspension_study.optimizers.result import TuningResult
 from suspension_study.reports.figures import convergence_figure, pareto_figure, save
-from suspension_study.study import gainsfile, signals
+from suspension_study.study import gainsfile
 from suspension_study.study.cli_common import (
     bounded_int,
     check_samples,
@@ -32,7 +33,7 @@ from suspension_study.study.tuning import (
     SolverOptions,
     TuningConfig,
     load_tuning_config,
-    tune_one,
+    tune_many,
 )
 
 #: Where a failed run's record goes, so that it never replaces the folder's earlier files.
@@ -197,6 +198,13 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
         help="after tuning, sweep the travel limit from 1.0 to 0.5 times the limit in "
         "N steps with warm starts; writes pareto.csv and pareto.png",
     )
+    p.add_argument(
+        "--workers",
+        type=positive_int,
+        metavar="W",
+        help="controllers tuned side by side in W processes (default: 2, or 1 on a one-core "
+        "machine); the results do not depend on it",
+    )
     p.add_argument("--quiet", action="store_true", help="no Ipopt iteration lines")
     out_options(p)
     p.set_defaults(func=run)
@@ -329,9 +337,8 @@ def run(args: argparse.Namespace) -> int:
         gainsfile.FolderLock(target.parent.resolve()) as lock,
         OutputDir(target, command="optimize", force=args.force) as out,
     ):
-        for name in names:
-            r, m, st = tune_one(name, settings, cfg, options, log_dir=out.path("."))
-            signals.check()  # an interrupt CasADi swallowed: stop before the next controller
+        workers = args.workers if args.workers is not None else min(2, os.cpu_count() or 1)
+        for name, r, m, st in tune_many(names, settings, cfg, options, out.path("."), workers):
             results[name], metrics[name], stability[name] = r, m, st
             verdict = (
                 ("ok" if r.converged else f"ok ({r.message})")
@@ -345,6 +352,10 @@ def run(args: argparse.Namespace) -> int:
                 f"linearised loop at the nominal plant: {st.get('verdict_text')}",
                 flush=True,
             )
+        # the report order is the registry's, whatever order the workers finished in
+        results = {n: results[n] for n in names}
+        metrics = {n: metrics[n] for n in names}
+        stability = {n: stability[n] for n in names}
         failed_run = any(not r.success for r in results.values())
         extras = {n: stability[n].pop("_extra", {}) for n in names}
         extra = {

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -504,6 +505,73 @@ def tune_one(
     if extra:
         stability = {**stability, "_extra": extra}
     return res, per_scenario, stability
+
+
+def _quiet_worker() -> None:
+    """Worker start-up: the signals end the process at once and silently (the parent reports
+    the interrupt and cleans up), and never reach the parent's signal watchdog."""
+    import signal as _signal
+
+    _signal.set_wakeup_fd(-1)
+    for sig in (_signal.SIGINT, _signal.SIGTERM):
+        _signal.signal(sig, _signal.SIG_DFL)
+
+
+def _tune_in_worker(job: tuple) -> tuple:
+    name, settings, cfg, args, log_dir = job
+    return (name, *tune_one(name, settings, cfg, args, log_dir=log_dir))
+
+
+def tune_many(
+    names: list[str],
+    settings: RunSettings,
+    cfg: TuningConfig,
+    args: SolverOptions,
+    log_dir: Path | None = None,
+    workers: int = 1,
+) -> Iterator[tuple[str, TuningResult, dict[str, Any], dict[str, Any]]]:
+    """Tune several controllers, ``workers`` at a time in separate processes.
+
+    Each controller's tuning is one single-threaded CasADi/Ipopt job, so on a machine with
+    two cores two of them side by side take about half the wall time. Yields ``(name,
+    result, metrics, stability)`` as each finishes (in process order with one worker). The
+    numbers do not depend on ``workers``: each job is the same :func:`tune_one` call.
+    """
+    if workers <= 1 or len(names) <= 1:
+        for name in names:
+            yield (name, *tune_one(name, settings, cfg, args, log_dir=log_dir))
+            signals.check()  # an interrupt CasADi swallowed: stop before the next controller
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+    ex = ProcessPoolExecutor(
+        max_workers=min(workers, len(names)),
+        mp_context=multiprocessing.get_context(method),
+        initializer=_quiet_worker,
+    )
+    try:
+        futures = [ex.submit(_tune_in_worker, (n, settings, cfg, args, log_dir)) for n in names]
+        for fut in as_completed(futures):
+            try:
+                item = fut.result()
+            except BrokenProcessPool:
+                signals.check()  # a Ctrl-C ended the workers first: report it as such
+                raise RunFailed("optimize: a tuning worker process died") from None
+            yield item
+            signals.check()
+    except BaseException:
+        # a tuning in flight would otherwise run to its end (shutdown forgets the processes)
+        procs = list((getattr(ex, "_processes", None) or {}).values())
+        for proc in procs:
+            proc.terminate()
+        ex.shutdown(wait=False, cancel_futures=True)
+        for proc in procs:
+            proc.join(timeout=5)
+        raise
+    ex.shutdown(wait=True)
 
 
 def _log(log_dir: Path | None, stem: str) -> Path | None:

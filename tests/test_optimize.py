@@ -564,3 +564,22 @@ def test_progress_line_interprets_an_iteration():
     assert "(infeasible" in p.line(3, 1.02, 0.5) and "2.0 % worse than passive" in p.line(
         3, 1.02, 0.5
     )
+
+
+def test_tuning_side_by_side_in_processes_gives_the_same_results():
+    """tune_many with two worker processes returns, per controller, exactly the gains and
+    costs of the serial run (each job is the same deterministic tune_one call)."""
+    from suspension_study.study.runs import RunSettings
+    from suspension_study.study.tuning import SolverOptions, TuningConfig, tune_many
+
+    settings = RunSettings(params=PARAMS)
+    cfg = TuningConfig(duration=0.8)
+    opts = SolverOptions(max_iter=3, quiet=True)
+    names = ["skyhook", "lqr"]
+    serial = {n: r for n, r, _, _ in tune_many(names, settings, cfg, opts, workers=1)}
+    parallel = {n: r for n, r, _, _ in tune_many(names, settings, cfg, opts, workers=2)}
+    assert set(parallel) == set(names)
+    for n in names:
+        assert parallel[n].gains == serial[n].gains
+        assert parallel[n].cost_final == serial[n].cost_final
+        assert parallel[n].status == serial[n].status

@@ -115,7 +115,9 @@ def test_ctrl_c_during_ipopt_stops_controller_all(tmp_path) -> None:
     assert rc == 130, err
     assert_one_line(err, "SIGINT")
     tuned = {ln.split()[1] for ln in [*lines, *rest.splitlines()] if ln.startswith("== ")}
-    assert len(tuned) == 1, tuned  # the next controllers were not started
+    # the controllers in flight (one per worker, two by default) were stopped, the next
+    # ones were not started
+    assert 1 <= len(tuned) <= 2, tuned
     assert "summary" not in rest
     assert not list(tmp_path.iterdir())
     assert dt < 10, dt
