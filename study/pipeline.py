@@ -4,7 +4,7 @@ Steps and their folders under ``--out``:
 
 ==========================  ==============================================================
 ``force``                   ``study force-tracking`` (paper Fig. 8)
-``optimize``                ``study optimize --controller all``
+``optimize``                ``study optimize --controller all --margin-plants 16``
 ``compare-nominal-<road>``  ``study compare`` with nominal gains, road step, sine, iso8608
 ``compare-tuned-<road>``    the same with ``--gains <out>/optimize/gains.toml``
 ``compare-tuned-bump``      the tuned gains on the bump road (not in the tuning set)
@@ -146,6 +146,13 @@ class StepOutcome:
         }
 
 
+#: Scattered plants (Latin hypercube from the Monte Carlo scatter, seed 0) at which ``study
+#: run``'s tuning also holds the margin and damping constraints: the Monte Carlo that follows
+#: (another sampler and other samples) then finds the tuned loops stable (docs/MODEL.md
+#: sec. 11).
+MARGIN_PLANTS = 16
+
+
 def plan_steps(
     duration: float | None,
     max_iter: int | None,
@@ -179,7 +186,7 @@ def plan_steps(
     if quick:
         force = ("--duration", f"{QUICK['force_duration']:g}", "--settle", "0.5")
     steps.append(Step("force", "force-tracking", (*force, *common)))
-    opt: tuple[str, ...] = ("--controller", "all", *dur)
+    opt: tuple[str, ...] = ("--controller", "all", "--margin-plants", str(MARGIN_PLANTS), *dur)
     if max_iter:
         opt += ("--max-iter", str(max_iter))
     if quick:
