@@ -20,6 +20,7 @@ from suspension_study.models.catalog import make_loop
 from suspension_study.models.closed_loop import ClosedLoop
 from suspension_study.models.controllers import ControllerError
 from suspension_study.models.linearize import stability_summary
+from suspension_study.models.linearize.batch import stability_summaries
 from suspension_study.models.parameters import PARAM_NAMES
 from suspension_study.models.roads import RoadError, make_road
 from suspension_study.models.sensors import noise_rows
@@ -117,6 +118,33 @@ class ChunkTask:
         return self.stop - self.start
 
 
+_LIN_MISSING: dict[str, Any] = {
+    "lin_stable": None,
+    "lin_max_abs_pole": math.nan,
+    "lin_gain_margin_db": math.nan,
+    "lin_phase_margin_deg": math.nan,
+    "lin_status": "unknown",
+}
+
+
+def _without_bias(loop: ClosedLoop, g: np.ndarray) -> np.ndarray:
+    """Gain vector(s) with the sensor biases set to 0 (they move the operating point only)."""
+    g = np.array(g, dtype=float)
+    names = loop.gain_names
+    g[..., [i for i, n in enumerate(names) if n.startswith("sensor.") and n.endswith(".bias")]] = 0
+    return g
+
+
+def _lin_row(stable: bool | None, rho: float | None, gm: float | None, pm: float | None):
+    return {
+        "lin_stable": None if stable is None else bool(stable),
+        "lin_max_abs_pole": math.nan if rho is None else float(rho),
+        "lin_gain_margin_db": math.nan if gm is None else float(gm),
+        "lin_phase_margin_deg": math.nan if pm is None else float(pm),
+        "lin_status": "ok" if stable is not None else "unknown",
+    }
+
+
 def linearised_stability(loop: ClosedLoop, p: np.ndarray, g: np.ndarray) -> dict[str, Any]:
     """Linearised-loop stability and margins of ``loop`` on plant ``p`` with gains ``g``.
 
@@ -131,31 +159,50 @@ def linearised_stability(loop: ClosedLoop, p: np.ndarray, g: np.ndarray) -> dict
         discrete loop, 1), ``lin_gain_margin_db`` (dB), ``lin_phase_margin_deg`` (deg),
         ``lin_status`` (``ok``, ``unknown``, ``failed``).
     """
-    out: dict[str, Any] = {
-        "lin_stable": None,
-        "lin_max_abs_pole": math.nan,
-        "lin_gain_margin_db": math.nan,
-        "lin_phase_margin_deg": math.nan,
-        "lin_status": "unknown",
-    }
-    g = np.array(g, dtype=float)
-    names = loop.gain_names
-    g[[i for i, n in enumerate(names) if n.startswith("sensor.") and n.endswith(".bias")]] = 0.0
     try:
-        res = stability_summary(loop, np.asarray(p, dtype=float), g)
-        stable = res.get("stable")
-        out["lin_stable"] = None if stable is None else bool(stable)
-        for key, col in (
-            ("max_abs_pole", "lin_max_abs_pole"),
-            ("gain_margin_db", "lin_gain_margin_db"),
-            ("phase_margin_deg", "lin_phase_margin_deg"),
-        ):
-            v = res.get(key)
-            out[col] = math.nan if v is None else float(v)
-        out["lin_status"] = "ok" if stable is not None else "unknown"
+        res = stability_summary(loop, np.asarray(p, dtype=float), _without_bias(loop, g))
+        return _lin_row(
+            res.get("stable"),
+            res.get("max_abs_pole"),
+            res.get("gain_margin_db"),
+            res.get("phase_margin_deg"),
+        )
     except Exception:  # recorded per sample, must not stop the run
-        out["lin_status"] = "failed"
-    return out
+        return {**_LIN_MISSING, "lin_status": "failed"}
+
+
+def linearised_stability_batch(
+    loop: ClosedLoop, P: np.ndarray, g: np.ndarray, G: np.ndarray | None = None
+) -> list[dict[str, Any]]:
+    """:func:`linearised_stability` of every row of ``P`` (``B x 12``) in one batched call.
+
+    ``models.linearize.batch.stability_summaries`` (the same numbers, vectorised over the
+    samples; disk margins are not reported, so not computed); ``G`` (``B x ng``) gives
+    per-sample gains, else ``g`` is shared. When the batched call raises (a sample with
+    non-finite Jacobians, for example) every sample is done one at a time, so a failure
+    stays with its sample.
+    """
+    P = np.asarray(P, dtype=float)
+    gains = _without_bias(loop, g if G is None else G)
+    try:
+        res = stability_summaries(loop, P, gains, disk=False)
+        return [
+            _lin_row(
+                bool(res.stable[i]),
+                res.max_abs_pole[i],
+                _finite(res.gain_margin_db[i]),
+                _finite(res.phase_margin_deg[i]),
+            )
+            for i in range(P.shape[0])
+        ]
+    except Exception:  # isolate the failing sample(s)
+        return [
+            linearised_stability(loop, P[i], g if G is None else G[i]) for i in range(P.shape[0])
+        ]
+
+
+def _finite(v: float) -> float | None:
+    return float(v) if np.isfinite(v) else None
 
 
 def batch_metrics(
@@ -358,10 +405,7 @@ def evaluate_chunk(payload: WorkerPayload, task: ChunkTask) -> pd.DataFrame:
             inputs[scen.name] = (None, [f"road: {_one_line(exc)}"] * B)
     for job in payload.controllers:
         G = sample_gains(job, task.S, B)
-        stab = [
-            linearised_stability(job.loop, task.P[i], job.g if G is None else G[i])
-            for i in range(B)
-        ]
+        stab = linearised_stability_batch(job.loop, task.P, job.g, G)
         for scen in payload.scenarios:
             status = ["ok"] * B
             detail = [""] * B
