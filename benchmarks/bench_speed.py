@@ -362,7 +362,9 @@ def run_montecarlo(n: int, out: Path, extra: list[str]) -> tuple[float, dict]:
 
 def evaluation_breakdown(chunk: int = 8) -> dict[str, float]:
     """Seconds of one default Monte Carlo chunk in this process, by part: the rollouts, the
-    metrics and the linearised stability (``study.montecarlo.evaluation``'s own pieces)."""
+    metrics and the linearised stability (``study.montecarlo.evaluation``'s own pieces), the
+    stability both batched over the chunk (what the run does) and one sample at a time (the
+    previous path, for comparison; not part of the total)."""
     from suspension_study.study.montecarlo import evaluation as ev
     from suspension_study.study.montecarlo.spec import MonteCarloSpec
 
@@ -370,7 +372,7 @@ def evaluation_breakdown(chunk: int = 8) -> dict[str, float]:
     spec = MonteCarloSpec(n=chunk, scatter=default_scatter(nominal), settings=RunSettings(nominal))
     payload = ev.build_payload(spec, ev.build_jobs(spec), "bench-speed")
     task = ev.make_tasks(draw_samples(spec.scatter, chunk), chunk)[0]
-    parts = {"rollouts": 0.0, "metrics": 0.0, "stability": 0.0}
+    parts = {"rollouts": 0.0, "metrics": 0.0, "stability": 0.0, "stability per sample": 0.0}
     for job in payload.controllers:
         for scen in payload.scenarios:
             W, _ = ev._scenario_inputs(payload, scen, task)
@@ -381,10 +383,14 @@ def evaluation_breakdown(chunk: int = 8) -> dict[str, float]:
             ev.batch_metrics(Y, job.output_names, payload.dt, task.P)
             parts["rollouts"] += t1 - t0
             parts["metrics"] += time.perf_counter() - t1
+        ev.linearised_stability_batch(job.loop, task.P, job.g)  # warm-up (mapped Function)
         t0 = time.perf_counter()
+        ev.linearised_stability_batch(job.loop, task.P, job.g)
+        t1 = time.perf_counter()
         for i in range(task.size):
             ev.linearised_stability(job.loop, task.P[i], job.g)
-        parts["stability"] += time.perf_counter() - t0
+        parts["stability"] += t1 - t0
+        parts["stability per sample"] += time.perf_counter() - t1
     return parts
 
 
@@ -392,12 +398,15 @@ def section_montecarlo(args) -> None:
     from distributed import LocalCluster
 
     parts = evaluation_breakdown()
+    before = parts.pop("stability per sample")
     total = sum(parts.values())
     row(
         "montecarlo",
         "one chunk of 8 samples in-process: parts",
         f"{total:.2f} s",
-        ", ".join(f"{k} {100 * v / total:.0f} %" for k, v in parts.items()),
+        ", ".join(f"{k} {100 * v / total:.0f} %" for k, v in parts.items())
+        + f"; stability one sample at a time {before:.2f} s ({before / parts['stability']:.1f}x"
+        " the batched)",
     )
 
     periods = args.n * len(MC_CONTROLLERS) * 3 * round(DURATION / DT)

@@ -224,6 +224,43 @@ def _response(lt: tuple, z: np.ndarray, rows: np.ndarray | None = None) -> np.nd
     return r[:, 0] if rows is not None else r
 
 
+#: Safety factor on the rounding estimate ``eps * cond(V) * sum|r_i / (z - lambda_i)|`` of the
+#: modal sweep (measured errors reach 1.4e2 of the estimate on the Monte Carlo's loops).
+_MODAL_SAFETY = 1e4
+
+
+def _sweep(lt: tuple, z: np.ndarray) -> np.ndarray:
+    """``L(z)`` of stacked loops on the grid ``z`` (``(F,)``), through the modal form.
+
+    ``A = V diag(lambda) V^-1`` gives ``L(z) = sum_i r_i / (z - lambda_i) + D`` with
+    ``r = (C V) * (V^-1 B)``: n operations per frequency instead of a solve. Only the
+    signs of ``Im L``, ``Re L`` and ``|L| - 1`` at the grid points are taken from it (to
+    bracket the crossings, which are then refined on the exact L); every point where one of
+    them is within the rounding bound (``_MODAL_SAFETY`` times the estimate) of zero, and
+    every sample whose eigenvectors are singular (a defective A), is evaluated by the exact
+    solve instead, so the brackets are those of the solve path.
+    """
+    a, b, c, d = lt
+    B = a.shape[0]
+    try:
+        lam, v = np.linalg.eig(a)
+        wv = np.linalg.solve(v, b.astype(complex))[..., 0]
+        cond = np.linalg.cond(v)
+    except np.linalg.LinAlgError:
+        return _response(lt, np.broadcast_to(z, (B, z.size)))
+    terms = ((c @ v)[:, 0, :] * wv)[:, None, :] / (z[None, :, None] - lam[:, None, :])
+    r = terms.sum(axis=-1) + d[:, None, 0, 0]
+    with np.errstate(invalid="ignore", over="ignore"):
+        bound = _MODAL_SAFETY * np.finfo(float).eps * cond[:, None] * np.abs(terms).sum(-1)
+        doubt = ~np.isfinite(bound) | ~np.isfinite(r)
+        doubt |= (np.abs(r.imag) <= bound) | (np.abs(r.real) <= bound)
+        doubt |= np.abs(np.abs(r) - 1) <= bound
+    s, k = np.nonzero(doubt)
+    if s.size:
+        r[s, k] = _response(lt, z[k], s)
+    return r
+
+
 def _refine(lt, rows, lo, hi, fun, dt: float, n_iter: int = 20) -> np.ndarray:
     """Roots of ``fun(L)`` in the brackets ``[lo, hi]`` (rad/s) of the samples ``rows``.
 
@@ -270,11 +307,17 @@ def _pick(rows: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
     return out
 
 
-def _margins(lt: tuple, grid_hz: np.ndarray, dt: float, disk: bool) -> dict[str, np.ndarray]:
-    """:func:`models.linearize.fast_margins` of stacked loops (NaN for ``None``)."""
+def _margins(
+    lt: tuple, grid_hz: np.ndarray, dt: float, disk: bool, modal: bool = True
+) -> dict[str, np.ndarray]:
+    """:func:`models.linearize.fast_margins` of stacked loops (NaN for ``None``).
+
+    With ``modal`` the grid sweep is :func:`_sweep` (and the disk margin's grid peak is
+    re-evaluated exactly), else the exact solve at every grid point.
+    """
     B = lt[0].shape[0]
     w = 2 * np.pi * np.asarray(grid_hz, dtype=float)
-    r = _response(lt, np.broadcast_to(np.exp(1j * w * dt), (B, w.size)))
+    r = _sweep(lt, np.exp(1j * w * dt)) if modal else _response(lt, np.exp(1j * w * dt)[None])
     im = r.imag
     s, k = np.nonzero((np.sign(im[:, :-1]) != np.sign(im[:, 1:])) & (r.real[:, :-1] <= 0))
     gm = np.full(B, np.nan)
@@ -294,7 +337,8 @@ def _margins(lt: tuple, grid_hz: np.ndarray, dt: float, disk: bool) -> dict[str,
     if disk:
         dev = np.abs(1.0 / (1.0 + r) - 0.5)
         kk = np.argmax(dev, axis=1)
-        peak = dev[np.arange(B), kk]
+        at_peak = _response(lt, np.exp(1j * w[kk] * dt), np.arange(B))
+        peak = np.abs(1.0 / (1.0 + at_peak) - 0.5)
         lo, hi = w[np.maximum(kk - 1, 0)], w[np.minimum(kk + 1, w.size - 1)]
         for _ in range(4):  # refine the peak between the neighbouring points, as fast_margins
             wf = np.linspace(lo, hi, 41, axis=1)
