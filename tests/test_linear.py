@@ -451,3 +451,113 @@ def test_cli_linear_at_end_of_road(tmp_path, capsys):
     op = margins["af"]["operating_point"]
     assert op["at"] == "end-of:step" and op["residual"] < lin.EQUILIBRIUM_TOL
     assert "af (paper, at end-of:step)" in capsys.readouterr().out
+
+
+# --------------------------------------------------------------------------- batched summaries
+
+
+def _batch_samples(loop, n: int = 12):
+    """A fixed sample set: scattered plants (seed 0), and the PI gain Kp scaled by 1, 5, 20
+    and 100 on the first four (x20 and x100 make every active loop unstable, |z| ~ 1.18 and
+    1.94), as per-sample gain rows."""
+    from suspension_study.study.montecarlo.sampling import default_scatter, draw_samples
+
+    P = np.array(draw_samples(default_scatter(PAPER), n, "random", 0).P)
+    G = np.tile(loop.gain_vector(None), (n, 1))
+    if "Kp" in loop.gain_names:
+        G[:4, loop.gain_names.index("Kp")] *= np.array([1.0, 5.0, 20.0, 100.0])
+    return P, G
+
+
+@pytest.mark.parametrize("name", CONTROLLER_NAMES)
+def test_batched_stability_summaries_equal_the_per_sample_path(name):
+    """stability_summaries of a fixed sample set == stability_summary sample by sample.
+
+    Same Jacobians (one mapped Function instead of four calls), same eigenvalue routine, the
+    same margin search on the same brackets: spectral radius within 1e-9 (measured 0), the
+    stable flags identical (the set has stable and unstable samples), gain/phase margins
+    within 1e-9 dB/deg (measured <= 1.1e-12: the batched solve sums in another order), the
+    same ``None`` (no crossover), disk margins within 1e-9 relative (measured 7e-16).
+    Catches a sample/row mix-up in the mapped call, a wrong block in the stacked loop
+    transfers, or a sample stopping its crossing refinement at another iteration.
+    """
+    loop = make_loop(name, PAPER)
+    P, G = _batch_samples(loop)
+    got = lin.stability_summaries(loop, P, G)
+    flags = []
+    for i in range(P.shape[0]):
+        ref, row = lin.stability_summary(loop, P[i], G[i]), got.row(i)
+        assert set(row) == set(ref)
+        assert row["stable"] == ref["stable"], i
+        flags.append(ref["stable"])
+        assert row["max_abs_pole"] == pytest.approx(ref["max_abs_pole"], abs=1e-9)
+        for key, v in ref.items():
+            if key in ("stable", "max_abs_pole"):
+                continue
+            if v is None:
+                assert row[key] is None, (i, key)
+            elif key == "disk_margin":
+                assert row[key] == pytest.approx(v, rel=1e-9), (i, key)
+            else:
+                assert row[key] == pytest.approx(v, abs=1e-9), (i, key)
+    if name != "passive":
+        assert True in flags and False in flags  # the set exercises both verdicts
+    shared = lin.stability_summaries(loop, P[4:], G[4])  # one gain vector for all
+    np.testing.assert_array_equal(shared.max_abs_pole, got.max_abs_pole[4:])
+    df = got.to_pandas()
+    assert len(df) == P.shape[0] and "phase_margin_deg" in df.columns
+
+
+@pytest.mark.parametrize("name", ["skyhook", "af-afc"])
+def test_batched_disk_margin_agrees_with_python_control(name):
+    """Disk margins of the batched summary at the paper plant vs control.disk_margins on a
+    dense grid made denser around its worst frequency (the tolerance 1e-3 of
+    test_fast_margins_agree_with_python_control, for the same reason)."""
+    loop = make_loop(name, PAPER)
+    got = lin.stability_summaries(loop, PAPER.to_vector()[None], loop.gain_vector(None))
+    dms = []
+    for lt in lin.loop_transfers(loop, PAPER).values():
+        lt_ss = lt.to_ss()
+        omega = 2 * np.pi * lin.margin_grid(TS, 20000)
+        s_dev = np.abs(1 / (1 + lt_ss(np.exp(1j * omega * TS))) - 0.5)
+        w_peak = omega[int(np.argmax(s_dev))]
+        omega = np.sort(np.concatenate([omega, np.linspace(0.98 * w_peak, 1.02 * w_peak, 20001)]))
+        dms.append(float(control.disk_margins(lt_ss, omega)[0]))
+    assert got.disk_margin[0] == pytest.approx(min(dms), rel=1e-3)
+
+
+def test_modal_sweep_keeps_the_signs_of_the_exact_response():
+    """The modal grid sweep (L from eigenvalues and residues) against the exact solve on the
+    Monte Carlo loops: Im L, Re L and |L| - 1 have the same sign at every one of the 600
+    grid points (the brackets of the margin search), values within 1e-6 relative (measured
+    6e-9 at worst). A defective A (a Jordan block, eigenvectors singular) is evaluated by
+    the exact solve everywhere: equal to 1e-14. Catches a wrong residue formula or a missing
+    fallback."""
+    from suspension_study.models.linearize import batch
+
+    w = 2 * np.pi * lin.margin_grid(TS, 600)
+    z = np.exp(1j * w * TS)
+    for name in ("skyhook", "lqr", "af", "af-afc"):
+        loop = make_loop(name, PAPER)
+        P, G = _batch_samples(loop, 8)
+        comp = lin._compiled(loop, lin.learning_states(loop))
+        m = batch._evaluate_batch(
+            batch._batch_function(loop, comp), lin._x_vector(loop, None), P, G
+        )
+        for lt in batch._loop_stacks(loop, comp, m).values():
+            exact = batch._response(lt, z[None])
+            fast = batch._sweep(lt, z)
+            for f in (np.imag, np.real, lambda v: np.abs(v) - 1):
+                np.testing.assert_array_equal(np.sign(f(fast)), np.sign(f(exact)))
+            np.testing.assert_allclose(fast, exact, rtol=1e-6)
+    a = np.array([[[0.5, 1.0, 0.0], [0.0, 0.5, 1.0], [0.0, 0.0, 0.5]]])
+    lt = (a, np.array([[[0.0], [0.0], [1.0]]]), np.array([[[1.0, 0.0, 0.0]]]), np.zeros((1, 1, 1)))
+    np.testing.assert_allclose(batch._sweep(lt, z), batch._response(lt, z[None]), rtol=1e-14)
+
+
+def test_batched_summaries_reject_bad_shapes():
+    loop = make_loop("skyhook", PAPER)
+    with pytest.raises(lin.LinearizationError, match=r"^P: "):
+        lin.stability_summaries(loop, np.zeros((2, 3)), loop.gain_vector(None))
+    with pytest.raises(lin.LinearizationError, match=r"^G: "):
+        lin.stability_summaries(loop, np.tile(PAPER.to_vector(), (2, 1)), np.zeros(2))

@@ -73,11 +73,16 @@ Wk path.
 
 The package is split by role: :mod:`.model` (Jacobians at an equilibrium, poles),
 :mod:`.frequency` (road-to-output responses) and :mod:`.margins` (loop transfers and their
-margins); everything, the shared internals included, is importable from here.
+margins), :mod:`.batch` (the stability summary of many samples at once); everything, the
+shared internals included, is importable from here.
 """
 
 from __future__ import annotations
 
+from suspension_study.models.linearize.batch import (  # noqa: F401
+    StabilitySummaries,
+    stability_summaries,
+)
 from suspension_study.models.linearize.frequency import (  # noqa: F401
     _check_freq,
     check_paths,
