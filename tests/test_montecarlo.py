@@ -23,6 +23,7 @@ from suspension_study.models.controllers import CONTROLLER_NAMES
 from suspension_study.models.metrics import ride_metrics
 from suspension_study.models.parameters import PARAM_NAMES, get_params, params_from_vector
 from suspension_study.models.roads import make_road
+from suspension_study.models.sensors import load_sensors
 from suspension_study.models.simulator import simulate
 from suspension_study.study import montecarlo as mc
 from suspension_study.study.cli import main
@@ -240,6 +241,44 @@ def test_stability_adapter_records_failures(monkeypatch) -> None:
     assert mc.linearised_stability(loop, NOMINAL.to_vector(), np.zeros(0))["lin_status"] == (
         "failed"
     )
+
+
+def test_batched_stability_adapter_equals_per_sample_and_isolates_failures() -> None:
+    """linearised_stability_batch (what evaluate_chunk uses) == linearised_stability sample by
+    sample on a fixed chunk with sampled sensor gains (biases zeroed in both), within 1e-9 on
+    the pole modulus and margins (same Jacobians and brackets; measured <= 1e-12), the flag
+    and status identical. A sample with a NaN parameter fails alone (the batched call raises
+    and the chunk is redone one sample at a time), as in the per-sample path."""
+    loop = make_loop("af-afc", NOMINAL, sensors=load_sensors("default"))
+    smp = draw_samples(default_scatter(NOMINAL), 5, "random", 1)
+    P = np.array(smp.P)
+    n_s = len(loop.sensors.param_names)
+    G = np.tile(loop.gain_vector(None), (5, 1))
+    G[:, G.shape[1] - n_s :] += np.linspace(0.0, 0.01, 5)[:, None]  # distinct sensor rows
+    P[3, PARAM_NAMES.index("m_s")] = np.nan
+    got = mc_evaluation.linearised_stability_batch(loop, P, G[0], G)
+    for i in range(5):
+        ref = mc.linearised_stability(loop, P[i], G[i])
+        assert got[i]["lin_status"] == ref["lin_status"] == ("failed" if i == 3 else "ok")
+        assert got[i]["lin_stable"] == ref["lin_stable"]
+        for col in ("lin_max_abs_pole", "lin_gain_margin_db", "lin_phase_margin_deg"):
+            if np.isnan(ref[col]):
+                assert np.isnan(got[i][col]), (i, col)
+            else:
+                assert got[i][col] == pytest.approx(ref[col], abs=1e-9), (i, col)
+
+
+def test_batched_stability_adapter_records_failures(monkeypatch) -> None:
+    def boom(*_, **__):
+        raise RuntimeError("no")
+
+    monkeypatch.setattr(mc_evaluation, "stability_summaries", boom)
+    monkeypatch.setattr(mc_evaluation, "stability_summary", boom)
+    loop = make_loop("skyhook", NOMINAL)
+    rows = mc_evaluation.linearised_stability_batch(
+        loop, np.tile(NOMINAL.to_vector(), (2, 1)), loop.gain_vector(None)
+    )
+    assert [r["lin_status"] for r in rows] == ["failed", "failed"]
 
 
 # --------------------------------------------------------------------------- a whole run

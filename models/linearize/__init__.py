@@ -72,8 +72,8 @@ Wk path.
     :func:`models.metrics.wk_weighting_tf`.
 
 The package is split by role: :mod:`.model` (Jacobians at an equilibrium, poles),
-:mod:`.frequency` (road-to-output responses) and :mod:`.margins` (loop transfers and their
-margins), :mod:`.batch` (the stability summary of many samples at once); everything, the
+:mod:`.frequency` (road-to-output responses), :mod:`.margins` (loop transfers and their
+margins) and :mod:`.batch` (the stability summary of many samples at once); everything, the
 shared internals included, is importable from here.
 """
 
