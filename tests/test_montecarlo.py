@@ -326,6 +326,31 @@ def test_reference_run_outputs(reference: mc.MonteCarloResult) -> None:
     assert set(sens["parameter"]) == set(DEFAULT_SCATTER)
 
 
+def test_sensitivity_rank_correlations_equal_scipy_spearmanr(reference) -> None:
+    """Every spearman_rho / spearman_p of the reference run == scipy.stats.spearmanr of that
+    group's metric against that parameter (finite rows), within 1e-12 (measured 3e-16: the
+    vectorised correlation of the ranks sums in another order); NaN exactly where a column or
+    the metric has no spread. Catches ranks taken along the wrong axis or a row mismatch."""
+    from scipy import stats
+
+    data, sens = reference.samples, reference.sensitivity
+    checked = 0
+    for r in sens.itertuples():
+        g = data[(data["controller"] == r.controller) & (data["scenario"] == r.scenario)]
+        g = g.sort_values("sample")
+        y = g[r.metric].to_numpy(dtype=float)
+        ok = np.isfinite(y)
+        x = g[r.parameter].to_numpy(dtype=float)[ok]
+        if ok.sum() < 3 or np.ptp(y[ok]) == 0 or np.ptp(x) == 0:
+            assert np.isnan(r.spearman_rho)
+            continue
+        ref = stats.spearmanr(x, y[ok])
+        assert r.spearman_rho == pytest.approx(ref.statistic, abs=1e-12)
+        assert r.spearman_p == pytest.approx(ref.pvalue, abs=1e-12)
+        checked += 1
+    assert checked > 100
+
+
 def test_same_results_on_one_and_two_workers(reference, tmp_path: Path) -> None:
     two = run(make_spec(), tmp_path / "two", workers=2)
     pd.testing.assert_frame_equal(reference.samples, two.samples, check_exact=True)

@@ -368,17 +368,25 @@ def _numeric_design(data: pd.DataFrame, names: tuple[str, ...]) -> np.ndarray:
     return np.column_stack(cols) if cols else np.zeros((len(data), 0))
 
 
-def _spearman(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Spearman rho and two-sided p-value of ``y`` against each column of ``X``."""
+def _spearman(
+    X: np.ndarray, y: np.ndarray, rx: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Spearman rho and two-sided p-value of ``y`` against each column of ``X``.
+
+    ``rx``: the column ranks of ``X`` (``scipy.stats.rankdata(X, axis=0)``) if known. rho is
+    the Pearson correlation of the ranks (columns without spread give NaN), all columns at
+    once; the p-value is that of ``scipy.stats.spearmanr`` (t distribution, n - 2).
+    """
     n, d = X.shape
     if n < 3 or np.ptp(y) == 0:
         return np.full(d, np.nan), np.full(d, np.nan)
     ry = stats.rankdata(y)
-    rho = np.full(d, np.nan)
-    for j in range(d):
-        if np.ptp(X[:, j]) > 0:
-            rho[j] = np.corrcoef(stats.rankdata(X[:, j]), ry)[0, 1]
+    rx = stats.rankdata(X, axis=0) if rx is None else rx
+    xc = rx - rx.mean(axis=0)
+    yc = ry - ry.mean()
     with np.errstate(divide="ignore", invalid="ignore"):
+        rho = (xc * yc[:, None]).sum(axis=0) / np.sqrt((xc**2).sum(axis=0) * (yc**2).sum())
+        rho = np.where(np.ptp(X, axis=0) > 0, np.clip(rho, -1.0, 1.0), np.nan)
         t = rho * np.sqrt((n - 2) / np.maximum(1 - rho**2, 1e-300))
     p = 2 * stats.t.sf(np.abs(t), n - 2)
     return rho, p
@@ -397,10 +405,11 @@ def sensitivity_table(data: pd.DataFrame, samples: SampleSet, spec: MonteCarloSp
     for (c, s), g in data.groupby(["controller", "scenario"], sort=False):
         g = g.sort_values("sample")
         X = _numeric_design(g, names)
+        rx = stats.rankdata(X, axis=0) if len(X) else None  # ranks for all-finite metrics
         for m in METRIC_NAMES:
             y = g[m].to_numpy(dtype=float)
             ok = np.isfinite(y)
-            rho, pval = _spearman(X[ok], y[ok])
+            rho, pval = _spearman(X[ok], y[ok], rx if ok.all() else None)
             s1 = s1c = st = stc = np.full(len(names), np.nan)
             if spec.sampler == "saltelli" and ok.all() and np.ptp(y) > 0:
                 from SALib.analyze import sobol as salib_sobol
