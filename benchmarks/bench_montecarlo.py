@@ -25,7 +25,10 @@ scatter (random sampler, seed 0); every metric and the linearised stability per 
    for the same samples (RK45 against RK4 with 4 sub-steps).
 
 Run: ``.venv/bin/python benchmarks/bench_montecarlo.py [--sizes 100,500,2000] [--repeats 3]
-[--ivp-n W] [--workers W] [--json out/bench_montecarlo.json] [--markdown FILE]``.
+[--ivp-n W] [--workers W] [--before] [--json out/bench_montecarlo.json] [--markdown FILE]``.
+``--before`` runs every size also with the linearised stability one sample at a time (the
+path before ``models.linearize.batch``), interleaved with the batched runs, and prints both
+with the 1-minute load average at the start of each run.
 ``--markdown`` writes the README's table (ratios from this run). The default takes about 20
 minutes on the 2-core reference machine.
 """
@@ -60,9 +63,29 @@ DURATION = 5.0
 DT = 1e-3
 
 
-def run_cli(n: int, out: Path, workers: int | None) -> tuple[float, dict]:
-    """One ``study montecarlo`` process; returns its wall time (s) and manifest."""
-    cmd = [sys.executable, "-m", "suspension_study", "montecarlo", "--n", str(n), "--out", str(out)]
+#: ``python -c`` program: ``study`` with the linearised stability one sample at a time (the
+#: path before the batched summary), for the ``--before`` comparison. The forked workers
+#: inherit the replaced adapter.
+PER_SAMPLE_STABILITY = """
+import sys
+from suspension_study.study.montecarlo import evaluation as ev
+
+def per_sample(loop, P, g, G=None):
+    return [ev.linearised_stability(loop, P[i], g if G is None else G[i]) for i in range(len(P))]
+
+ev.linearised_stability_batch = per_sample
+from suspension_study.study.entry import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def run_cli(n: int, out: Path, workers: int | None, per_sample: bool = False) -> tuple[float, dict]:
+    """One ``study montecarlo`` process; returns its wall time (s) and manifest.
+
+    ``per_sample``: the stability summary one sample at a time (:data:`PER_SAMPLE_STABILITY`).
+    """
+    entry = ["-c", PER_SAMPLE_STABILITY] if per_sample else ["-m", "suspension_study"]
+    cmd = [sys.executable, *entry, "montecarlo", "--n", str(n), "--out", str(out)]
     cmd += ["--no-progress", "--duration", str(DURATION)]
     if workers:
         cmd += ["--workers", str(workers)]
@@ -180,6 +203,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=None, help="local workers (default all)")
     ap.add_argument("--json", default="out/bench_montecarlo.json", help="results file")
     ap.add_argument("--markdown", metavar="FILE", help="write the ratio table as markdown")
+    ap.add_argument(
+        "--before",
+        action="store_true",
+        help="also run every size with the stability one sample at a time (interleaved)",
+    )
     args = ap.parse_args(argv)
     sizes = [int(x) for x in args.sizes.split(",") if x.strip()]
     if not sizes or min(sizes) < 1 or args.repeats < 1:
@@ -189,23 +217,35 @@ def main(argv: list[str] | None = None) -> int:
     first_run: Path | None = None
     workers_used = args.workers
     keep = tempfile.TemporaryDirectory(prefix="bench_mc_")
+    variants = {"batched": False, **({"per-sample stability": True} if args.before else {})}
     for n in sizes:
-        walls, evals = [], []
+        runs: dict[str, list[tuple[float, float, float]]] = {v: [] for v in variants}
         for r in range(args.repeats):
-            out = Path(keep.name) / f"n{n}_r{r}"
-            wall, man = run_cli(n, out, args.workers)
-            walls.append(wall)
-            evals.append(man["timings_s"]["evaluation"])
-            workers_used = man["execution"]["workers"]
-            if first_run is None:
-                first_run = out
-        med, med_eval = statistics.median(walls), statistics.median(evals)
-        results["sizes"][n] = {"walls_s": walls, "median_s": med, "median_eval_s": med_eval}
-        print(
-            f"n = {n:5d}: median wall {med:7.2f} s (runs {', '.join(f'{w:.1f}' for w in walls)}),"
-            f" evaluation {med_eval:7.2f} s, {1e3 * med / n:6.1f} ms/sample wall, "
-            f"{1e3 * med_eval / n:6.1f} ms/sample evaluation, {workers_used} workers"
-        )
+            for label, per_sample in variants.items():  # interleaved: the load drifts
+                out = Path(keep.name) / f"n{n}_r{r}_{int(per_sample)}"
+                load = os.getloadavg()[0]
+                wall, man = run_cli(n, out, args.workers, per_sample)
+                runs[label].append((wall, man["timings_s"]["evaluation"], load))
+                workers_used = man["execution"]["workers"]
+                if first_run is None:
+                    first_run = out
+        for label, rs in runs.items():
+            walls = [w for w, _, _ in rs]
+            med, med_eval = statistics.median(walls), statistics.median(e for _, e, _ in rs)
+            loads = [ld for _, _, ld in rs]
+            entry = {"walls_s": walls, "median_s": med, "median_eval_s": med_eval}
+            entry["load_1min"] = loads
+            if label == "batched":
+                results["sizes"][n] = entry
+            else:
+                results["sizes"][n][label] = entry
+            print(
+                f"n = {n:5d} {label:>21s}: median wall {med:7.2f} s (runs "
+                f"{', '.join(f'{w:.1f}' for w in walls)}), evaluation {med_eval:7.2f} s, "
+                f"{1e3 * med / n:6.1f} ms/sample wall, {1e3 * med_eval / n:6.1f} ms/sample "
+                f"evaluation, {workers_used} workers, 1-min load "
+                + ", ".join(f"{ld:.1f}" for ld in loads)
+            )
     results["workers"] = workers_used
     ns = np.array(sizes, dtype=float)
     ts = np.array([results["sizes"][n]["median_s"] for n in sizes])
@@ -220,6 +260,16 @@ def main(argv: list[str] | None = None) -> int:
             f"fit wall = {a:.2f} s + {1e3 * b:.1f} ms * n (R^2 = {r2:.5f}); marginal cost "
             + ", ".join(
                 f"{sizes[i]}->{sizes[i + 1]}: {1e3 * m:.1f} ms/sample" for i, m in enumerate(marg)
+            )
+        )
+        te = np.array([results["sizes"][n]["median_eval_s"] for n in sizes])
+        be, ae = np.polyfit(ns, te, 1)
+        marg_e = [(te[i + 1] - te[i]) / (ns[i + 1] - ns[i]) for i in range(len(ns) - 1)]
+        results["fit_evaluation"] = {"a_s": ae, "b_s_per_sample": be, "marginal_s": marg_e}
+        print(
+            f"fit evaluation = {ae:.2f} s + {1e3 * be:.1f} ms * n; marginal cost "
+            + ", ".join(
+                f"{sizes[i]}->{sizes[i + 1]}: {1e3 * m:.1f} ms/sample" for i, m in enumerate(marg_e)
             )
         )
     workers = int(workers_used or os.cpu_count() or 1)
