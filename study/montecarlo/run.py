@@ -238,7 +238,7 @@ def run_montecarlo(
                     else None,
                 },
                 timings_s=timings,
-                stability="models.linearize.stability_summary",
+                stability="models.linearize.stability_summaries (batched over each chunk)",
                 settings=spec.settings.describe(),
                 scatter_source=spec.scatter.source,
                 limits=limits.describe(),
