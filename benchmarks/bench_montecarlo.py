@@ -234,6 +234,7 @@ def main(argv: list[str] | None = None) -> int:
             med, med_eval = statistics.median(walls), statistics.median(e for _, e, _ in rs)
             loads = [ld for _, _, ld in rs]
             entry = {"walls_s": walls, "median_s": med, "median_eval_s": med_eval}
+            entry["evals_s"] = [e for _, e, _ in rs]
             entry["load_1min"] = loads
             if label == "batched":
                 results["sizes"][n] = entry
@@ -241,7 +242,8 @@ def main(argv: list[str] | None = None) -> int:
                 results["sizes"][n][label] = entry
             print(
                 f"n = {n:5d} {label:>21s}: median wall {med:7.2f} s (runs "
-                f"{', '.join(f'{w:.1f}' for w in walls)}), evaluation {med_eval:7.2f} s, "
+                f"{', '.join(f'{w:.1f}' for w in walls)}), evaluation {med_eval:7.2f} s (runs "
+                f"{', '.join(f'{e:.1f}' for _, e, _ in rs)}), "
                 f"{1e3 * med / n:6.1f} ms/sample wall, {1e3 * med_eval / n:6.1f} ms/sample "
                 f"evaluation, {workers_used} workers, 1-min load "
                 + ", ".join(f"{ld:.1f}" for ld in loads)

@@ -232,6 +232,32 @@ def test_payload_pickles_and_gives_the_same_numbers() -> None:
     )
 
 
+def test_casadi_fallback_is_built_in_the_worker_and_gives_the_kernel_numbers(monkeypatch):
+    """With the batched kernel, the payload carries no CasADi rollout (built on first use in
+    the worker, once). When the kernel raises, the chunk is run by that virtual-machine
+    rollout: metrics within 1e-9 relative of the kernel's (measured ~1e-13: same step
+    Function, other evaluator), statuses equal. Catches the fallback built for the wrong
+    controller or with the wrong number of periods."""
+    spec = make_spec(controllers=("skyhook",), scenarios=("sine",), jit=True)
+    payload = mc.build_payload(spec, mc.build_jobs(spec), "lazy")
+    job = payload.controllers[0]
+    if job.batched is None:
+        pytest.skip("no C compiler: the kernel is not built")
+    assert job.rollout is None
+    task = mc.make_tasks(draw_samples(spec.scatter, 3, "random", 0), 3)[0]
+    ref = mc.evaluate_chunk(payload, task)
+
+    def broken(*_, **__):
+        raise RuntimeError("kernel down")
+
+    monkeypatch.setattr(job.batched, "_fn", broken)
+    got = mc.evaluate_chunk(payload, task)
+    assert mc_evaluation.casadi_rollout(payload, job) is mc_evaluation.casadi_rollout(payload, job)
+    assert list(got["status"]) == list(ref["status"]) == ["ok"] * 3
+    for m in ("rms_body_acc", "peak_susp_defl", "peak_force"):
+        np.testing.assert_allclose(got[m], ref[m], rtol=1e-9)
+
+
 def test_stability_adapter_records_failures(monkeypatch) -> None:
     def boom(*_):
         raise RuntimeError("no")

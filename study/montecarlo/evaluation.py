@@ -50,8 +50,11 @@ class ControllerJob:
     Attributes
     ----------
     name : str
-    rollout : casadi.Function
-        ``(x0, W, p, g) -> Y``, the outputs of :func:`models.simulator.rollout_function`.
+    rollout : casadi.Function or None
+        ``(x0, W, p, g) -> Y``, the outputs of :func:`models.simulator.rollout_function`;
+        ``None`` when the batched kernel does the work: the CasADi rollout (virtual machine)
+        then only isolates a failing sample and is built on first use, in the worker
+        (:func:`casadi_rollout`).
     output_names : tuple of str
     x0 : numpy.ndarray
         Initial closed-loop state (at rest over z_r = 0).
@@ -65,7 +68,7 @@ class ControllerJob:
     """
 
     name: str
-    rollout: ca.Function
+    rollout: ca.Function | None
     output_names: tuple[str, ...]
     x0: np.ndarray
     g: np.ndarray
@@ -260,22 +263,37 @@ def batch_metrics(
 
 
 _MAPPED: dict[tuple[str, str, int, bool, bool], ca.Function] = {}
+_ROLLOUTS: dict[tuple[str, str], ca.Function] = {}
+
+
+def casadi_rollout(payload: WorkerPayload, job: ControllerJob) -> ca.Function:
+    """``job.rollout``, or the CasADi rollout (virtual machine) built now (cached per worker)."""
+    if job.rollout is not None:
+        return job.rollout
+    key = (payload.key, job.name)
+    if key not in _ROLLOUTS:
+        if len(_ROLLOUTS) > 16:
+            _ROLLOUTS.clear()
+        roll = rollout_function(job.loop, payload.n_steps, False)
+        _ROLLOUTS[key] = _outputs_only(roll, job.loop, payload.n_steps)
+    return _ROLLOUTS[key]
 
 
 def _mapped(
-    payload_key: str, job: ControllerJob, batch: int, w_mapped: bool, g_mapped: bool = False
+    payload: WorkerPayload, job: ControllerJob, batch: int, w_mapped: bool, g_mapped: bool = False
 ) -> ca.Function:
-    """``job.rollout`` mapped over ``batch`` parameter columns (cached per worker).
+    """:func:`casadi_rollout` mapped over ``batch`` parameter columns (cached per worker).
 
     ``x0`` (and ``g`` unless ``g_mapped``, ``W`` unless ``w_mapped``) are not mapped: one
     column for all.
     """
-    key = (payload_key, job.name, batch, w_mapped, g_mapped)
+    key = (payload.key, job.name, batch, w_mapped, g_mapped)
     if key not in _MAPPED:
         if len(_MAPPED) > 64:
             _MAPPED.clear()
         shared = [0] + ([] if w_mapped else [1]) + ([] if g_mapped else [3])
-        _MAPPED[key] = job.rollout.map(f"{job.rollout.name()}_map", "serial", batch, shared, [])
+        roll = casadi_rollout(payload, job)
+        _MAPPED[key] = roll.map(f"{roll.name()}_map", "serial", batch, shared, [])
     return _MAPPED[key]
 
 
@@ -360,7 +378,7 @@ def _simulate_batch(
         except Exception:  # the CasADi path below says which sample fails, and why
             pass
     try:
-        fn = _mapped(payload.key, job, B, w_mapped, G is not None)
+        fn = _mapped(payload, job, B, w_mapped, G is not None)
         g_arg = job.g if G is None else G.T
         Y = call_buffered(fn, [job.x0, W, P.T, g_arg])  # ny x (B*N), sample-major columns
         return Y.reshape(ny, B, N), errors
@@ -371,7 +389,7 @@ def _simulate_batch(
         Wi = W[:, i * N : (i + 1) * N] if w_mapped else W
         try:
             gi = job.g if G is None else G[i]
-            Y[:, i, :] = call_buffered(job.rollout, [job.x0, Wi, P[i], gi])
+            Y[:, i, :] = call_buffered(casadi_rollout(payload, job), [job.x0, Wi, P[i], gi])
         except Exception as exc:
             errors[i] = _one_line(exc)
     return Y, errors
@@ -559,12 +577,14 @@ def build_payload(
             except KernelError:
                 batched = None  # the CasADi rollout (JIT or virtual machine) does the work
         # with the kernel, the CasADi rollout only isolates a failing sample: the virtual
-        # machine does (no JIT compilation at set-up, nothing to recompile on a Dask worker)
-        roll = rollout_function(loop, n_steps, s.jit and batched is None)
+        # machine does, built in the worker that needs it (casadi_rollout)
+        rollout = None
+        if batched is None:
+            rollout = _outputs_only(rollout_function(loop, n_steps, s.jit), loop, n_steps)
         controllers.append(
             ControllerJob(
                 name=name,
-                rollout=_outputs_only(roll, loop, n_steps),
+                rollout=rollout,
                 output_names=tuple(loop.output_names),
                 x0=loop.initial_state(0.0),
                 g=np.asarray(g, dtype=float),
