@@ -261,7 +261,8 @@ def test_simulate_equals_the_rollout(jit):
 
 
 def test_montecarlo_batched_path_equals_the_casadi_path():
-    """The Monte Carlo's batch (kernel) against its CasADi mapped rollout, same chunk."""
+    """The Monte Carlo's batch (kernel) against its CasADi mapped rollout, same chunk; with
+    chunks of 8 or more the kernel is 8 lanes wide (one padded block here), same tolerance."""
     import dataclasses
 
     from suspension_study.study.montecarlo import evaluation as ev
@@ -287,3 +288,9 @@ def test_montecarlo_batched_path_equals_the_casadi_path():
     slow, _ = ev._simulate_batch(payload, dataclasses.replace(job, batched=None), W, P)
     assert errors == [None] * 6
     assert _close(fast, slow) < REL
+    assert job.batched.lanes == 4 and ev.kernel_lanes(8) == 8 and ev.kernel_lanes(7) == 4
+    wide = ev.build_payload(spec, ev.build_jobs(spec), "test-speed-8", chunk_size=8)
+    assert wide.controllers[0].batched.lanes == 8
+    fast8, errors = ev._simulate_batch(wide, wide.controllers[0], W, P)
+    assert errors == [None] * 6
+    assert _close(fast8, slow) < REL

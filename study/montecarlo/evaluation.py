@@ -15,7 +15,12 @@ import casadi as ca
 import numpy as np
 import pandas as pd
 from suspension_study.models import metrics as model_metrics
-from suspension_study.models.batched_rollout import BatchedRollout, KernelError, batched_rollout
+from suspension_study.models.batched_rollout import (
+    DEFAULT_LANES,
+    BatchedRollout,
+    KernelError,
+    batched_rollout,
+)
 from suspension_study.models.catalog import make_loop
 from suspension_study.models.closed_loop import ClosedLoop
 from suspension_study.models.controllers import ControllerError
@@ -546,12 +551,31 @@ def _outputs_only(roll: ca.Function, loop: ClosedLoop, n_steps: int) -> ca.Funct
     return ca.Function("rollout_outputs", [x0, w, p, g], [ys], ["x0", "W", "p", "g"], ["Y"])
 
 
+#: SIMD lanes of the batched kernel for chunks of at least 8 samples: 8 doubles (one AVX-512
+#: register, two AVX2 ones) measured 10-20 % faster per period than 4 on every controller
+#: (benchmarks/bench_speed.py, ``periods``); smaller chunks would leave lanes empty.
+WIDE_LANES = 8
+
+
+def kernel_lanes(chunk_size: int | None) -> int:
+    """Lanes of the batched kernel for chunks of ``chunk_size`` samples (default 4)."""
+    if chunk_size is not None and chunk_size >= WIDE_LANES:
+        return WIDE_LANES
+    return DEFAULT_LANES
+
+
 def build_payload(
     spec: MonteCarloSpec,
     jobs: dict[str, tuple[ClosedLoop, np.ndarray]],
     key: str,
+    chunk_size: int | None = None,
 ) -> WorkerPayload:
-    """Compile the rollouts (JIT if enabled) and the shared road inputs."""
+    """Compile the rollouts (JIT if enabled) and the shared road inputs.
+
+    ``chunk_size`` (samples per chunk) chooses the kernel's SIMD width
+    (:func:`kernel_lanes`); the numbers do not depend on it beyond rounding
+    (tests/test_speed_paths.py).
+    """
     s = spec.settings
     n_steps = spec.n_steps
     road_scattered = spec.scatter.road.active
@@ -573,7 +597,7 @@ def build_payload(
         batched = None
         if s.jit:
             try:
-                batched = batched_rollout(loop.step, n_steps)
+                batched = batched_rollout(loop.step, n_steps, kernel_lanes(chunk_size))
             except KernelError:
                 batched = None  # the CasADi rollout (JIT or virtual machine) does the work
         # with the kernel, the CasADi rollout only isolates a failing sample: the virtual

@@ -178,7 +178,7 @@ def run_montecarlo(
     t_setup = time.monotonic()
     try:
         if pending:
-            payload = build_payload(spec, jobs, key)
+            payload = build_payload(spec, jobs, key, chunk_size)
             t_setup = time.monotonic()
             bar.restart()
             if scheduler is not None:
