@@ -75,6 +75,7 @@ from suspension_study.models.simulator import (
     rollout_function,
     simulate,
 )
+from suspension_study.study.montecarlo.evaluation import WIDE_LANES
 from suspension_study.study.montecarlo.sampling import default_scatter, draw_samples
 from suspension_study.study.runs import RunSettings, run_controller
 from suspension_study.study.scenarios import SCENARIOS
@@ -308,9 +309,11 @@ def section_periods(args) -> None:
             4,
         ),
         ("kernel default flags, lanes 1", DEFAULT_FLAGS, 1),
-        ("kernel default flags, lanes 8", DEFAULT_FLAGS, 8),
-        (f"kernel default flags, lanes {DEFAULT_LANES} (used)", DEFAULT_FLAGS, DEFAULT_LANES),
-    ]
+        (f"kernel default flags, lanes {DEFAULT_LANES} (used: chunks < 8)", DEFAULT_FLAGS,
+         DEFAULT_LANES),
+        (f"kernel default flags, lanes {WIDE_LANES} (used: chunks >= 8)", DEFAULT_FLAGS,
+         WIDE_LANES),
+    ]  # fmt: skip
     for label, flags in (("default flags", DEFAULT_FLAGS), ("-ffast-math", FAST_MATH)):
         ok = divergence_detected(tuple(flags))
         row("periods", f"divergence detection, {label}", "kept" if ok else "LOST", " ".join(flags))
@@ -335,7 +338,7 @@ def section_periods(args) -> None:
         ref = np.stack(out, axis=1)
         peak = np.max(np.abs(ref), axis=(1, 2), keepdims=True)
         for label, flags, lanes in variants:
-            if name not in ("skyhook", "af-afc") and "(used)" not in label:
+            if name not in ("skyhook", "af-afc") and "(used" not in label:
                 continue  # the flag study on the two extremes only
             br = batched_rollout(loop.step, n, lanes, tuple(flags))
             br(x0, W, P[:lanes], g)

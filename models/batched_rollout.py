@@ -44,9 +44,9 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-#: Default SIMD width in samples (4 doubles: one AVX2 register). 8 lanes measured within
-#: noise of 4 (benchmarks/bench_speed.py) and wastes lanes in the 4-sample chunks of small
-#: Monte Carlo runs.
+#: Default SIMD width in samples (4 doubles: one AVX2 register). The Monte Carlo uses 8 for
+#: chunks of 8 samples or more (``study.montecarlo.evaluation.kernel_lanes``; faster where
+#: the CPU has AVX-512, benchmarks/bench_speed.py) and 4 for the 4-sample chunks of small runs.
 DEFAULT_LANES = 4
 
 #: Default compiler flags (measured in benchmarks/bench_speed.py; see docs/PERFORMANCE.md):
