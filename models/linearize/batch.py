@@ -97,6 +97,7 @@ class StabilitySummaries:
 class _BatchFunction:
     """The composed Jacobian Function of one loop and the layout of its outputs."""
 
+    comp: _Compiled  # the Jacobians it composes (the cache key is its id)
     fn: ca.Function  # (x, p, g) -> dense matrices, see _batch_function
     names: tuple[str, ...]
     mapped: dict  # (B, g_mapped) -> mapped Function
@@ -108,7 +109,7 @@ _BATCH: dict[int, _BatchFunction] = {}
 def _batch_function(loop: ClosedLoop, comp: _Compiled) -> _BatchFunction:
     """Every Jacobian of the summary of one sample, as one CasADi Function (cached)."""
     hit = _BATCH.get(id(comp))
-    if hit is not None:
+    if hit is not None and hit.comp is comp:
         return hit
     nx = loop.nx
     x = ca.MX.sym("x", nx)
@@ -140,7 +141,7 @@ def _batch_function(loop: ClosedLoop, comp: _Compiled) -> _BatchFunction:
         ["x", "p", "g"],
         list(outs),
     )
-    out = _BatchFunction(fn, tuple(outs), {})
+    out = _BatchFunction(comp, fn, tuple(outs), {})
     _BATCH[id(comp)] = out
     return out
 
