@@ -23,6 +23,7 @@ from suspension_study.models.controllers import CONTROLLER_NAMES
 from suspension_study.models.metrics import ride_metrics
 from suspension_study.models.parameters import PARAM_NAMES, get_params, params_from_vector
 from suspension_study.models.roads import make_road
+from suspension_study.models.sensors import load_sensors
 from suspension_study.models.simulator import simulate
 from suspension_study.study import montecarlo as mc
 from suspension_study.study.cli import main
@@ -37,6 +38,7 @@ from suspension_study.study.montecarlo.sampling import (
     scatter_from_dict,
 )
 from suspension_study.study.runs import RunSettings
+from suspension_study.study.scenarios import DEFAULT_SCENARIOS, SCENARIOS
 
 NOMINAL = get_params("paper")
 FAST = ["--no-jit", "--duration", "1", "--no-progress"]
@@ -231,6 +233,32 @@ def test_payload_pickles_and_gives_the_same_numbers() -> None:
     )
 
 
+def test_casadi_fallback_is_built_in_the_worker_and_gives_the_kernel_numbers(monkeypatch):
+    """With the batched kernel, the payload carries no CasADi rollout (built on first use in
+    the worker, once). When the kernel raises, the chunk is run by that virtual-machine
+    rollout: metrics within 1e-9 relative of the kernel's (measured ~1e-13: same step
+    Function, other evaluator), statuses equal. Catches the fallback built for the wrong
+    controller or with the wrong number of periods."""
+    spec = make_spec(controllers=("skyhook",), scenarios=("sine",), jit=True)
+    payload = mc.build_payload(spec, mc.build_jobs(spec), "lazy")
+    job = payload.controllers[0]
+    if job.batched is None:
+        pytest.skip("no C compiler: the kernel is not built")
+    assert job.rollout is None
+    task = mc.make_tasks(draw_samples(spec.scatter, 3, "random", 0), 3)[0]
+    ref = mc.evaluate_chunk(payload, task)
+
+    def broken(*_, **__):
+        raise RuntimeError("kernel down")
+
+    monkeypatch.setattr(job.batched, "_fn", broken)
+    got = mc.evaluate_chunk(payload, task)
+    assert mc_evaluation.casadi_rollout(payload, job) is mc_evaluation.casadi_rollout(payload, job)
+    assert list(got["status"]) == list(ref["status"]) == ["ok"] * 3
+    for m in ("rms_body_acc", "peak_susp_defl", "peak_force"):
+        np.testing.assert_allclose(got[m], ref[m], rtol=1e-9)
+
+
 def test_stability_adapter_records_failures(monkeypatch) -> None:
     def boom(*_):
         raise RuntimeError("no")
@@ -240,6 +268,44 @@ def test_stability_adapter_records_failures(monkeypatch) -> None:
     assert mc.linearised_stability(loop, NOMINAL.to_vector(), np.zeros(0))["lin_status"] == (
         "failed"
     )
+
+
+def test_batched_stability_adapter_equals_per_sample_and_isolates_failures() -> None:
+    """linearised_stability_batch (what evaluate_chunk uses) == linearised_stability sample by
+    sample on a fixed chunk with sampled sensor gains (biases zeroed in both), within 1e-9 on
+    the pole modulus and margins (same Jacobians and brackets; measured <= 1e-12), the flag
+    and status identical. A sample with a NaN parameter fails alone (the batched call raises
+    and the chunk is redone one sample at a time), as in the per-sample path."""
+    loop = make_loop("af-afc", NOMINAL, sensors=load_sensors("default"))
+    smp = draw_samples(default_scatter(NOMINAL), 5, "random", 1)
+    P = np.array(smp.P)
+    n_s = len(loop.sensors.param_names)
+    G = np.tile(loop.gain_vector(None), (5, 1))
+    G[:, G.shape[1] - n_s :] += np.linspace(0.0, 0.01, 5)[:, None]  # distinct sensor rows
+    P[3, PARAM_NAMES.index("m_s")] = np.nan
+    got = mc_evaluation.linearised_stability_batch(loop, P, G[0], G)
+    for i in range(5):
+        ref = mc.linearised_stability(loop, P[i], G[i])
+        assert got[i]["lin_status"] == ref["lin_status"] == ("failed" if i == 3 else "ok")
+        assert got[i]["lin_stable"] == ref["lin_stable"]
+        for col in ("lin_max_abs_pole", "lin_gain_margin_db", "lin_phase_margin_deg"):
+            if np.isnan(ref[col]):
+                assert np.isnan(got[i][col]), (i, col)
+            else:
+                assert got[i][col] == pytest.approx(ref[col], abs=1e-9), (i, col)
+
+
+def test_batched_stability_adapter_records_failures(monkeypatch) -> None:
+    def boom(*_, **__):
+        raise RuntimeError("no")
+
+    monkeypatch.setattr(mc_evaluation, "stability_summaries", boom)
+    monkeypatch.setattr(mc_evaluation, "stability_summary", boom)
+    loop = make_loop("skyhook", NOMINAL)
+    rows = mc_evaluation.linearised_stability_batch(
+        loop, np.tile(NOMINAL.to_vector(), (2, 1)), loop.gain_vector(None)
+    )
+    assert [r["lin_status"] for r in rows] == ["failed", "failed"]
 
 
 # --------------------------------------------------------------------------- a whole run
@@ -285,6 +351,31 @@ def test_reference_run_outputs(reference: mc.MonteCarloResult) -> None:
     assert conv["n"].max() == 6
     sens = pd.read_csv(out / "sensitivity.csv")
     assert set(sens["parameter"]) == set(DEFAULT_SCATTER)
+
+
+def test_sensitivity_rank_correlations_equal_scipy_spearmanr(reference) -> None:
+    """Every spearman_rho / spearman_p of the reference run == scipy.stats.spearmanr of that
+    group's metric against that parameter (finite rows), within 1e-12 (measured 3e-16: the
+    vectorised correlation of the ranks sums in another order); NaN exactly where a column or
+    the metric has no spread. Catches ranks taken along the wrong axis or a row mismatch."""
+    from scipy import stats
+
+    data, sens = reference.samples, reference.sensitivity
+    checked = 0
+    for r in sens.itertuples():
+        g = data[(data["controller"] == r.controller) & (data["scenario"] == r.scenario)]
+        g = g.sort_values("sample")
+        y = g[r.metric].to_numpy(dtype=float)
+        ok = np.isfinite(y)
+        x = g[r.parameter].to_numpy(dtype=float)[ok]
+        if ok.sum() < 3 or np.ptp(y[ok]) == 0 or np.ptp(x) == 0:
+            assert np.isnan(r.spearman_rho)
+            continue
+        ref = stats.spearmanr(x, y[ok])
+        assert r.spearman_rho == pytest.approx(ref.statistic, abs=1e-12)
+        assert r.spearman_p == pytest.approx(ref.pvalue, abs=1e-12)
+        checked += 1
+    assert checked > 100
 
 
 def test_same_results_on_one_and_two_workers(reference, tmp_path: Path) -> None:
@@ -705,8 +796,8 @@ def test_jit_run_equals_simulate(tmp_path: Path) -> None:
     assert len(df) == 4 * 5 * 3
     assert (df["status"] != "failed").all()
     smp = draw_samples(spec.scatter, 4, "random", spec.seed)
-    for s in mc.DEFAULT_SCENARIOS:
-        sc = mc.SCENARIOS[s]
+    for s in DEFAULT_SCENARIOS:
+        sc = SCENARIOS[s]
         road = make_road(sc.road, 2.0, 1e-3, **sc.settings)
         for c in CONTROLLER_NAMES:
             loop = make_loop(c, NOMINAL)

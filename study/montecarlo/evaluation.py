@@ -15,11 +15,17 @@ import casadi as ca
 import numpy as np
 import pandas as pd
 from suspension_study.models import metrics as model_metrics
-from suspension_study.models.batched_rollout import BatchedRollout, KernelError, batched_rollout
+from suspension_study.models.batched_rollout import (
+    DEFAULT_LANES,
+    BatchedRollout,
+    KernelError,
+    batched_rollout,
+)
 from suspension_study.models.catalog import make_loop
 from suspension_study.models.closed_loop import ClosedLoop
 from suspension_study.models.controllers import ControllerError
 from suspension_study.models.linearize import stability_summary
+from suspension_study.models.linearize.batch import stability_summaries
 from suspension_study.models.parameters import PARAM_NAMES
 from suspension_study.models.roads import RoadError, make_road
 from suspension_study.models.sensors import noise_rows
@@ -49,8 +55,11 @@ class ControllerJob:
     Attributes
     ----------
     name : str
-    rollout : casadi.Function
-        ``(x0, W, p, g) -> Y``, the outputs of :func:`models.simulator.rollout_function`.
+    rollout : casadi.Function or None
+        ``(x0, W, p, g) -> Y``, the outputs of :func:`models.simulator.rollout_function`;
+        ``None`` when the batched kernel does the work: the CasADi rollout (virtual machine)
+        then only isolates a failing sample and is built on first use, in the worker
+        (:func:`casadi_rollout`).
     output_names : tuple of str
     x0 : numpy.ndarray
         Initial closed-loop state (at rest over z_r = 0).
@@ -64,7 +73,7 @@ class ControllerJob:
     """
 
     name: str
-    rollout: ca.Function
+    rollout: ca.Function | None
     output_names: tuple[str, ...]
     x0: np.ndarray
     g: np.ndarray
@@ -117,6 +126,33 @@ class ChunkTask:
         return self.stop - self.start
 
 
+_LIN_MISSING: dict[str, Any] = {
+    "lin_stable": None,
+    "lin_max_abs_pole": math.nan,
+    "lin_gain_margin_db": math.nan,
+    "lin_phase_margin_deg": math.nan,
+    "lin_status": "unknown",
+}
+
+
+def _without_bias(loop: ClosedLoop, g: np.ndarray) -> np.ndarray:
+    """Gain vector(s) with the sensor biases set to 0 (they move the operating point only)."""
+    g = np.array(g, dtype=float)
+    names = loop.gain_names
+    g[..., [i for i, n in enumerate(names) if n.startswith("sensor.") and n.endswith(".bias")]] = 0
+    return g
+
+
+def _lin_row(stable: bool | None, rho: float | None, gm: float | None, pm: float | None):
+    return {
+        "lin_stable": None if stable is None else bool(stable),
+        "lin_max_abs_pole": math.nan if rho is None else float(rho),
+        "lin_gain_margin_db": math.nan if gm is None else float(gm),
+        "lin_phase_margin_deg": math.nan if pm is None else float(pm),
+        "lin_status": "ok" if stable is not None else "unknown",
+    }
+
+
 def linearised_stability(loop: ClosedLoop, p: np.ndarray, g: np.ndarray) -> dict[str, Any]:
     """Linearised-loop stability and margins of ``loop`` on plant ``p`` with gains ``g``.
 
@@ -131,31 +167,50 @@ def linearised_stability(loop: ClosedLoop, p: np.ndarray, g: np.ndarray) -> dict
         discrete loop, 1), ``lin_gain_margin_db`` (dB), ``lin_phase_margin_deg`` (deg),
         ``lin_status`` (``ok``, ``unknown``, ``failed``).
     """
-    out: dict[str, Any] = {
-        "lin_stable": None,
-        "lin_max_abs_pole": math.nan,
-        "lin_gain_margin_db": math.nan,
-        "lin_phase_margin_deg": math.nan,
-        "lin_status": "unknown",
-    }
-    g = np.array(g, dtype=float)
-    names = loop.gain_names
-    g[[i for i, n in enumerate(names) if n.startswith("sensor.") and n.endswith(".bias")]] = 0.0
     try:
-        res = stability_summary(loop, np.asarray(p, dtype=float), g)
-        stable = res.get("stable")
-        out["lin_stable"] = None if stable is None else bool(stable)
-        for key, col in (
-            ("max_abs_pole", "lin_max_abs_pole"),
-            ("gain_margin_db", "lin_gain_margin_db"),
-            ("phase_margin_deg", "lin_phase_margin_deg"),
-        ):
-            v = res.get(key)
-            out[col] = math.nan if v is None else float(v)
-        out["lin_status"] = "ok" if stable is not None else "unknown"
+        res = stability_summary(loop, np.asarray(p, dtype=float), _without_bias(loop, g))
+        return _lin_row(
+            res.get("stable"),
+            res.get("max_abs_pole"),
+            res.get("gain_margin_db"),
+            res.get("phase_margin_deg"),
+        )
     except Exception:  # recorded per sample, must not stop the run
-        out["lin_status"] = "failed"
-    return out
+        return {**_LIN_MISSING, "lin_status": "failed"}
+
+
+def linearised_stability_batch(
+    loop: ClosedLoop, P: np.ndarray, g: np.ndarray, G: np.ndarray | None = None
+) -> list[dict[str, Any]]:
+    """:func:`linearised_stability` of every row of ``P`` (``B x 12``) in one batched call.
+
+    ``models.linearize.batch.stability_summaries`` (the same numbers, vectorised over the
+    samples; disk margins are not reported, so not computed); ``G`` (``B x ng``) gives
+    per-sample gains, else ``g`` is shared. When the batched call raises (a sample with
+    non-finite Jacobians, for example) every sample is done one at a time, so a failure
+    stays with its sample.
+    """
+    P = np.asarray(P, dtype=float)
+    gains = _without_bias(loop, g if G is None else G)
+    try:
+        res = stability_summaries(loop, P, gains, disk=False)
+        return [
+            _lin_row(
+                bool(res.stable[i]),
+                res.max_abs_pole[i],
+                _finite(res.gain_margin_db[i]),
+                _finite(res.phase_margin_deg[i]),
+            )
+            for i in range(P.shape[0])
+        ]
+    except Exception:  # isolate the failing sample(s)
+        return [
+            linearised_stability(loop, P[i], g if G is None else G[i]) for i in range(P.shape[0])
+        ]
+
+
+def _finite(v: float) -> float | None:
+    return float(v) if np.isfinite(v) else None
 
 
 def batch_metrics(
@@ -213,22 +268,37 @@ def batch_metrics(
 
 
 _MAPPED: dict[tuple[str, str, int, bool, bool], ca.Function] = {}
+_ROLLOUTS: dict[tuple[str, str], ca.Function] = {}
+
+
+def casadi_rollout(payload: WorkerPayload, job: ControllerJob) -> ca.Function:
+    """``job.rollout``, or the CasADi rollout (virtual machine) built now (cached per worker)."""
+    if job.rollout is not None:
+        return job.rollout
+    key = (payload.key, job.name)
+    if key not in _ROLLOUTS:
+        if len(_ROLLOUTS) > 16:
+            _ROLLOUTS.clear()
+        roll = rollout_function(job.loop, payload.n_steps, False)
+        _ROLLOUTS[key] = _outputs_only(roll, job.loop, payload.n_steps)
+    return _ROLLOUTS[key]
 
 
 def _mapped(
-    payload_key: str, job: ControllerJob, batch: int, w_mapped: bool, g_mapped: bool = False
+    payload: WorkerPayload, job: ControllerJob, batch: int, w_mapped: bool, g_mapped: bool = False
 ) -> ca.Function:
-    """``job.rollout`` mapped over ``batch`` parameter columns (cached per worker).
+    """:func:`casadi_rollout` mapped over ``batch`` parameter columns (cached per worker).
 
     ``x0`` (and ``g`` unless ``g_mapped``, ``W`` unless ``w_mapped``) are not mapped: one
     column for all.
     """
-    key = (payload_key, job.name, batch, w_mapped, g_mapped)
+    key = (payload.key, job.name, batch, w_mapped, g_mapped)
     if key not in _MAPPED:
         if len(_MAPPED) > 64:
             _MAPPED.clear()
         shared = [0] + ([] if w_mapped else [1]) + ([] if g_mapped else [3])
-        _MAPPED[key] = job.rollout.map(f"{job.rollout.name()}_map", "serial", batch, shared, [])
+        roll = casadi_rollout(payload, job)
+        _MAPPED[key] = roll.map(f"{roll.name()}_map", "serial", batch, shared, [])
     return _MAPPED[key]
 
 
@@ -313,7 +383,7 @@ def _simulate_batch(
         except Exception:  # the CasADi path below says which sample fails, and why
             pass
     try:
-        fn = _mapped(payload.key, job, B, w_mapped, G is not None)
+        fn = _mapped(payload, job, B, w_mapped, G is not None)
         g_arg = job.g if G is None else G.T
         Y = call_buffered(fn, [job.x0, W, P.T, g_arg])  # ny x (B*N), sample-major columns
         return Y.reshape(ny, B, N), errors
@@ -324,7 +394,7 @@ def _simulate_batch(
         Wi = W[:, i * N : (i + 1) * N] if w_mapped else W
         try:
             gi = job.g if G is None else G[i]
-            Y[:, i, :] = call_buffered(job.rollout, [job.x0, Wi, P[i], gi])
+            Y[:, i, :] = call_buffered(casadi_rollout(payload, job), [job.x0, Wi, P[i], gi])
         except Exception as exc:
             errors[i] = _one_line(exc)
     return Y, errors
@@ -358,10 +428,7 @@ def evaluate_chunk(payload: WorkerPayload, task: ChunkTask) -> pd.DataFrame:
             inputs[scen.name] = (None, [f"road: {_one_line(exc)}"] * B)
     for job in payload.controllers:
         G = sample_gains(job, task.S, B)
-        stab = [
-            linearised_stability(job.loop, task.P[i], job.g if G is None else G[i])
-            for i in range(B)
-        ]
+        stab = linearised_stability_batch(job.loop, task.P, job.g, G)
         for scen in payload.scenarios:
             status = ["ok"] * B
             detail = [""] * B
@@ -484,12 +551,31 @@ def _outputs_only(roll: ca.Function, loop: ClosedLoop, n_steps: int) -> ca.Funct
     return ca.Function("rollout_outputs", [x0, w, p, g], [ys], ["x0", "W", "p", "g"], ["Y"])
 
 
+#: SIMD lanes of the batched kernel for chunks of at least 8 samples: 8 doubles (one AVX-512
+#: register, two AVX2 ones) measured 10-20 % faster per period than 4 on every controller
+#: (benchmarks/bench_speed.py, ``periods``); smaller chunks would leave lanes empty.
+WIDE_LANES = 8
+
+
+def kernel_lanes(chunk_size: int | None) -> int:
+    """Lanes of the batched kernel for chunks of ``chunk_size`` samples (default 4)."""
+    if chunk_size is not None and chunk_size >= WIDE_LANES:
+        return WIDE_LANES
+    return DEFAULT_LANES
+
+
 def build_payload(
     spec: MonteCarloSpec,
     jobs: dict[str, tuple[ClosedLoop, np.ndarray]],
     key: str,
+    chunk_size: int | None = None,
 ) -> WorkerPayload:
-    """Compile the rollouts (JIT if enabled) and the shared road inputs."""
+    """Compile the rollouts (JIT if enabled) and the shared road inputs.
+
+    ``chunk_size`` (samples per chunk) chooses the kernel's SIMD width
+    (:func:`kernel_lanes`); the numbers do not depend on it beyond rounding
+    (tests/test_speed_paths.py).
+    """
     s = spec.settings
     n_steps = spec.n_steps
     road_scattered = spec.scatter.road.active
@@ -511,16 +597,18 @@ def build_payload(
         batched = None
         if s.jit:
             try:
-                batched = batched_rollout(loop.step, n_steps)
+                batched = batched_rollout(loop.step, n_steps, kernel_lanes(chunk_size))
             except KernelError:
                 batched = None  # the CasADi rollout (JIT or virtual machine) does the work
         # with the kernel, the CasADi rollout only isolates a failing sample: the virtual
-        # machine does (no JIT compilation at set-up, nothing to recompile on a Dask worker)
-        roll = rollout_function(loop, n_steps, s.jit and batched is None)
+        # machine does, built in the worker that needs it (casadi_rollout)
+        rollout = None
+        if batched is None:
+            rollout = _outputs_only(rollout_function(loop, n_steps, s.jit), loop, n_steps)
         controllers.append(
             ControllerJob(
                 name=name,
-                rollout=_outputs_only(roll, loop, n_steps),
+                rollout=rollout,
                 output_names=tuple(loop.output_names),
                 x0=loop.initial_state(0.0),
                 g=np.asarray(g, dtype=float),

@@ -178,7 +178,7 @@ def run_montecarlo(
     t_setup = time.monotonic()
     try:
         if pending:
-            payload = build_payload(spec, jobs, key)
+            payload = build_payload(spec, jobs, key, chunk_size)
             t_setup = time.monotonic()
             bar.restart()
             if scheduler is not None:
@@ -238,7 +238,7 @@ def run_montecarlo(
                     else None,
                 },
                 timings_s=timings,
-                stability="models.linearize.stability_summary",
+                stability="models.linearize.stability_summaries (batched over each chunk)",
                 settings=spec.settings.describe(),
                 scatter_source=spec.scatter.source,
                 limits=limits.describe(),
