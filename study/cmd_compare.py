@@ -1,4 +1,7 @@
-"""``study compare``: every controller on the same road and parameters (paper Figs 9-11)."""
+"""``study compare``: every controller on the same road and parameters (paper Figs 9-11).
+
+A thin shell over :func:`suspension_study.api.compare`.
+"""
 
 from __future__ import annotations
 
@@ -15,8 +18,9 @@ from suspension_study.study.cli_common import (
 )
 from suspension_study.study.errors import UserError
 from suspension_study.study.output import OutputDir, write_json
-from suspension_study.study.runs import run_controller
 from suspension_study.study.tables import format_table
+
+from suspension_study import api
 
 #: Metrics shown in the terminal table (all are in metrics.json).
 SHOWN = (
@@ -67,12 +71,13 @@ def run(args: argparse.Namespace) -> int:
         )
     settings = settings_from_args(args)
     road = road_from_args(args)
-    results, metrics, frames, gains = {}, {}, {}, {}
     with OutputDir(args.out, command="compare", force=args.force) as out:
-        for name in names:
-            res, m = run_controller(name, road, settings)
-            results[name], metrics[name], gains[name] = res, m, res.gains
-            df = res.to_pandas()
+        result = api.compare(names, road, settings=settings)
+        metrics = result.metrics
+        gains = {n: r.result.gains for n, r in result.runs.items()}
+        frames = {}
+        for name, r in result.runs.items():
+            df = r.to_pandas()
             df.to_parquet(out.path(f"{name}/timeseries.parquet"), index=False)
             frames[name] = df
         write_json(out.path("metrics.json"), metrics)

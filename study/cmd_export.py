@@ -3,13 +3,8 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-import numpy as np
 from suspension_study.models import registry
-from suspension_study.models.catalog import make_loop
-from suspension_study.models.controllers import ControllerError
-from suspension_study.models.simulator import SimulationError
 from suspension_study.study import export as ex
 from suspension_study.study.cli_common import (
     MAX_RUN_SAMPLES,
@@ -17,12 +12,9 @@ from suspension_study.study.cli_common import (
     nonneg_float,
     settings_from_args,
 )
-from suspension_study.study.config import gains_file_meta
-from suspension_study.study.errors import RunFailed, UserError
-from suspension_study.study.output import OutputDir, write_json
+from suspension_study.study.export_run import DEFAULT_STEPS, ExportSpec
 
-#: Default length of the recorded run, control periods.
-DEFAULT_STEPS = 2000
+from suspension_study import api
 
 
 def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentParser]) -> None:
@@ -75,159 +67,23 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
     p.set_defaults(func=run)
 
 
-def _check_gains_file(args: argparse.Namespace, gains_all: dict, params_name: str) -> None:
-    """Refuse a gains file without the controller's table or tuned on other parameters."""
-    if args.gains is None:
-        return
-    if args.controller not in gains_all:
-        have = ", ".join(sorted(gains_all)) or "none"
-        raise UserError(
-            f"gains: {args.gains} has no [{args.controller}.gains] table (it has: {have})"
-        )
-    tuned_on = gains_file_meta(args.gains).get("params")
-    if tuned_on is not None and str(tuned_on) != params_name:
-        raise UserError(
-            f"gains: {args.gains} was tuned on parameter set {tuned_on!r}, "
-            f"but --params is {params_name!r}"
-        )
-
-
-def _check_out(out: Path, force: bool) -> None:
-    if out.exists() and not out.is_dir():
-        raise UserError(f"out: {out} exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()) and not force:
-        raise UserError(f"out: {out} exists and is not empty (use --force to write into it)")
-
-
 def run(args: argparse.Namespace) -> int:
-    ex.stem_of(args.controller)
     settings = settings_from_args(args)
-    params = settings.params
-    _check_gains_file(args, settings.gains, params.name)
-    out = Path(args.out)
-    _check_out(out, args.force)
-
-    compared = registry.export_compared_names()
-    names = [args.controller, *(n for n in compared if n != args.controller)]
-    loops, exported = {}, {}
-    try:
-        for name in names:
-            loops[name] = make_loop(name, params, settings.dt, settings.n_sub, settings.smooth)
-            exported[name] = ex.bake(loops[name].controller, settings.gains.get(name))
-    except ControllerError as exc:
-        where = f"gains.{name}." if settings.gains.get(name) else ""
-        raise UserError(f"{where}{exc}") from None
-    exp = exported[args.controller]
-    gains = settings.gains.get(args.controller)
-    compiler = None if args.no_compile else ex.find_compiler()
-    gains_source = f"the gains of {args.gains}" if args.gains else "the nominal gains"
-
-    with OutputDir(out) as od:
-        try:
-            rec = ex.record(loops[args.controller], params, gains, args.steps, jit=settings.jit)
-        except SimulationError as exc:
-            raise RunFailed(f"{args.controller} on the sine road: {exc}") from None
-        folder = od.staging
-        ex.generate_c(exp, folder)
-        test_c = od.path(f"test_{exp.stem}.c")
-        test_c.write_text(ex.test_program_text(exp))
-        inputs, reference = od.path("inputs.csv"), od.path("reference.csv")
-        ex.write_table(inputs, ex.input_names(), np.column_stack([rec.y, rec.ref]))
-        ex.write_table(reference, exp.output_names, rec.outputs)
-
-        rows = {}
-        for name, e in exported.items():
-            rows[name] = ex.CostRow(
-                name,
-                ex.count_ops(e.function),
-                ex.count_ops(e.graph_function),
-                python_ns=ex.python_call_ns(e.function, e.controller.x0, rec.y[0], 0.0),
-            )
-        check, warnings = None, ""
-        if compiler:
-            try:
-                exe, warnings = ex.compile_test(folder, exp.stem, compiler)
-                outputs = folder / "outputs.csv"
-                res = ex.run_test(exe, inputs, outputs, reference, args.min_time)
-                c_out = ex.read_table(outputs)
-            except RuntimeError as exc:
-                raise RunFailed(str(exc)) from None
-            finally:
-                for f in (folder / f"test_{exp.stem}", folder / "outputs.csv"):
-                    f.unlink(missing_ok=True)
-            errs = ex.compare(c_out, rec.outputs, exp.output_names)
-            worst = max(errs, key=lambda k: errs[k])
-            check = {
-                "steps": int(rec.y.shape[0]),
-                "max_rel_err": errs[worst],
-                "worst_signal": worst,
-                "tolerance": ex.TOLERANCE,
-                "passed": errs[worst] <= ex.TOLERANCE,
-                "signals": len(errs),
-                "bitwise_equal": sum(v == 0.0 for v in errs.values()),
-                "test_program_max_rel_err": res.get("max_rel_err"),
-                "per_signal": errs,
-            }
-            if not check["passed"]:
-                raise RunFailed(
-                    f"check: C outputs deviate from the Python controller by "
-                    f"{errs[worst]:.3g} relative in {worst} (tolerance {ex.TOLERANCE:g})"
-                )
-            mine = rows[args.controller]
-            mine.ns_median, mine.ns_min = res.get("ns_per_step_median"), res.get("ns_per_step_min")
-            mine.reps = res.get("timing_reps")
-            if not args.no_compare:
-                for name in names[1:]:
-                    try:
-                        t = ex.time_exported(
-                            exported[name], rec.y, rec.ref, compiler, args.min_time
-                        )
-                    except RuntimeError as exc:
-                        raise RunFailed(str(exc)) from None
-                    rows[name].ns_median, rows[name].ns_min = t.ns_median, t.ns_min
-                    rows[name].reps = t.reps
-        compared = registry.export_compared_names()
-        ordered = [rows[n] for n in compared if n in rows] + [
-            r for n, r in rows.items() if n not in compared
-        ]
-        readme = ex.readme_text(exp, params.name, gains_source, ordered, check, compiler, rec)
-        od.path("README.md").write_text(readme)
-        cost = {
-            "controller": args.controller,
-            "stem": exp.stem,
-            "params": params.name,
-            "gains_file": args.gains,
-            "gains": exp.gains,
-            "sample_time_s": exp.controller.sample_time,
-            "cse": exp.cse,
-            "work_sizes": exp.work_sizes(),
-            "inputs_used": exp.inputs_used,
-            "recorded_run": {
-                "road": rec.road,
-                "steps": int(rec.y.shape[0]),
-                "replay_vs_loop_max_rel": rec.replay_vs_loop,
-            },
-            "compiler": compiler,
-            "cflags": list(ex.CFLAGS),
-            "compiler_warnings": warnings,
-            "check": check,
-            "cost": [r.as_dict() for r in ordered],
-        }
-        write_json(od.path("cost.json"), cost)
-        write_json(
-            od.path("manifest.json"),
-            od.manifest(
-                "export",
-                vars(args),
-                controller=args.controller,
-                gains=exp.gains,
-                settings=settings.describe(),
-            ),
-        )
-    print(
-        f"{args.controller} exported as {exp.stem}.c/.h ({params.name} parameters, {gains_source})"
+    spec = ExportSpec(
+        controller=args.controller,
+        steps=args.steps,
+        compile=not args.no_compile,
+        compare=not args.no_compare,
+        min_time=args.min_time,
+        gains_file=args.gains,
     )
-    print(ex.cost_table(ordered).rstrip())
+    res = api.export(spec, args.out, settings=settings, force=args.force, arguments=vars(args))
+    print(
+        f"{args.controller} exported as {res.stem}.c/.h ({settings.params.name} parameters, "
+        f"{spec.gains_source})"
+    )
+    print(ex.cost_table(res.rows).rstrip())
+    check = res.check
     if check is not None:
         print(
             f"check: C == Python/CasADi over {check['steps']} steps, largest relative deviation "
@@ -238,5 +94,5 @@ def run(args: argparse.Namespace) -> int:
         print("not compiled (--no-compile): no check, no timing")
     else:
         print("no C compiler found (gcc, cc, clang, $CC): no check, no timing")
-    print(f"wrote {args.out}/ ({exp.stem}.c, {exp.stem}.h, test_{exp.stem}.c, README.md, ...)")
+    print(f"wrote {args.out}/ ({res.stem}.c, {res.stem}.h, test_{res.stem}.c, README.md, ...)")
     return 0

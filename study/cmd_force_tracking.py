@@ -11,9 +11,11 @@ from suspension_study.study.cli_common import (
     positive_float,
     settings_from_args,
 )
-from suspension_study.study.force_tracking import run_force_tracking
+from suspension_study.study.force_tracking import ForceTrackingSpec
 from suspension_study.study.output import OutputDir, write_json
 from suspension_study.study.tables import format_table
+
+from suspension_study import api
 
 
 def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentParser]) -> None:
@@ -60,17 +62,12 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
 def run(args: argparse.Namespace) -> int:
     check_samples(args.duration, args.dt)
     settings = settings_from_args(args)
-    if args.settle < 0 or args.settle >= args.duration:
-        from suspension_study.study.errors import UserError
-
-        raise UserError(f"settle: must be >= 0 s and below the duration, got {args.settle}")
+    spec = ForceTrackingSpec(args.amplitude, args.frequency, args.duration, args.settle)
     with OutputDir(args.out, command="force-tracking", force=args.force) as out:
-        runs = run_force_tracking(
-            settings, args.duration, args.amplitude, args.frequency, args.settle
-        )
-        metrics = {k: m for k, (_, m) in runs.items()}
+        result = api.force_tracking(spec, settings=settings)
+        metrics = result.metrics
         frames = {}
-        for kind, (res, _) in runs.items():
+        for kind, (res, _) in result.runs.items():
             df = res.to_pandas()
             df.to_parquet(out.path(f"{kind}/timeseries.parquet"), index=False)
             frames[kind] = df
@@ -78,17 +75,13 @@ def run(args: argparse.Namespace) -> int:
         title = (
             f"PI force tracking, {args.amplitude:g} N at {args.frequency:g} Hz "
             f"({settings.params.name} parameters, Kp/Ki "
-            f"{next(iter(runs.values()))[0].gains['Kp']:g}/"
-            f"{next(iter(runs.values()))[0].gains['Ki']:g})"
+            f"{result.gains['Kp']:g}/{result.gains['Ki']:g})"
         )
         save(force_tracking_figure(frames, title), out.path("force_tracking.png"))
         write_json(
             out.path("manifest.json"),
             out.manifest(
-                "force-tracking",
-                vars(args),
-                gains=next(iter(runs.values()))[0].gains,
-                settings=settings.describe(),
+                "force-tracking", vars(args), gains=result.gains, settings=settings.describe()
             ),
         )
     rows = [

@@ -1,4 +1,7 @@
-"""``study identify``: fit plant parameters to a measured record (open loop, Ipopt)."""
+"""``study identify``: fit plant parameters to a measured record (open loop, Ipopt).
+
+A thin shell over :func:`suspension_study.api.identify` (:mod:`study.identification`).
+"""
 
 from __future__ import annotations
 
@@ -10,21 +13,16 @@ import time
 import numpy as np
 import tomli_w
 from suspension_study.models.parameters import PARAM_NAMES, PARAM_UNITS
-from suspension_study.optimizers.identify import (
-    FIT_SIGNALS,
-    IdentifyError,
-    IdentifyProblem,
-    IdentifyResult,
-    flat_directions,
-    identify,
-)
+from suspension_study.optimizers.identify import FIT_SIGNALS, IdentifyProblem, IdentifyResult
 from suspension_study.reports.figures import save
 from suspension_study.reports.identify_figures import fit_figure, residual_figure
 from suspension_study.study.cli_common import positive_float, positive_int, settings_from_args
-from suspension_study.study.errors import RunFailed, UserError
+from suspension_study.study.errors import UserError
+from suspension_study.study.identification import IdentifySpec, check_fit
 from suspension_study.study.output import OutputDir, write_json
-from suspension_study.study.records import load_record
 from suspension_study.study.tables import format_table
+
+from suspension_study import api
 
 OUTPUT_FILES = (
     "params.toml",
@@ -127,36 +125,21 @@ def _weights(items: list[str]) -> dict[str, float]:
 
 def run(args: argparse.Namespace) -> int:
     fit = _names(args.fit, "fit")
-    for name in fit:
-        if name not in PARAM_NAMES:
-            raise UserError(
-                f"fit: unknown plant parameter {name!r} (allowed: {', '.join(PARAM_NAMES)})"
-            )
-    signals = _names(args.signals, "signals") if args.signals else None
-    weights = _weights(args.weight)
-    record = load_record(args.data, signals)
-    if abs(args.dt - record.dt) > 1e-6 * record.dt:
-        raise UserError(
-            f"dt: the record is sampled every {record.dt:.9g} s, but --dt is {args.dt:g} s "
-            "(give the record's spacing)"
-        )
-    settings = settings_from_args(args)
-    problem = IdentifyProblem(
-        record=record,
+    check_fit(fit)
+    spec = IdentifySpec(
+        data=args.data,
         fit=fit,
-        start=settings.params,
-        signals=tuple(record.signals),
-        weights=weights,
+        signals=_names(args.signals, "signals") if args.signals else None,
+        weights=_weights(args.weight),
         validation=args.validation,
         segment=args.segment,
-        n_sub=settings.n_sub,
-        smooth=settings.smooth,
+        max_iter=args.max_iter,
+        max_time=args.max_time,
     )
-    try:
-        flat = flat_directions(problem)
-    except IdentifyError as exc:
-        raise UserError(str(exc)) from None
-    for w in flat:
+    settings = settings_from_args(args)
+    posed = api.identification_problem(spec, settings=settings)
+    problem, record = posed.problem, posed.problem.record
+    for w in posed.flat:
         print(f"study identify: warning: {w}", file=sys.stderr, flush=True)
     with OutputDir(args.out) as out:
         print(
@@ -164,22 +147,7 @@ def run(args: argparse.Namespace) -> int:
             f"{record.duration:g} s; signals {', '.join(problem.signals)})",
             flush=True,
         )
-        try:
-            res = identify(
-                problem,
-                max_iter=args.max_iter,
-                max_time=args.max_time,
-                jit=settings.jit,
-                print_level=1,
-            )
-        except IdentifyError as exc:
-            raise UserError(str(exc)) from None
-        if not res.success:
-            why = f"; {flat[0]}" if flat else ""
-            raise RunFailed(
-                f"{res.message} after {res.iterations} iterations (cost {res.cost_final:.4g}, "
-                f"start {res.cost_initial:.4g}){why}; nothing written"
-            )
+        res = api.identify(posed, spec, settings=settings, print_level=1).fitted
         out.path("params.toml").write_text(_params_toml(res, args))
         write_json(out.path("identify.json"), _summary(res, problem, args))
         res.timeseries.to_parquet(out.path("fit.parquet"), index=False)

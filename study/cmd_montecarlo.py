@@ -1,4 +1,7 @@
-"""``study montecarlo``: robustness of every controller to plant scatter (issue 6)."""
+"""``study montecarlo``: robustness of every controller to plant scatter (issue 6).
+
+A thin shell over :func:`suspension_study.api.montecarlo` (:mod:`study.montecarlo`).
+"""
 
 from __future__ import annotations
 
@@ -15,13 +18,11 @@ from suspension_study.study.cli_common import (
     settings_from_args,
 )
 from suspension_study.study.errors import UserError
-from suspension_study.study.montecarlo import (
-    MonteCarloSpec,
-    run_montecarlo,
-    summary_text,
-)
-from suspension_study.study.montecarlo.sampling import SAMPLERS, check_sample_size, load_scatter
+from suspension_study.study.montecarlo import summary_text
+from suspension_study.study.montecarlo.sampling import SAMPLERS
 from suspension_study.study.scenarios import DEFAULT_SCENARIOS, SCENARIOS
+
+from suspension_study import api
 
 DESCRIPTION = """\
 Sample plant parameters (and optionally the ISO 8608 road class and speed), run every
@@ -158,8 +159,8 @@ def _check_result_size(args: argparse.Namespace) -> None:
         )
 
 
-def spec_from_args(args: argparse.Namespace) -> MonteCarloSpec:
-    """The run specification from the parsed command line.
+def check_args(args: argparse.Namespace) -> None:
+    """Refuse bad sizes, seeds and worker counts before anything is drawn.
 
     Raises
     ------
@@ -176,33 +177,27 @@ def spec_from_args(args: argparse.Namespace) -> MonteCarloSpec:
         raise UserError(f"workers: must be an integer >= 1, got {args.workers}")
     check_samples(args.duration, args.dt)
     _check_result_size(args)
-    settings = settings_from_args(args)
-    scatter = load_scatter(args.scatter, settings.params, settings.sensors)
-    return MonteCarloSpec(
-        n=args.n,
-        scatter=scatter,
-        settings=settings,
-        sampler=args.sampler,
-        seed=args.seed,
-        controllers=_csv(args.controllers),
-        scenarios=_csv(args.scenarios),
-        duration=args.duration,
-        chunk_size=args.chunk_size,
-    )
 
 
 def run(args: argparse.Namespace) -> int:
-    spec = spec_from_args(args)
-    check_sample_size(spec.n, spec.sampler)
-    result = run_montecarlo(
-        spec,
+    check_args(args)
+    result = api.montecarlo(
+        args.n,
         args.out,
+        controllers=_csv(args.controllers),
+        scenarios=_csv(args.scenarios),
+        duration=args.duration,
+        scatter=args.scatter,
+        sampler=args.sampler,
+        seed=args.seed,
+        chunk_size=args.chunk_size,
         workers=args.workers,
         scheduler=args.scheduler,
         resume=args.resume,
         progress=not args.no_progress,
-        arguments=vars(args),
         force=args.force,
+        arguments=vars(args),
+        settings=settings_from_args(args),
     )
     print(summary_text(result))
     t = result.timings

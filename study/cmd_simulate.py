@@ -1,4 +1,4 @@
-"""``study simulate``: one controller on one road."""
+"""``study simulate``: one controller on one road (a thin shell over :func:`api.simulate`)."""
 
 from __future__ import annotations
 
@@ -14,8 +14,9 @@ from suspension_study.study.cli_common import (
     settings_from_args,
 )
 from suspension_study.study.output import OutputDir, write_json
-from suspension_study.study.runs import run_controller
 from suspension_study.study.tables import metrics_table
+
+from suspension_study import api
 
 
 def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentParser]) -> None:
@@ -47,7 +48,8 @@ def run(args: argparse.Namespace) -> int:
     settings = settings_from_args(args)
     road = road_from_args(args)
     with OutputDir(args.out, command="simulate", force=args.force) as out:
-        res, metrics = run_controller(args.controller, road, settings)
+        sim = api.simulate(args.controller, road, settings=settings)
+        res, metrics = sim.result, sim.metrics
         df = res.to_pandas(include_states=args.states)
         df.to_parquet(out.path("timeseries.parquet"), index=False)
         write_json(out.path("metrics.json"), metrics)

@@ -1,5 +1,7 @@
 """``study sweep``: one plant parameter or actuator limit varied, every controller compared.
 
+A thin shell over :func:`suspension_study.api.sweep` (:mod:`study.sweep`).
+
 Answers questions such as "does the alleyne1995 conclusion (nothing beats passive) hold when
 the valve may draw more current?": ``study sweep --params alleyne1995 --param i_max --values
 0.1,0.2,0.5,1 --substeps 16``. The controllers are designed on the swept set (they know the
@@ -9,7 +11,6 @@ plant they are built for); the run with each value is the same ``study compare``
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import platform
 import subprocess
@@ -19,24 +20,15 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 from suspension_study.models import registry
-from suspension_study.models.parameters import LIMIT_NAMES, PARAM_NAMES, ParameterError
+from suspension_study.models.parameters import LIMIT_NAMES, PARAM_NAMES
 from suspension_study.reports.figures import save
 from suspension_study.study.cli_common import road_options, road_settings, settings_from_args
-from suspension_study.study.errors import RunFailed, UserError
+from suspension_study.study.errors import UserError
 from suspension_study.study.output import OutputDir, write_json
-from suspension_study.study.runs import build_road, run_controller
+from suspension_study.study.sweep import COLUMNS, SweepSpec, check_param
 from suspension_study.study.tables import format_table
 
-#: Columns of sweep.csv (long format).
-COLUMNS = {
-    "param": "swept parameter name",
-    "value": "its value, SI units",
-    "controller": "controller name",
-    "status": "'ok', 'diverged' (the run failed; no metrics) or 'refused' (bad settings)",
-    "metric": "metric name (models.metrics)",
-    "result": "metric value, SI units (NaN unless status is ok)",
-    "pct_vs_passive": "change against passive at the same value, % (NaN for passive)",
-}
+from suspension_study import api
 
 
 def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentParser]) -> None:
@@ -91,50 +83,20 @@ def _values(text: str) -> list[float]:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.param not in PARAM_NAMES and args.param not in LIMIT_NAMES:
-        allowed = ", ".join((*PARAM_NAMES, *LIMIT_NAMES))
-        raise UserError(f"param: unknown parameter {args.param!r} (allowed: {allowed})")
+    check_param(args.param)
     values = _values(args.values)
-    names = [n.strip() for n in args.controllers.split(",") if n.strip()]
-    unknown = [n for n in names if n not in registry.all_names()]
-    if unknown or not names:
-        allowed = ", ".join(registry.all_names())
-        bad = unknown[0] if unknown else "(none)"
-        raise UserError(f"controllers: unknown controller {bad!r} (allowed: {allowed})")
-    if "passive" not in names:
-        names.insert(0, "passive")
+    names = tuple(n.strip() for n in args.controllers.split(",") if n.strip())
+    spec = SweepSpec(
+        param=args.param,
+        values=tuple(values),
+        controllers=names,
+        road=args.road,
+        duration=args.duration,
+        road_settings=road_settings(args),
+    )
     base = settings_from_args(args)
-    road = build_road(args.road, args.duration, args.dt, road_settings(args))
-    params = []
-    for v in values:
-        try:
-            params.append(base.params.with_values(**{args.param: v}))
-        except ParameterError as exc:
-            raise UserError(f"values: {exc}") from None
-    rows = []
-    for v, p in zip(values, params, strict=True):
-        settings = dataclasses.replace(base, params=p)
-        metrics: dict[str, dict[str, float] | None] = {}
-        status: dict[str, str] = {}
-        for name in names:
-            try:
-                metrics[name] = run_controller(name, road, settings)[1]
-                status[name] = "ok"
-            except RunFailed:
-                metrics[name], status[name] = None, "diverged"
-            except UserError:
-                metrics[name], status[name] = None, "refused"
-        ref = metrics.get("passive")
-        for name in names:
-            m = metrics[name]
-            keys = (ref or {}).keys() if m is None else m.keys()
-            for k in keys:
-                val = float("nan") if m is None else float(m[k])
-                pct = float("nan")
-                if m is not None and ref is not None and name != "passive" and ref[k] != 0:
-                    pct = 100.0 * (val - ref[k]) / ref[k]
-                rows.append((args.param, v, name, status[name], k, val, pct))
-    df = pd.DataFrame(rows, columns=list(COLUMNS))
+    result = api.sweep(spec, settings=base)
+    df, road = result.table, result.road
     if args.metric not in set(df["metric"]):
         raise UserError(f"metric: unknown metric {args.metric!r}")
     with OutputDir(args.out) as out:
@@ -148,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
                 "sweep",
                 vars(args),
                 columns=COLUMNS,
-                controllers=names,
+                controllers=spec.names,
                 road={"name": road.name, **road.settings},
                 settings=base.describe(),
             ),

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+import pandas as pd
 from scipy import signal
 from suspension_study.models.roads import Road
 from suspension_study.models.simulator import SimResult
+from suspension_study.study.errors import UserError
 from suspension_study.study.runs import RunSettings, run_controller
 
 #: The test signals: sine, square and sawtooth force commands.
@@ -74,3 +78,69 @@ def run_force_tracking(
         res, _ = run_controller("force-tracking", road, settings, ref=ref)
         out[kind] = (res, tracking_metrics(res, settle))
     return out
+
+
+@dataclass(frozen=True)
+class ForceTrackingSpec:
+    """The force-tracking test: command amplitude and frequency, run length, settling time.
+
+    Attributes
+    ----------
+    amplitude : float
+        Command amplitude, N.
+    frequency : float
+        Command frequency, Hz.
+    duration : float
+        Simulated time, s.
+    settle : float
+        The metrics ignore the first ``settle`` seconds (0 <= settle < duration).
+
+    Raises
+    ------
+    UserError
+        ``settle`` outside [0, duration).
+    """
+
+    amplitude: float = 1000.0
+    frequency: float = 1.0
+    duration: float = 3.0
+    settle: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.settle < 0 or self.settle >= self.duration:
+            raise UserError(f"settle: must be >= 0 s and below the duration, got {self.settle}")
+
+
+@dataclass(frozen=True, eq=False)
+class ForceTracking:
+    """The PI force loop on each test signal.
+
+    Attributes
+    ----------
+    spec : ForceTrackingSpec
+    runs : dict
+        Signal name (:data:`SIGNALS`) -> (simulation result, tracking metrics).
+    """
+
+    spec: ForceTrackingSpec
+    runs: dict[str, tuple[SimResult, dict[str, float]]]
+
+    @property
+    def metrics(self) -> dict[str, dict[str, float]]:
+        """Signal -> tracking metric -> value (N, s, A; relative error as a fraction)."""
+        return {k: m for k, (_, m) in self.runs.items()}
+
+    @property
+    def gains(self) -> dict[str, float]:
+        """The force loop's gains (``Kp``, ``Ki``, ...)."""
+        return next(iter(self.runs.values()))[0].gains
+
+    def to_pandas(self) -> pd.DataFrame:
+        """One row per test signal (index ``signal``), one column per tracking metric."""
+        return pd.DataFrame.from_dict(self.metrics, orient="index").rename_axis("signal")
+
+
+def force_tracking(spec: ForceTrackingSpec, settings: RunSettings) -> ForceTracking:
+    """Run the force-tracking test of ``spec`` (:func:`run_force_tracking`)."""
+    runs = run_force_tracking(settings, spec.duration, spec.amplitude, spec.frequency, spec.settle)
+    return ForceTracking(spec, runs)

@@ -38,12 +38,20 @@ from suspension_study.models.roads import Road
 from suspension_study.models.sensors import SensorSet, load_sensors
 from suspension_study.models.simulator import SimResult
 from suspension_study.optimizers.result import TuningResult
+from suspension_study.study import force_tracking as _force_tracking
+from suspension_study.study import identification as _identification
 from suspension_study.study.config import load_params
+from suspension_study.study.errors import UserError
+from suspension_study.study.export_run import ExportResult, ExportSpec, export_controller
+from suspension_study.study.force_tracking import ForceTracking, ForceTrackingSpec
+from suspension_study.study.identification import Identification, IdentifySpec
+from suspension_study.study.linear_analysis import LinearSpec, LinearStudy, run_linear
 from suspension_study.study.montecarlo import MonteCarloResult, MonteCarloSpec, run_montecarlo
-from suspension_study.study.montecarlo.sampling import Scatter, load_scatter
+from suspension_study.study.montecarlo.sampling import Scatter, check_sample_size, load_scatter
 from suspension_study.study.report_builder import build_report
 from suspension_study.study.runs import RunSettings, build_road, run_controller
 from suspension_study.study.scenarios import DEFAULT_SCENARIOS, tuning_scenarios
+from suspension_study.study.sweep import SweepResult, SweepSpec, run_sweep
 from suspension_study.study.tuning import SolverOptions, TuningConfig, tune_one
 
 __all__ = list(API_NAMES)
@@ -123,8 +131,14 @@ def settings(
     )
 
 
-def _road(road: RoadSpec | str) -> RoadSpec:
-    return RoadSpec(road) if isinstance(road, str) else road
+def _road(road: RoadSpec | Road | str, dt: float) -> Road:
+    """The sampled road; a built :class:`Road` must be sampled at ``dt``."""
+    if isinstance(road, Road):
+        step = float(road.t[1] - road.t[0]) if road.t.size > 1 else dt
+        if abs(step - dt) > 1e-9 * dt:
+            raise UserError(f"road: sampled every {step:g} s, but the settings' dt is {dt:g} s")
+        return road
+    return (RoadSpec(road) if isinstance(road, str) else road).build(dt)
 
 
 def _settings(s: RunSettings | None) -> RunSettings:
@@ -158,7 +172,7 @@ class Simulation:
 
 def simulate(
     controller: str = "passive",
-    road: RoadSpec | str = "step",
+    road: RoadSpec | Road | str = "step",
     *,
     settings: RunSettings | None = None,
 ) -> Simulation:
@@ -168,8 +182,9 @@ def simulate(
     ----------
     controller : str
         A name of the controller registry (:func:`register_controller` adds one).
-    road : RoadSpec or str
-        The road (a bare name: its defaults, 5 s).
+    road : RoadSpec, Road or str
+        The road (a bare name: its defaults, 5 s; a built :class:`models.roads.Road` must
+        be sampled at the settings' ``dt``).
     settings : RunSettings, optional
         From :func:`settings` (default: the paper's parameters, 1 ms, nominal gains).
 
@@ -185,7 +200,7 @@ def simulate(
         The simulation diverged.
     """
     s = _settings(settings)
-    r = _road(road).build(s.dt)
+    r = _road(road, s.dt)
     res, metrics = run_controller(controller, r, s)
     return Simulation(controller, r, res, metrics)
 
@@ -214,7 +229,7 @@ class CompareResult:
 
 def compare(
     controllers: Sequence[str] | None = None,
-    road: RoadSpec | str = "step",
+    road: RoadSpec | Road | str = "step",
     *,
     settings: RunSettings | None = None,
 ) -> CompareResult:
@@ -224,8 +239,8 @@ def compare(
     ----------
     controllers : sequence of str, optional
         Names of the controller registry (default: every compared controller).
-    road : RoadSpec or str
-        The road (a bare name: its defaults, 5 s).
+    road : RoadSpec, Road or str
+        The road (as :func:`simulate`); built once, the same for every controller.
     settings : RunSettings, optional
         From :func:`settings`.
 
@@ -239,8 +254,10 @@ def compare(
     UserError, RunFailed
         As :func:`simulate`.
     """
+    s = _settings(settings)
+    r = _road(road, s.dt)
     names = list(registry.comparison_names() if controllers is None else controllers)
-    return CompareResult({n: simulate(n, road, settings=settings) for n in names})
+    return CompareResult({n: simulate(n, r, settings=s) for n in names})
 
 
 @dataclass(frozen=True, eq=False)
@@ -375,8 +392,13 @@ def montecarlo(
     scatter: Scatter | str | None = None,
     sampler: str = "random",
     seed: int = 0,
-    workers: int = 1,
+    chunk_size: int | None = None,
+    workers: int | None = 1,
+    scheduler: str | None = None,
     resume: bool = False,
+    progress: bool = False,
+    force: bool = False,
+    arguments: dict[str, Any] | None = None,
     settings: RunSettings | None = None,
 ) -> MonteCarloResult:
     """A Monte Carlo robustness run into the folder ``out``.
@@ -384,7 +406,7 @@ def montecarlo(
     Parameters
     ----------
     n : int
-        Samples.
+        Samples (saltelli: the base sample, a power of two).
     out : path
         Output folder (samples.parquet, summary.json, ...; see ``study montecarlo --help``).
     controllers : sequence of str, optional
@@ -397,16 +419,33 @@ def montecarlo(
         A scatter, a scatter TOML file, or None for the passenger-car default.
     sampler : {'random', 'lhs', 'sobol', 'saltelli'}
     seed : int
-    workers : int
-        Local processes (1: this process).
+    chunk_size : int, optional
+        Samples per chunk (default clip(n/64, 4, 64)).
+    workers : int or None
+        Local processes (1: this process; None: every core).
+    scheduler : str, optional
+        Address of a Dask scheduler (``tcp://host:8786``) to run the chunks on.
     resume : bool
         Finish an interrupted run in ``out``.
+    progress : bool
+        Show the progress bar on stderr.
+    force : bool
+        ``out`` may hold another command's run: it is replaced.
+    arguments : dict, optional
+        The command-line arguments recorded in the manifest.
     settings : RunSettings, optional
 
     Returns
     -------
     MonteCarloResult
         ``to_pandas()`` gives the samples (one row per sample, controller and scenario).
+
+    Raises
+    ------
+    UserError
+        A bad scatter, sampler, sample size or seed.
+    RunFailed
+        A chunk could not be evaluated at all.
     """
     s = _settings(settings)
     sc = scatter if isinstance(scatter, Scatter) else load_scatter(scatter, s.params, s.sensors)
@@ -419,8 +458,205 @@ def montecarlo(
         controllers=tuple(registry.compared_names() if controllers is None else controllers),
         scenarios=tuple(scenarios),
         duration=duration,
+        chunk_size=chunk_size,
     )
-    return run_montecarlo(spec, out, workers=workers, resume=resume, progress=False)
+    check_sample_size(spec.n, spec.sampler)
+    return run_montecarlo(
+        spec,
+        out,
+        workers=workers,
+        scheduler=scheduler,
+        resume=resume,
+        progress=progress,
+        arguments=arguments,
+        force=force,
+    )
+
+
+def linear_analysis(spec: LinearSpec, *, settings: RunSettings | None = None) -> LinearStudy:
+    """Poles, margins and frequency responses of the controllers of ``spec``.
+
+    What ``study linear`` writes: each loop linearised at its operating point (rest, or the
+    learning state at the end of a road), its poles, the gain/phase/disk margins of the
+    force loop (broken at the valve current) and the outer loop (broken at the force
+    command), and the road-to-output responses on ``spec.freq_hz``.
+
+    Parameters
+    ----------
+    spec : LinearSpec
+        Controllers, operating point, paths and frequencies (Hz; build them with
+        :func:`study.linear_analysis.frequency_grid`, which checks Nyquist).
+    settings : RunSettings, optional
+
+    Returns
+    -------
+    LinearStudy
+        ``.analyses`` per controller, ``.poles``, ``.bode``, ``.margins_document()``;
+        ``to_pandas()`` gives the poles.
+
+    Raises
+    ------
+    UserError
+        Unknown controller or gain, an operating point that is not an equilibrium.
+    RunFailed
+        The simulation to an end-of-road operating point diverged.
+    """
+    return run_linear(spec, _settings(settings))
+
+
+def export(
+    spec: ExportSpec,
+    out: str | Path,
+    *,
+    settings: RunSettings | None = None,
+    force: bool = False,
+    arguments: dict[str, Any] | None = None,
+) -> ExportResult:
+    """Export one controller step as standalone C code into ``out``, checked and timed.
+
+    Parameters
+    ----------
+    spec : ExportSpec
+        Controller, recorded run length, compile/compare/timing options.
+    out : path
+        Output folder, new or empty (``force``: write into a non-empty one).
+    settings : RunSettings, optional
+        Plant, period and gains baked into the code.
+    force : bool
+        Write into a non-empty folder.
+    arguments : dict, optional
+        The command-line arguments recorded in the manifest.
+
+    Returns
+    -------
+    ExportResult
+        ``.stem``, ``.check`` (C against CasADi), ``.cost``; ``to_pandas()`` gives the cost
+        table (operations, ns per step).
+
+    Raises
+    ------
+    UserError
+        Unknown controller, gains file without its table, ``out`` not empty.
+    RunFailed
+        The recorded run diverged, the C did not compile or run, or its outputs differ.
+    """
+    return export_controller(spec, out, _settings(settings), force=force, arguments=arguments)
+
+
+def sweep(spec: SweepSpec, *, settings: RunSettings | None = None) -> SweepResult:
+    """Vary one plant parameter (or ``i_max``) and run the controllers at each value.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+        Parameter, values (SI units), controllers and road.
+    settings : RunSettings, optional
+        The base parameters (one of them replaced by each value) and numerics.
+
+    Returns
+    -------
+    SweepResult
+        ``to_pandas()``: long table (param, value, controller, status, metric, result,
+        pct_vs_passive); diverged runs have status ``diverged`` and NaN results.
+
+    Raises
+    ------
+    UserError
+        A bad road or a value the parameter cannot take.
+    """
+    return run_sweep(spec, _settings(settings))
+
+
+def force_tracking(
+    spec: ForceTrackingSpec | None = None, *, settings: RunSettings | None = None
+) -> ForceTracking:
+    """The PI force loop on sine, square and sawtooth force commands (paper Fig. 8).
+
+    Parameters
+    ----------
+    spec : ForceTrackingSpec, optional
+        Amplitude (N), frequency (Hz), duration and settling time (s); default 1 kN, 1 Hz,
+        3 s, 1 s.
+    settings : RunSettings, optional
+
+    Returns
+    -------
+    ForceTracking
+        ``.runs`` per signal, ``.metrics``, ``.gains``; ``to_pandas()``: one row per signal
+        (rms_error N, rms_error_rel, peak_error N, lag s, max_valve_current A).
+
+    Raises
+    ------
+    UserError, RunFailed
+        As :func:`simulate`.
+    """
+    return _force_tracking.force_tracking(spec or ForceTrackingSpec(), _settings(settings))
+
+
+def identification_problem(
+    spec: IdentifySpec, *, settings: RunSettings | None = None
+) -> Identification:
+    """Load the record of ``spec``, pose the fit and find its flat directions (no solve).
+
+    Parameters
+    ----------
+    spec : IdentifySpec
+        Record file, fitted parameters, signals, weights, validation share, segments.
+    settings : RunSettings, optional
+        Start parameters (and the fixed ones), ``dt`` (must be the record's spacing),
+        sub-steps.
+
+    Returns
+    -------
+    Identification
+        ``.problem`` and ``.flat`` (warnings); pass it to :func:`identify`.
+
+    Raises
+    ------
+    UserError
+        A record that cannot be read, a ``dt`` that is not its spacing, a bad problem.
+    """
+    return _identification.identification_problem(spec, _settings(settings))
+
+
+def identify(
+    posed: Identification | IdentifySpec,
+    spec: IdentifySpec | None = None,
+    *,
+    settings: RunSettings | None = None,
+    print_level: int = 0,
+) -> Identification:
+    """Fit plant parameters to a measured record (open loop, Ipopt, multiple shooting).
+
+    Parameters
+    ----------
+    posed : Identification or IdentifySpec
+        A problem from :func:`identification_problem`, or a spec to pose first.
+    spec : IdentifySpec, optional
+        The solver options (iterations, time limit) when ``posed`` is a posed problem.
+    settings : RunSettings, optional
+    print_level : int
+        Ipopt's print level (0: quiet).
+
+    Returns
+    -------
+    Identification
+        ``.fitted`` (estimates with 95 % intervals, NRMSE on the fitted and held-out
+        parts, the fitted time series); ``to_pandas()`` gives the estimates.
+
+    Raises
+    ------
+    UserError
+        A problem that cannot be posed.
+    RunFailed
+        Ipopt did not converge.
+    """
+    s = _settings(settings)
+    if isinstance(posed, IdentifySpec):
+        spec, posed = posed, _identification.identification_problem(posed, s)
+    if spec is None:
+        raise UserError("spec: identify(posed, spec) needs the IdentifySpec of the posed problem")
+    return _identification.run_identification(posed, spec, s, print_level=print_level)
 
 
 def report(source: str | Path, out: str | Path | None = None, pdf: bool = False) -> list[Path]:

@@ -406,3 +406,68 @@ def test_failed_commands_keep_the_users_files(tmp_path: Path) -> None:
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
     assert mine.read_text() == "keep me\n"
     assert not list(tmp_path.glob(".out*")), "staging folder left behind"
+
+
+# ------------------------------------------------------------------ the CLI as a thin shell
+
+STUDY = Path(__file__).resolve().parents[1] / "study"
+#: Command modules that are thin shells over suspension_study.api (cmd_report, cmd_results,
+#: cmd_optimize and cmd_run call the study layer's own entry points: build_report,
+#: write_results, the tuning session, run_study).
+API_SHELLS = (
+    "cmd_simulate",
+    "cmd_compare",
+    "cmd_force_tracking",
+    "cmd_linear",
+    "cmd_montecarlo",
+    "cmd_export",
+    "cmd_sweep",
+    "cmd_identify",
+)
+
+
+def _imports(path: Path) -> set[str]:
+    """Every module ``path`` imports, as written (``from a.b import c`` gives a.b and a.b.c)."""
+    import ast
+
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = "." * node.level + (node.module or "")
+            names.add(base)
+            names.update(f"{base}.{a.name}" for a in node.names)
+    return names
+
+
+def test_no_command_imports_another_command_or_the_cli() -> None:
+    commands = sorted(STUDY.glob("cmd_*.py"))
+    assert len(commands) >= 12
+    for path in commands:
+        bad = sorted(
+            n for n in _imports(path) if re.search(r"(^|\.)(cmd_\w+|cli)$", n) or n.startswith(".")
+        )
+        assert not bad, f"{path.name} imports {bad}"
+
+
+def test_the_shell_commands_call_the_public_api() -> None:
+    """Each of these commands reaches the computation through suspension_study.api only:
+    it imports the API and none of the orchestration it used to hold (simulation,
+    linearisation, Monte Carlo execution, C export, identification)."""
+    orchestration = {
+        "suspension_study.study.runs.run_controller",
+        "suspension_study.models.catalog.make_loop",
+        "suspension_study.models.linearize.linearize",
+        "suspension_study.study.montecarlo.run_montecarlo",
+        "suspension_study.study.linear_analysis.run_linear",
+        "suspension_study.study.export_run.export_controller",
+        "suspension_study.study.sweep.run_sweep",
+        "suspension_study.study.force_tracking.run_force_tracking",
+        "suspension_study.optimizers.identify.identify",
+        "suspension_study.study.identification.run_identification",
+    }
+    for name in API_SHELLS:
+        found = _imports(STUDY / f"{name}.py")
+        assert "suspension_study.api" in found, name
+        assert not found & orchestration, f"{name} imports {sorted(found & orchestration)}"

@@ -24,8 +24,8 @@ from suspension_study.models.plant import EPS_P, P_SCALE, X_SCALE, hydraulic_qua
 from suspension_study.models.roads import make_road
 from suspension_study.models.simulator import simulate
 from suspension_study.study import cli
-from suspension_study.study.cmd_linear import analyse_controller
 from suspension_study.study.errors import UserError
+from suspension_study.study.linear_analysis import analyse_controller
 from suspension_study.study.runs import RunSettings
 
 PAPER = get_params("paper")
