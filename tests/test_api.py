@@ -12,6 +12,7 @@ import json
 import runpy
 from pathlib import Path
 
+import pandas as pd
 import pytest
 from suspension_study.study.cli import main
 from suspension_study.study.errors import UserError
@@ -73,3 +74,67 @@ def test_tune_and_montecarlo_tiny(tmp_path):
     rows = mc.to_pandas()
     assert len(rows) == 2 * 2 * 1 and set(rows["controller"]) == {"passive", "skyhook"}
     assert (tmp_path / "mc" / "summary.json").is_file()
+
+
+def _cli(argv: list[str]) -> None:
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert main(argv) == 0
+
+
+def test_linear_analysis_equals_the_command_line(tmp_path):
+    from suspension_study.study.linear_analysis import frequency_grid
+
+    s = ss.settings("paper")
+    spec = ss.LinearSpec(("skyhook",), freq_hz=tuple(frequency_grid(0.5, 50.0, 20, s.dt)))
+    api = ss.linear_analysis(spec, settings=s)
+    _cli(["linear", "--controller", "skyhook", "--freq-min", "0.5", "--freq-max", "50",
+          "--points", "20", "--no-jit", "--out", str(tmp_path / "l")])  # fmt: skip
+    cli_poles = pd.read_csv(tmp_path / "l" / "poles.csv")
+    pd.testing.assert_frame_equal(api.to_pandas(), cli_poles, check_exact=False, rtol=1e-15)
+    margins = json.loads((tmp_path / "l" / "margins.json").read_text())
+    assert json.loads(json.dumps(api.margins_document())) == margins
+    with pytest.raises(UserError, match=r"^freq-max: must be below the Nyquist frequency 500 Hz"):
+        frequency_grid(1.0, 600.0, 10, s.dt)
+
+
+def test_force_tracking_and_sweep_equal_the_command_line(tmp_path):
+    s = ss.settings("paper")
+    ft = ss.force_tracking(ss.ForceTrackingSpec(duration=1.5, settle=0.5), settings=s)
+    _cli(["force-tracking", "--duration", "1.5", "--settle", "0.5", "--no-jit",
+          "--out", str(tmp_path / "f")])  # fmt: skip
+    assert ft.metrics == json.loads((tmp_path / "f" / "metrics.json").read_text())
+    assert list(ft.to_pandas().index) == ["sine", "square", "sawtooth"]
+    with pytest.raises(UserError, match=r"^settle: must be >= 0 s and below the duration"):
+        ss.ForceTrackingSpec(duration=1.0, settle=1.0)
+
+    spec = ss.SweepSpec("m_s", (250.0, 350.0), ("lqr",), road="step", duration=0.5)
+    sw = ss.sweep(spec, settings=s).to_pandas()
+    _cli(["sweep", "--param", "m_s", "--values", "250,350", "--controllers", "lqr",
+          "--duration", "0.5", "--no-jit", "--out", str(tmp_path / "s")])  # fmt: skip
+    cli = pd.read_csv(tmp_path / "s" / "sweep.csv")
+    assert set(sw["controller"]) == {"passive", "lqr"} and (sw["status"] == "ok").all()
+    pd.testing.assert_frame_equal(sw, cli, check_exact=False, rtol=1e-15)
+    with pytest.raises(UserError, match=r"^param: unknown parameter 'mass'"):
+        ss.SweepSpec("mass", (1.0,), ("lqr",))
+
+
+def test_export_writes_the_command_lines_files(tmp_path):
+    spec = ss.ExportSpec("skyhook", steps=50, compile=False)
+    res = ss.export(spec, tmp_path / "api", settings=ss.settings("paper"))
+    _cli(["export", "--controller", "skyhook", "--steps", "50", "--no-compile", "--no-jit",
+          "--out", str(tmp_path / "cli")])  # fmt: skip
+    names = sorted(p.name for p in (tmp_path / "api").iterdir())
+    assert names == sorted(p.name for p in (tmp_path / "cli").iterdir())
+    for f in ("skyhook_controller.c", "skyhook_controller.h", "inputs.csv", "reference.csv"):
+        assert (tmp_path / "api" / f).read_bytes() == (tmp_path / "cli" / f).read_bytes(), f
+    assert res.check is None and res.stem == "skyhook_controller"
+    assert list(res.to_pandas()["controller"]) == ["skyhook", "lqr", "af", "af-afc"]
+    with pytest.raises(UserError, match=r"^out: .* exists and is not empty"):
+        ss.export(spec, tmp_path / "api")
+
+
+def test_simulate_refuses_a_road_of_another_spacing():
+    road = ss.RoadSpec("step", duration=0.5).build(2e-3)
+    with pytest.raises(UserError, match=r"^road: sampled every 0.002 s, but the settings' dt"):
+        ss.simulate("passive", road)
+    assert ss.simulate("passive", road, settings=ss.settings(dt=2e-3)).road is road
