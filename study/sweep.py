@@ -138,7 +138,7 @@ def run_sweep(spec: SweepSpec, settings: RunSettings) -> SweepResult:
     params = []
     for v in spec.values:
         try:
-            params.append(settings.params.with_values(**{spec.param: v}))
+            params.append(settings.params.with_values(None, **{spec.param: v}))
         except ParameterError as exc:
             raise UserError(f"values: {exc}") from None
     rows = []

@@ -23,7 +23,8 @@ from suspension_study import api
 REPO = Path(__file__).resolve().parents[1]
 TOP = ("models", "optimizers", "study", "reports")
 
-#: The public API: the package front and the extension-point tables.
+#: The public API: the package front, the extension-point tables and the modules of the
+#: plain-data specs and results the API functions take and return.
 API_FILES = (
     "suspension_study/__init__.py",
     "suspension_study/api.py",
@@ -33,6 +34,11 @@ API_FILES = (
     "optimizers/costs.py",
     "optimizers/result.py",
     "study/scenarios.py",
+    "study/linear_analysis.py",
+    "study/export_run.py",
+    "study/sweep.py",
+    "study/force_tracking.py",
+    "study/identification.py",
 )
 
 
