@@ -104,3 +104,20 @@ def test_api_functions_document_parameters_and_returns():
         if inspect.signature(obj).parameters:
             assert "Parameters" in sections, name
         assert "Returns" in sections, name
+
+
+def test_pre_commit_hooks_run_the_projects_checks():
+    """The pre-commit hooks are the checks of CI: ruff check and format, and this file on
+    every API file (the hook's pattern must match each of :data:`API_FILES`, so a new API
+    module cannot be left out of the commit-time check). pyyaml comes with dask."""
+    import yaml
+
+    config = yaml.safe_load((REPO / ".pre-commit-config.yaml").read_text())
+    hooks = {h["id"]: h for repo in config["repos"] for h in repo["hooks"]}
+    assert hooks["ruff-check"]["entry"].startswith("ruff check")
+    assert hooks["ruff-format"]["entry"].startswith("ruff format")
+    api = hooks["api-quality"]
+    assert api["entry"].split()[-1] == "tests/test_api_quality.py"
+    for f in API_FILES:
+        assert re.search(api["files"], f), f"the api-quality hook misses {f}"
+    assert not re.search(api["files"], "study/cmd_simulate.py")
