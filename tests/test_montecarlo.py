@@ -37,6 +37,7 @@ from suspension_study.study.montecarlo.sampling import (
     scatter_from_dict,
 )
 from suspension_study.study.runs import RunSettings
+from suspension_study.study.scenarios import DEFAULT_SCENARIOS, SCENARIOS
 
 NOMINAL = get_params("paper")
 FAST = ["--no-jit", "--duration", "1", "--no-progress"]
@@ -705,8 +706,8 @@ def test_jit_run_equals_simulate(tmp_path: Path) -> None:
     assert len(df) == 4 * 5 * 3
     assert (df["status"] != "failed").all()
     smp = draw_samples(spec.scatter, 4, "random", spec.seed)
-    for s in mc.DEFAULT_SCENARIOS:
-        sc = mc.SCENARIOS[s]
+    for s in DEFAULT_SCENARIOS:
+        sc = SCENARIOS[s]
         road = make_road(sc.road, 2.0, 1e-3, **sc.settings)
         for c in CONTROLLER_NAMES:
             loop = make_loop(c, NOMINAL)
