@@ -121,3 +121,12 @@ def test_pre_commit_hooks_run_the_projects_checks():
     for f in API_FILES:
         assert re.search(api["files"], f), f"the api-quality hook misses {f}"
     assert not re.search(api["files"], "study/cmd_simulate.py")
+
+
+def test_ci_runs_exactly_the_readmes_test_command_with_both_tiers():
+    """.ci/run's last line is the README's test command, and it selects the slow tier too
+    (``pyproject.toml``'s addopts deselect it; a later ``-m`` replaces that selection)."""
+    ci = (REPO / ".ci" / "run").read_text().strip().splitlines()[-1]
+    readme = (REPO / "README.md").read_text()
+    assert ci.startswith("python3 -m venv .venv") and f"\n{ci}\n" in readme
+    assert ci.endswith('-m pytest -m "slow or not slow"')
