@@ -36,13 +36,13 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 from scipy import optimize
+from suspension_study.models import registry
 from suspension_study.models.parameters import get_params
 from suspension_study.optimizers.ipopt import FEAS_TOL, solve
 from suspension_study.optimizers.powell import exact_penalty
 from suspension_study.optimizers.problem import build_nlp
 from suspension_study.study.runs import RunSettings
 from suspension_study.study.tuning import (
-    TUNABLE,
     TuningConfig,
     loops_for,
     make_problem,
@@ -207,7 +207,7 @@ HEAD = [
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--controller", default="af", choices=(*TUNABLE, "all"))
+    ap.add_argument("--controller", default="af", choices=(*registry.tunable_names(), "all"))
     ap.add_argument("--starts", type=int, default=3, help="starts per scipy method")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--budget", type=float, default=120.0, help="seconds per scipy start")
@@ -224,7 +224,7 @@ def main() -> None:
     args.robust = [int(k) for k in args.robust.split(",") if k.strip()]
     settings = RunSettings(get_params("paper"))
     cfg = TuningConfig(duration=args.duration)
-    names = list(TUNABLE) if args.controller == "all" else [args.controller]
+    names = list(registry.tunable_names()) if args.controller == "all" else [args.controller]
     rows = []
     for n in names:
         rows += bench_controller(n, args, settings, cfg)

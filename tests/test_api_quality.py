@@ -23,7 +23,8 @@ from suspension_study import api
 REPO = Path(__file__).resolve().parents[1]
 TOP = ("models", "optimizers", "study", "reports")
 
-#: The public API: the package front and the extension-point tables.
+#: The public API: the package front, the extension-point tables and the modules of the
+#: plain-data specs and results the API functions take and return.
 API_FILES = (
     "suspension_study/__init__.py",
     "suspension_study/api.py",
@@ -33,6 +34,11 @@ API_FILES = (
     "optimizers/costs.py",
     "optimizers/result.py",
     "study/scenarios.py",
+    "study/linear_analysis.py",
+    "study/export_run.py",
+    "study/sweep.py",
+    "study/force_tracking.py",
+    "study/identification.py",
 )
 
 
@@ -98,3 +104,29 @@ def test_api_functions_document_parameters_and_returns():
         if inspect.signature(obj).parameters:
             assert "Parameters" in sections, name
         assert "Returns" in sections, name
+
+
+def test_pre_commit_hooks_run_the_projects_checks():
+    """The pre-commit hooks are the checks of CI: ruff check and format, and this file on
+    every API file (the hook's pattern must match each of :data:`API_FILES`, so a new API
+    module cannot be left out of the commit-time check). pyyaml comes with dask."""
+    import yaml
+
+    config = yaml.safe_load((REPO / ".pre-commit-config.yaml").read_text())
+    hooks = {h["id"]: h for repo in config["repos"] for h in repo["hooks"]}
+    assert hooks["ruff-check"]["entry"].startswith("ruff check")
+    assert hooks["ruff-format"]["entry"].startswith("ruff format")
+    api = hooks["api-quality"]
+    assert api["entry"].split()[-1] == "tests/test_api_quality.py"
+    for f in API_FILES:
+        assert re.search(api["files"], f), f"the api-quality hook misses {f}"
+    assert not re.search(api["files"], "study/cmd_simulate.py")
+
+
+def test_ci_runs_exactly_the_readmes_test_command_with_both_tiers():
+    """.ci/run's last line is the README's test command, and it selects the slow tier too
+    (``pyproject.toml``'s addopts deselect it; a later ``-m`` replaces that selection)."""
+    ci = (REPO / ".ci" / "run").read_text().strip().splitlines()[-1]
+    readme = (REPO / "README.md").read_text()
+    assert ci.startswith("python3 -m venv .venv") and f"\n{ci}\n" in readme
+    assert ci.endswith('-m pytest -m "slow or not slow"')
