@@ -23,7 +23,9 @@ scattered plants, to show how it scales with K. All methods run side by side in 
 process, so the ratios are meaningful on a busy machine; absolute times are not.
 
 Run: ``.venv/bin/python benchmarks/bench_optimize.py [--controller all] [--starts 3]
-[--budget 120] [--robust 2,4] [--markdown FILE]``.
+[--budget 120] [--robust 2,4] [--cli] [--markdown FILE]``. ``--cli`` also times the command
+line itself, ``study optimize --controller all`` at its defaults with one and two worker
+processes, back to back.
 """
 
 from __future__ import annotations
@@ -205,6 +207,28 @@ HEAD = [
 ]
 
 
+def cli_workers_line() -> str:
+    """Wall time of ``study optimize --controller all`` (defaults) with 1 and 2 workers."""
+    import os
+    import subprocess
+    import sys
+    import tempfile
+
+    study = str(Path(sys.executable).with_name("study"))
+    walls = {}
+    for w in (1, 2):
+        with tempfile.TemporaryDirectory() as tmp:
+            cmd = [study, "optimize", "--controller", "all", "--quiet", "--workers", str(w)]
+            t0 = time.perf_counter()
+            subprocess.run([*cmd, "--out", str(Path(tmp) / "o")], check=True, capture_output=True)
+            walls[w] = time.perf_counter() - t0
+    load = os.getloadavg()[0]
+    return (
+        f"`study optimize --controller all` (defaults): {walls[1]:.1f} s with --workers 1, "
+        f"{walls[2]:.1f} s with --workers 2 ({walls[1] / walls[2]:.2f}x), 1-min load {load:.1f}"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--controller", default="af", choices=(*registry.tunable_names(), "all"))
@@ -215,6 +239,12 @@ def main() -> None:
     ap.add_argument("--max-iter", type=int, default=60, help="Ipopt iteration limit")
     ap.add_argument(
         "--robust", default="", help="comma-separated K values to time the robust tuning"
+    )
+    ap.add_argument(
+        "--cli",
+        action="store_true",
+        help="also time `study optimize --controller all` at its defaults with --workers 1 "
+        "and --workers 2, back to back, and print the ratio",
     )
     ap.add_argument("--markdown", metavar="FILE", help="also write the table as markdown")
     ap.add_argument(
@@ -244,6 +274,9 @@ def main() -> None:
         f" ({args.starts} starts); budget {args.budget:g} s per scipy start"
     )
     print(total_line)
+    if args.cli:
+        total_line += "\n\n" + cli_workers_line()
+        print(total_line.splitlines()[-1])
     if args.markdown:
         lines = ["| " + " | ".join(HEAD) + " |", "|" + "---|" * len(HEAD)]
         lines += ["| " + " | ".join(t) + " |" for t in table]

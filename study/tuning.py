@@ -553,7 +553,11 @@ def tune_many(
         initializer=_quiet_worker,
     )
     try:
-        futures = [ex.submit(_tune_in_worker, (n, settings, cfg, args, log_dir)) for n in names]
+        # the registry lists the simplest controllers first; the ones with most gains take
+        # longest, so they start first and the short ones fill the other worker
+        futures = [
+            ex.submit(_tune_in_worker, (n, settings, cfg, args, log_dir)) for n in names[::-1]
+        ]
         for fut in as_completed(futures):
             try:
                 item = fut.result()
