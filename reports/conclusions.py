@@ -503,3 +503,266 @@ def mass_estimates(
             )
         )
     return out
+
+
+# ------------------------------------------------------------------------------ power
+
+
+#: Road whose power and sensor findings are reported (the one with a speed: J/km).
+POWER_ROAD: str = "iso8608"
+#: Comfort metric of the power figure and findings.
+POWER_COMFORT: str = "iso2631_awk"
+
+
+@dataclass
+class PowerRow:
+    """Hydraulic power of one controller on the ISO road (SI units).
+
+    ``comfort_gain_pct`` is how much lower a_w is than passive's in the same run (%);
+    ``gain_per_kW`` that gain per kW of mean power (NaN when no power is drawn); the
+    ``default_*`` fields are the same run with default sensors (NaN without one).
+    """
+
+    controller: str
+    full_state: bool
+    mean_power: float
+    peak_power: float
+    energy_per_km: float
+    comfort_gain_pct: float
+    gain_per_kW: float
+    default_mean_power: float = math.nan
+    default_comfort_gain_pct: float = math.nan
+
+
+def _gain_pct(m: Mapping[str, Any], ref: Mapping[str, Any], metric: str) -> float:
+    v, r = m.get(metric), ref.get(metric)
+    return 100.0 * (1.0 - v / r) if finite(v) and finite(r) and r > 0 else math.nan
+
+
+def _full_state(cm: Any, name: str) -> bool:
+    rec = cm.full_state
+    if name in rec:
+        return rec[name]
+    return name in registry.all_names() and registry.entry(name).full_state
+
+
+def power_comparison(study: Study) -> Any:
+    """The comparison the power findings are read from: tuned ISO road, else nominal."""
+    return study.comparison(POWER_ROAD, True) or study.comparison(POWER_ROAD, False)
+
+
+def power_rows(study: Study) -> list[PowerRow]:
+    """Mean and peak hydraulic power and energy per km of every compared controller."""
+    cm = power_comparison(study)
+    if cm is None or "passive" not in cm.metrics:
+        return []
+    pair = sensor_pair(study)
+    other = pair[1] if pair is not None and pair[0] is cm else None
+    ref = cm.metrics["passive"]
+    out = []
+    for c in _compared(cm.metrics):
+        m = cm.metrics[c]
+        if c == "passive" or not finite(m.get("mean_hydraulic_power")):
+            continue
+        p = float(m["mean_hydraulic_power"])
+        gain = _gain_pct(m, ref, POWER_COMFORT)
+        row = PowerRow(
+            c,
+            _full_state(cm, c),
+            p,
+            float(m.get("peak_hydraulic_power", math.nan)),
+            float(m.get("energy_per_km", math.nan)),
+            gain,
+            gain / (p / 1000.0) if p > 0 and finite(gain) else math.nan,
+        )
+        if other is not None and c in other.metrics:
+            om = other.metrics[c]
+            row.default_mean_power = float(om.get("mean_hydraulic_power", math.nan))
+            row.default_comfort_gain_pct = _gain_pct(
+                om, other.metrics.get("passive", {}), POWER_COMFORT
+            )
+        out.append(row)
+    return out
+
+
+def power_finding(study: Study) -> str:
+    """One sentence on what comfort costs in hydraulic power (plain text, '' without data)."""
+    rows = [r for r in power_rows(study) if finite(r.comfort_gain_pct)]
+    cm = power_comparison(study)
+    if not rows or cm is None:
+        return ""
+    best = max(rows, key=lambda r: r.comfort_gain_pct)
+    cheap = [r for r in rows if finite(r.gain_per_kW) and r.comfort_gain_pct > 0]
+    kind = "tuned" if cm.tuned else "nominal"
+    text = (
+        f"Power on the ISO 8608 road ({kind} gains): the most comfortable, "
+        f"{registry.label_of(best.controller)}, lowers a_w by {best.comfort_gain_pct:.0f} % "
+        f"for a mean hydraulic power of {best.mean_power:.0f} W (peak {best.peak_power:.0f} W, "
+        f"{best.energy_per_km / 1000:.3g} kJ/km)"
+    )
+    if cheap:
+        top = max(cheap, key=lambda r: r.gain_per_kW)
+        text += (
+            f"; the most comfort per kW is {registry.label_of(top.controller)}'s "
+            f"({top.gain_per_kW:.3g} %/kW at {top.mean_power:.0f} W)"
+        )
+    worse = [registry.label_of(r.controller) for r in rows if r.comfort_gain_pct <= 0]
+    if worse:
+        text += f"; {', '.join(worse)} draw power without improving a_w"
+    return text + "."
+
+
+# ------------------------------------------------------------------------------ sensors
+
+
+@dataclass
+class SensorEffect:
+    """One controller with ideal and with default sensors: same road, gains and plant.
+
+    ``*_change_pct`` are against passive in the same run (negative is better);
+    ``disk_margins`` maps each loop to (ideal, default) disk margins; ``verdict_*`` is
+    'stable', 'fragile (reason)' or 'unstable' ('' without a linear analysis).
+    """
+
+    controller: str
+    full_state: bool
+    rms_ideal: float
+    rms_default: float
+    rms_change_ideal_pct: float
+    rms_change_default_pct: float
+    travel_ideal: float
+    travel_default: float
+    disk_margins: dict[str, tuple[float, float]] = field(default_factory=dict)
+    verdict_ideal: str = ""
+    verdict_default: str = ""
+
+
+def _controller_gains(cm: Any) -> dict[str, dict[str, Any]]:
+    """The controllers' gains of a run, without the sensor entries (``sensor.*``)."""
+    return {
+        c: {k: v for k, v in (g or {}).items() if not str(k).startswith("sensor.")}
+        for c, g in cm.gains.items()
+    }
+
+
+def _same_run(a: Any, b: Any) -> bool:
+    """Whether two comparisons drove the same road for the same time with the same gains."""
+    return (
+        a.road == b.road
+        and a.duration == b.duration
+        and _controller_gains(a) == _controller_gains(b)
+        and a.folder.params == b.folder.params
+    )
+
+
+def sensor_pair(study: Study) -> tuple[Any, Any] | None:
+    """(ideal-sensor comparison, the same run with other sensors), or None."""
+    for sc in study.sensor_comparisons:
+        for cm in study.comparisons:
+            if _same_run(cm, sc):
+                return cm, sc
+    return None
+
+
+def _margins_of(study: Study, lin: Any) -> dict[str, dict[str, Any]]:
+    th = margin_thresholds(study)
+    out: dict[str, dict[str, Any]] = {}
+    if lin is None:
+        return out
+    for c, v in lin.margins.items():
+        if c == "meta" or not isinstance(v, dict):
+            continue
+        loops = {k: m for k, m in (v.get("loops") or {}).items() if isinstance(m, dict)}
+        why = []
+        for k, m in loops.items():
+            fragile, reason = _fragile(m, th)
+            if fragile:
+                why.append(f"{k.replace('_', ' ')}: {reason}")
+        if v.get("stable") is False:
+            verdict = "unstable"
+        elif why:
+            verdict = "fragile (" + "; ".join(why) + ")"
+        else:
+            verdict = "stable"
+        out[c] = {"dm": {k: float(m.get("disk_margin", math.nan)) for k, m in loops.items()}}
+        out[c]["verdict"] = verdict
+    return out
+
+
+def sensor_effects(study: Study) -> list[SensorEffect]:
+    """Comfort, travel and margins of every compared controller, ideal against default."""
+    pair = sensor_pair(study)
+    if pair is None:
+        return []
+    ideal, other = pair
+    mi, md = _margins_of(study, study.linear), _margins_of(study, study.sensor_linear)
+    out = []
+    for c in _compared(ideal.metrics):
+        a, b = ideal.metrics[c], other.metrics.get(c)
+        if b is None:
+            continue
+        e = SensorEffect(
+            c,
+            _full_state(other, c),
+            float(a.get("rms_body_acc", math.nan)),
+            float(b.get("rms_body_acc", math.nan)),
+            -_gain_pct(a, ideal.metrics.get("passive", {}), "rms_body_acc"),
+            -_gain_pct(b, other.metrics.get("passive", {}), "rms_body_acc"),
+            float(a.get("peak_susp_defl", math.nan)),
+            float(b.get("peak_susp_defl", math.nan)),
+        )
+        loops = dict.fromkeys([*mi.get(c, {}).get("dm", {}), *md.get(c, {}).get("dm", {})])
+        e.disk_margins = {
+            k: (
+                mi.get(c, {}).get("dm", {}).get(k, math.nan),
+                md.get(c, {}).get("dm", {}).get(k, math.nan),
+            )
+            for k in loops
+        }
+        e.verdict_ideal = mi.get(c, {}).get("verdict", "")
+        e.verdict_default = md.get(c, {}).get("verdict", "")
+        out.append(e)
+    return out
+
+
+def sensor_finding(study: Study) -> str:
+    """One sentence on what default sensors change (plain text, '' without data)."""
+    effects = [e for e in sensor_effects(study) if e.controller != "passive"]
+    pair = sensor_pair(study)
+    if not effects or pair is None:
+        return ""
+    parts = []
+    for e in effects:
+        star = "*" if e.full_state else ""
+        parts.append(
+            f"{registry.label_of(e.controller)}{star} {e.rms_change_ideal_pct:+.0f} % -> "
+            f"{e.rms_change_default_pct:+.0f} %"
+        )
+    text = (
+        f"With {pair[1].sensors} sensors instead of ideal ones (ISO 8608 road, same gains and "
+        "plant), the RMS body acceleration against passive changes: " + ", ".join(parts)
+    )
+    drops = [
+        (k, e, a, b)
+        for e in effects
+        for k, (a, b) in e.disk_margins.items()
+        if finite(a) and finite(b)
+    ]
+    if drops:
+        k, e, a, b = min(drops, key=lambda d: d[3] - d[2])
+        text += (
+            f"; the largest disk-margin change is {registry.label_of(e.controller)}'s "
+            f"{k.replace('_', ' ')}, {a:.3g} -> {b:.3g}"
+        )
+    became = [
+        registry.label_of(e.controller)
+        for e in effects
+        if e.verdict_default and e.verdict_default != "stable" and e.verdict_ideal == "stable"
+    ]
+    if became:
+        text += f"; no longer robust with these sensors: {', '.join(became)}"
+    elif any(e.verdict_default for e in effects):
+        text += "; no controller loses its stability verdict"
+    if any(e.full_state for e in effects):
+        text += " (* full-state: reads a signal no sensor gives, taken exact)"
+    return text + "."

@@ -88,6 +88,11 @@ class StepFolder:
         return " ".join(parts)
 
     @property
+    def sensors(self) -> str:
+        """The measurement model of the run (``--sensors``; 'ideal' when not recorded)."""
+        return str(self.arguments.get("sensors") or "ideal")
+
+    @property
     def wall_s(self) -> float | None:
         """Wall time of the command, s (step record first, then manifest)."""
         for src in (self.record or {}, self.manifest):
@@ -163,6 +168,17 @@ class Comparison:
         """Gains each controller ran with."""
         return dict(self.folder.manifest.get("gains", {}) or {})
 
+    @property
+    def sensors(self) -> str:
+        """The measurement model of the run (``--sensors``; 'ideal' when not recorded)."""
+        return self.folder.sensors
+
+    @property
+    def full_state(self) -> dict[str, bool]:
+        """Controller -> whether it reads a signal no sensor gives (as the run recorded)."""
+        data = self.folder.manifest.get("full_state")
+        return {str(k): bool(v) for k, v in data.items()} if isinstance(data, dict) else {}
+
 
 @dataclass
 class LinearAnalysis:
@@ -198,7 +214,12 @@ class Study:
         Every result folder with a readable manifest, in name order.
     force, optimize, linear, montecarlo : section data or None
     comparisons : list of Comparison
-        Nominal ones first, then tuned, each in road order step, sine, bump, iso8608.
+        Runs with ideal sensors: nominal ones first, then tuned, each in road order step,
+        sine, bump, iso8608.
+    sensor_comparisons : list of Comparison
+        Runs with another measurement model (``--sensors default`` or a file).
+    sensor_linear : LinearAnalysis or None
+        The linear analysis with another measurement model (its margins).
     run_record : dict or None
         ``run.json`` of the last ``study run`` (step outcomes), if any.
     notes : list of str
@@ -213,7 +234,9 @@ class Study:
     force: ForceTracking | None = None
     optimize: Optimization | None = None
     comparisons: list[Comparison] = field(default_factory=list)
+    sensor_comparisons: list[Comparison] = field(default_factory=list)
     linear: LinearAnalysis | None = None
+    sensor_linear: LinearAnalysis | None = None
     montecarlo: MonteCarlo | None = None
     run_record: dict[str, Any] | None = None
     notes: list[str] = field(default_factory=list)
@@ -494,6 +517,17 @@ def _load_compare(study: Study, folder: StepFolder) -> None:
         return
     names = list(folder.manifest.get("controllers") or metrics)
     comp = Comparison(folder, metrics, _frames(folder.path, names, study.notes))
+    if comp.sensors != "ideal":
+        for other in study.sensor_comparisons:
+            if (other.road_name, other.tuned, other.sensors) == (
+                comp.road_name,
+                comp.tuned,
+                comp.sensors,
+            ):
+                _duplicate(study, other.folder, folder)
+                return
+        study.sensor_comparisons.append(comp)
+        return
     other = study.comparison(comp.road_name, comp.tuned)
     if other is not None:
         _duplicate(study, other.folder, folder)
@@ -502,8 +536,9 @@ def _load_compare(study: Study, folder: StepFolder) -> None:
 
 
 def _load_linear(study: Study, folder: StepFolder) -> None:
-    if study.linear is not None:
-        _duplicate(study, study.linear.folder, folder)
+    held = study.linear if folder.sensors == "ideal" else study.sensor_linear
+    if held is not None:
+        _duplicate(study, held.folder, folder)
         return
     margins = read_json(folder.path / "margins.json", study.notes) or {}
     poles = read_table(folder.path / "poles.csv", study.notes)
@@ -511,7 +546,10 @@ def _load_linear(study: Study, folder: StepFolder) -> None:
     if poles is None and bode is None and not margins:
         study.notes.append(f"{folder.name}: no poles.csv, bode.csv or margins.json")
         return
-    study.linear = LinearAnalysis(folder, poles, margins, bode)
+    if folder.sensors == "ideal":
+        study.linear = LinearAnalysis(folder, poles, margins, bode)
+    else:
+        study.sensor_linear = LinearAnalysis(folder, poles, margins, bode)
 
 
 def _load_montecarlo(study: Study, folder: StepFolder) -> None:

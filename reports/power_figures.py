@@ -77,6 +77,10 @@ def comfort_power_table(
     return pd.DataFrame(rows)
 
 
+#: Markers of the variants of a controller (row order within a controller).
+VARIANT_MARKERS: tuple[str, ...] = ("o", "D", "^", "s")
+
+
 def comfort_power_figure(table: pd.DataFrame, title: str = "", comfort: str = "iso2631_awk"):
     """Scatter of comfort gain (%) against mean hydraulic power (W), one point per controller.
 
@@ -84,43 +88,64 @@ def comfort_power_figure(table: pd.DataFrame, title: str = "", comfort: str = "i
     ----------
     table : pandas.DataFrame
         From :func:`comfort_power_table`; several rows per controller (e.g. ideal and default
-        sensors) are joined by a line in row order, and an optional column ``variant`` labels
-        them.
+        sensors) are joined by a line in row order, and an optional column ``variant`` names
+        them: one marker per variant (filled for the first, open for the others), explained
+        in a second legend. Full-state controllers are drawn dashed and named so.
     title : str
     comfort : str
         The comfort metric of the table (axis label).
     """
-    fig, ax = plt.subplots(figsize=(7.5, 4.8))
+    fig, ax = plt.subplots(figsize=(7.6, 4.4))
+    variants = list(dict.fromkeys(table["variant"])) if "variant" in table else [""]
     for name, rows in table.groupby("controller", sort=False):
         colour = colour_of(str(name), "0.3")
         full = bool(rows["full_state"].iloc[0])
-        label = label_of(str(name)) + (" (full-state)" if full else "")
         ax.plot(
             rows["mean_hydraulic_power"],
             rows["comfort_gain_pct"],
-            "-" if len(rows) > 1 else "",
-            marker="s" if full else "o",
-            mfc="none" if full else colour,
+            "--" if full else "-",
             color=colour,
-            label=label,
-            ms=8,
+            lw=1.2,
+            label=label_of(str(name)) + (" (full-state)" if full else ""),
         )
-        if "variant" in rows:
-            for _, r in rows.iterrows():
-                ax.annotate(
-                    str(r["variant"]),
-                    (r["mean_hydraulic_power"], r["comfort_gain_pct"]),
-                    textcoords="offset points",
-                    xytext=(6, 4),
-                    fontsize=8,
-                    color=colour,
-                )
+        for k, (_, r) in enumerate(rows.iterrows()):
+            v = variants.index(r["variant"]) if "variant" in rows else k
+            ax.plot(
+                [r["mean_hydraulic_power"]],
+                [r["comfort_gain_pct"]],
+                VARIANT_MARKERS[v % len(VARIANT_MARKERS)],
+                color=colour,
+                mfc=colour if v == 0 else "white",
+                ms=7,
+            )
     ax.axhline(0.0, color="0.5", lw=0.8, ls=":")
     ax.set_xlabel("mean hydraulic supply power P_s |Q_L| [W]")
-    ax.set_ylabel(f"comfort gain over passive, {COMFORT_METRICS[comfort]} [%]")
-    ax.set_xlim(left=0.0)
+    ax.set_ylabel(f"a_w lower than passive [%]\n({COMFORT_METRICS[comfort]})")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8, loc="best")
+    first = ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), title="controller")
+    if len(variants) > 1 or variants[0]:
+        ax.add_artist(first)
+        first.set_clip_on(False)  # add_artist clips to the axes; this legend is outside them
+        handles = [
+            plt.Line2D(
+                [],
+                [],
+                ls="",
+                marker=VARIANT_MARKERS[i % len(VARIANT_MARKERS)],
+                color="0.25",
+                mfc="0.25" if i == 0 else "white",
+                ms=7,
+            )
+            for i in range(len(variants))
+        ]
+        ax.legend(
+            handles,
+            [str(v) for v in variants],
+            fontsize=8,
+            loc="lower left",
+            bbox_to_anchor=(1.02, 0.0),
+            title="sensors",
+        )
     if title:
         ax.set_title(title)
     fig.tight_layout()

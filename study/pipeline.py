@@ -10,6 +10,11 @@ Steps and their folders under ``--out``:
 ``compare-tuned-bump``      the tuned gains on the bump road (not in the tuning set)
 ``linear``                  ``study linear --controller all`` with the tuned gains
 ``montecarlo``              ``study montecarlo --n N`` with the tuned gains
+``sensors-compare``         the tuned gains on the ISO road with ``--sensors default`` (its
+                            ideal-sensor twin is ``compare-tuned-iso8608``: same road, gains
+                            and seed)
+``sensors-linear``          the margins of the tuned loops with ``--sensors default`` (the
+                            filters and delays of the sensors in the loop)
 ``report``                  ``study report``: report.html and report.pdf
 ==========================  ==============================================================
 
@@ -76,6 +81,7 @@ SKIP_GROUPS: dict[str, str] = {
     "compare": "compare-",
     "compare-nominal": "compare-nominal-",
     "compare-tuned": "compare-tuned-",
+    "sensors": "sensors-",
 }
 
 #: Settings of ``--quick`` (for tests): short runs, few iterations, few samples.
@@ -219,7 +225,49 @@ def plan_steps(
     if not sys.stderr.isatty():
         mc += ("--no-progress",)
     steps.append(Step("montecarlo", "montecarlo", (*mc, *common), tuned=True))
+    steps.extend(sensor_steps(dur, common))
     return steps
+
+
+#: Measurement model of the sensor steps (the ideal one is every other step's).
+SENSORS = "default"
+#: The road of the sensor comparison (:data:`study.scenarios.DEFAULT_SCENARIOS`).
+SENSOR_ROAD = "iso8608"
+
+
+def sensor_steps(dur: tuple[str, ...], common: tuple[str, ...]) -> list[Step]:
+    """Ideal against default sensors: the ISO-road comparison and the margins again.
+
+    The comparison repeats ``compare-tuned-<SENSOR_ROAD>`` (same road, seed, duration and
+    gains; nominal gains when there are no tuned ones, like ``compare-nominal-...``) with
+    ``--sensors default`` and noise seed 0, the same noise for every controller; the
+    linear step gives the disk margins with the sensors' filters and delays in the loops
+    (few frequency points: only the margins are read, and they do not depend on them).
+    """
+    sens = ("--sensors", SENSORS, "--noise-seed", "0")
+    return [
+        Step(
+            "sensors-compare",
+            "compare",
+            (*compare_args(SENSOR_ROAD), *dur, *sens, *common),
+            tuned=True,
+        ),
+        Step(
+            "sensors-linear",
+            "linear",
+            (
+                "--controller",
+                "all",
+                "--points",
+                "50",
+                "--paths",
+                "road_to_body_acc",
+                *sens,
+                *common,
+            ),
+            tuned=True,
+        ),
+    ]
 
 
 def parse_skip(text: str, names: list[str]) -> set[str]:

@@ -153,6 +153,48 @@ def missing_parts(study: Study, root: Path) -> list[Missing]:
                 cmd("linear", "--controller", "all", *pa, *extra, "--out", str(root / "linear")),
             )
         )
+    if not study.sensor_comparisons:
+        from suspension_study.study.pipeline import SENSOR_ROAD, SENSORS
+
+        extra = ga if gains.is_file() else []
+        out.append(
+            Missing(
+                "sensors-power",
+                f"the comparison on the {SENSOR_ROAD} road with {SENSORS} sensors",
+                cmd(
+                    "compare",
+                    *compare_args(SENSOR_ROAD),
+                    *da,
+                    *pa,
+                    *extra,
+                    "--sensors",
+                    SENSORS,
+                    "--out",
+                    str(root / "sensors-compare"),
+                ),
+            )
+        )
+    if study.sensor_linear is None:
+        from suspension_study.study.pipeline import SENSORS
+
+        extra = ga if gains.is_file() else []
+        out.append(
+            Missing(
+                "sensors-power",
+                f"the margins with {SENSORS} sensors",
+                cmd(
+                    "linear",
+                    "--controller",
+                    "all",
+                    *pa,
+                    *extra,
+                    "--sensors",
+                    SENSORS,
+                    "--out",
+                    str(root / "sensors-linear"),
+                ),
+            )
+        )
     if study.montecarlo is None:
         extra = ga if gains.is_file() else []
         out.append(
@@ -227,7 +269,19 @@ def report_context(study: Study, root: Path) -> ReportContext:
 # ------------------------------------------------------------------------------ build
 
 
-def build_report(source: str | Path, out: str | Path | None = None, pdf: bool = True) -> list[Path]:
+def default_workers() -> int:
+    """Processes that draw the report's figures: 2, or 1 on a one-CPU machine."""
+    import os
+
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+def build_report(
+    source: str | Path,
+    out: str | Path | None = None,
+    pdf: bool = True,
+    workers: int | None = None,
+) -> list[Path]:
     """Build the report of the study in ``source`` into ``out``.
 
     Parameters
@@ -238,6 +292,9 @@ def build_report(source: str | Path, out: str | Path | None = None, pdf: bool = 
         Report folder (default ``<source>/report``).
     pdf : bool
         Also write report.pdf (WeasyPrint).
+    workers : int, optional
+        Processes that draw the figures not in the figure cache (default
+        :func:`default_workers`; 1 draws them in this process).
 
     Returns
     -------
@@ -273,6 +330,7 @@ def build_report(source: str | Path, out: str | Path | None = None, pdf: bool = 
         cache=root / CACHE / "figures",
         key_base=_figure_key_base(),
         section_keys=section_keys(study),
+        workers=default_workers() if workers is None else workers,
     )
     files = {target / HTML_NAME: docs.html.encode("utf-8")}
     print(f"report: {docs.figures} figures, {docs.reused} reused from the cache", flush=True)
@@ -303,6 +361,7 @@ SECTION_INPUTS: dict[str, tuple[str, ...] | None] = {
     "optimisation": ("optimize",),
     "linear": ("linear", "montecarlo", "optimize"),
     "monte-carlo": ("montecarlo",),
+    "sensors-power": ("compare", "linear", "optimize"),
     "reproducibility": None,
 }
 
@@ -360,6 +419,7 @@ def _print_sections(study: Study, missing: list[Missing]) -> None:
         "optimisation": study.optimize is not None,
         "linear": study.linear is not None,
         "monte-carlo": study.montecarlo is not None,
+        "sensors-power": bool(study.sensor_comparisons),
         "reproducibility": True,
     }
     with_data = [f"{n} {t}" for sid, n, t in SECTIONS if have[sid]]

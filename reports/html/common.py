@@ -32,7 +32,8 @@ SECTIONS: tuple[tuple[str, int, str], ...] = (
     ("optimisation", 5, "Optimisation"),
     ("linear", 6, "Linear analysis"),
     ("monte-carlo", 7, "Monte Carlo"),
-    ("reproducibility", 8, "Reproducibility"),
+    ("sensors-power", 8, "Sensors and power"),
+    ("reproducibility", 9, "Reproducibility"),
 )
 
 
@@ -80,6 +81,8 @@ STEP_SECTIONS: dict[str, str] = {
     "optimize": "optimisation",
     "linear": "linear",
     "montecarlo": "monte-carlo",
+    "sensors-compare": "sensors-power",
+    "sensors-linear": "sensors-power",
     "report": "reproducibility",
 }
 
@@ -247,18 +250,26 @@ class Figures:
     digest (:attr:`section_key`, set by the document builder), its caption and its place
     in the section, and reuses the stored SVG and PNG instead of drawing when the key is
     unchanged.
+
+    Figures that are not in the cache are drawn by :meth:`resolve`, after every section
+    has been written (:meth:`safe` returns a placeholder meanwhile): in ``workers``
+    processes forked from this one (the figure functions and their data are inherited,
+    nothing is pickled but the SVG and PNG coming back), or here when ``workers`` is 1 or
+    the platform cannot fork.
     """
 
-    def __init__(self, cache: Path | None = None, key_base: str = "") -> None:
+    def __init__(self, cache: Path | None = None, key_base: str = "", workers: int = 1) -> None:
         self.count = 0
         self.captions: list[str] = []
         self.cache = cache
         self.key_base = key_base
+        self.workers = max(1, int(workers))
         self.section_key = ""
         self.section_count = 0
         self.used: set[str] = set()
         self.hits = 0
         self._png: dict[str, str] = {}
+        self._pending: list[_Job] = []
 
     def start_section(self, key: str) -> None:
         """Begin a section whose figures depend on inputs with digest ``key``."""
@@ -267,36 +278,39 @@ class Figures:
 
     @staticmethod
     def render(fig: plt.Figure) -> tuple[str, bytes]:
-        """(SVG text from ``<svg``, PNG bytes) of ``fig``, fitted to the page; closes it."""
-        fit_to_page(fig)
-        buf = io.StringIO()
-        with plt.rc_context({"svg.fonttype": "none", "svg.hashsalt": "fig"}):
-            fig.savefig(buf, format="svg", bbox_inches="tight", metadata={"Date": None})
-        png = io.BytesIO()
-        fig.savefig(png, format="png", dpi=PNG_DPI, bbox_inches="tight")
-        plt.close(fig)
+        """(SVG text from ``<svg``, PNG bytes) of ``fig``, fitted to the page; closes it.
+
+        The tight bounding box is computed once, after the fitting, and given to both
+        ``savefig`` calls (``bbox_inches="tight"`` would lay the figure out and measure it
+        again for each format).
+        """
+        try:
+            fit_to_page(fig)
+            renderer = fig.canvas.get_renderer()
+            fig.draw_without_rendering()
+            box = fig.get_tightbbox(renderer).padded(SAVE_PAD_IN)
+            buf = io.StringIO()
+            with plt.rc_context({"svg.fonttype": "none", "svg.hashsalt": "fig"}):
+                fig.savefig(buf, format="svg", bbox_inches=box, metadata={"Date": None})
+            png = io.BytesIO()
+            fig.savefig(png, format="png", dpi=PNG_DPI, bbox_inches=box)
+        finally:
+            plt.close(fig)
         text = buf.getvalue()
         return text[text.index("<svg") :], png.getvalue()
 
-    def _markup(self, svg: str, png: bytes, caption: str, wide: bool) -> str:
-        self.count += 1
-        uid = f"f{self.count}"
+    def _markup(self, number: int, svg: str, png: bytes, caption: str, wide: bool) -> str:
+        uid = f"f{number}"
         text = _ID_REFS.sub(lambda m: f"{m.group(1)}{uid}-{m.group(2)}", svg)
         head, rest = text.split(">", 1)
         head = re.sub(r'\s(width|height)="[^"]*"', "", head)
         text = f'{head} role="img" aria-label="{esc(caption)}" data-uid="{uid}">{rest}'
         self._png[uid] = base64.b64encode(png).decode("ascii")
-        self.captions.append(caption)
         klass = "fig wide" if wide else "fig"
         return (
-            f'<figure class="{klass}" id="figure-{self.count}" data-figure="{self.count}">'
-            f"{text}<figcaption><b>Figure {self.count}.</b> {esc(caption)}</figcaption></figure>"
+            f'<figure class="{klass}" id="figure-{number}" data-figure="{number}">'
+            f"{text}<figcaption><b>Figure {number}.</b> {esc(caption)}</figcaption></figure>"
         )
-
-    def add(self, fig: plt.Figure, caption: str, wide: bool = True) -> str:
-        """Inline SVG markup of ``fig`` with a numbered caption; closes the figure."""
-        svg, png = self.render(fig)
-        return self._markup(svg, png, caption, wide)
 
     def _key(self, caption: str) -> str:
         self.section_count += 1
@@ -307,35 +321,66 @@ class Figures:
         return h.hexdigest()[:24]
 
     def safe(self, make: Callable[[], plt.Figure], caption: str, wide: bool = True) -> str:
-        """Like :meth:`add`, with a note instead of the figure when drawing fails."""
+        """A numbered figure (markup, or a placeholder until :meth:`resolve`).
+
+        A figure that cannot be drawn becomes a note instead, and keeps its number.
+        """
         key = self._key(caption)
+        self.count += 1
+        self.captions.append(caption)
         if self.cache is not None:
-            svg_path, png_path = self.cache / f"{key}.svg", self.cache / f"{key}.png"
             try:
-                svg, png = svg_path.read_text(), png_path.read_bytes()
+                svg = (self.cache / f"{key}.svg").read_text()
+                png = (self.cache / f"{key}.png").read_bytes()
             except OSError:
                 pass
             else:
                 self.used.add(key)
                 self.hits += 1
-                return self._markup(svg, png, caption, wide)
+                return self._markup(self.count, svg, png, caption, wide)
+        job = _Job(self.count, key, make, caption, wide)
+        self._pending.append(job)
+        return job.token
+
+    @property
+    def pending(self) -> int:
+        """Number of figures waiting for :meth:`resolve`."""
+        return len(self._pending)
+
+    def drop_pending(self, keep: int) -> None:
+        """Forget the waiting figures after the first ``keep`` (their section failed)."""
+        del self._pending[keep:]
+
+    def resolve(self, document: str) -> str:
+        """``document`` with the placeholders of :meth:`safe` replaced by the drawn figures."""
+        jobs, self._pending = self._pending, []
+        if not jobs:
+            return document
+        drawn = _draw_all(jobs, self.workers)
+        parts = {}
+        for job, (svg, png, error) in zip(jobs, drawn, strict=True):
+            if error:
+                parts[job.token] = note(f"Figure not drawn ({esc(job.caption)}): {esc(error)}")
+                continue
+            self._store(job.key, svg, png)
+            parts[job.token] = self._markup(job.number, svg, png, job.caption, job.wide)
+        return _PLACEHOLDER.sub(lambda m: parts.get(m.group(0), m.group(0)), document)
+
+    def _store(self, key: str, svg: str, png: bytes) -> None:
+        if self.cache is None:
+            return
         try:
-            fig = make()
-            svg, png = self.render(fig)
-        except Exception as exc:  # a figure that cannot be drawn must not stop the report
-            plt.close("all")
-            return note(f"Figure not drawn ({esc(caption)}): {esc(type(exc).__name__)}: {esc(exc)}")
-        if self.cache is not None:
-            try:
-                self.cache.mkdir(parents=True, exist_ok=True)
-                for path, data in ((svg_path, svg.encode()), (png_path, png)):
-                    tmp = path.with_suffix(path.suffix + ".tmp")
-                    tmp.write_bytes(data)
-                    tmp.replace(path)
-                self.used.add(key)
-            except OSError:
-                pass  # a read-only cache only costs the drawing next time
-        return self._markup(svg, png, caption, wide)
+            self.cache.mkdir(parents=True, exist_ok=True)
+            for path, data in (
+                (self.cache / f"{key}.svg", svg.encode()),
+                (self.cache / f"{key}.png", png),
+            ):
+                tmp = path.with_suffix(path.suffix + ".tmp")
+                tmp.write_bytes(data)
+                tmp.replace(path)
+            self.used.add(key)
+        except OSError:
+            pass  # a read-only cache only costs the drawing next time
 
     def prune(self) -> None:
         """Delete cached figures this build did not use (the cache holds one build)."""
@@ -358,6 +403,66 @@ class Figures:
             return f'<img class="figpng" alt="{alt}" src="data:image/png;base64,{data}">'
 
         return _SVG_BLOCK.sub(swap, document)
+
+
+_PLACEHOLDER = re.compile(r"\x00figure-[0-9]+\x00")
+
+
+@dataclass
+class _Job:
+    """A figure to draw: its number, cache key, figure function, caption and width."""
+
+    number: int
+    key: str
+    make: Callable[[], plt.Figure]
+    caption: str
+    wide: bool
+
+    @property
+    def token(self) -> str:
+        return f"\x00figure-{self.number}\x00"
+
+
+#: The jobs of the :func:`_draw_all` in progress (read by the forked workers).
+_JOBS: list[_Job] = []
+
+
+def _draw_one(index: int) -> tuple[str, bytes, str]:
+    """(SVG, PNG, '') of job ``index`` of :data:`_JOBS`, or ('', b'', error text)."""
+    try:
+        return (*Figures.render(_JOBS[index].make()), "")
+    except Exception as exc:  # a figure that cannot be drawn must not stop the report
+        plt.close("all")
+        return "", b"", f"{type(exc).__name__}: {exc}"
+
+
+def _draw_all(jobs: list[_Job], workers: int) -> list[tuple[str, bytes, str]]:
+    """Draw ``jobs`` in ``workers`` forked processes (here when 1 or fork is unavailable)."""
+    import multiprocessing as mp
+
+    _JOBS[:] = jobs
+    try:
+        n = min(workers, len(jobs))
+        if n <= 1 or "fork" not in mp.get_all_start_methods():
+            return [_draw_one(i) for i in range(len(jobs))]
+        pool = mp.get_context("fork").Pool(n, initializer=_worker_signals)
+        try:
+            drawn = pool.map(_draw_one, range(len(jobs)), chunksize=1)
+            pool.close()
+        finally:
+            pool.terminate()  # at once on Ctrl-C or an error; the workers are done otherwise
+            pool.join()
+        return drawn
+    finally:
+        _JOBS.clear()
+
+
+def _worker_signals() -> None:
+    """A drawing worker ends on SIGTERM and leaves Ctrl-C to its parent (which stops it)."""
+    import signal
+
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 #: Width of the PDF's text column (A4 less the 13 mm margins), pt.

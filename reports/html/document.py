@@ -1,4 +1,4 @@
-"""The whole report document: the eight sections in order, with the page frame and CSS."""
+"""The whole report document: the nine sections in order, with the page frame and CSS."""
 
 from __future__ import annotations
 
@@ -22,6 +22,7 @@ from suspension_study.reports.html.montecarlo import _montecarlo
 from suspension_study.reports.html.optimisation import _optimisation
 from suspension_study.reports.html.reproducibility import _reproducibility
 from suspension_study.reports.html.responses import _responses
+from suspension_study.reports.html.sensors_power import _sensors_power
 from suspension_study.reports.html.setup_section import _setup
 from suspension_study.reports.html.summary import _summary
 from suspension_study.reports.loader import Study
@@ -60,6 +61,7 @@ def build_documents(
     cache: Path | None = None,
     key_base: str = "",
     section_keys: Mapping[str, str] | None = None,
+    workers: int = 1,
 ) -> Documents:
     """The report for the screen (inline SVG) and for the PDF (the same with PNG figures).
 
@@ -73,6 +75,8 @@ def build_documents(
         Digest of the code and versions that draw the figures.
     section_keys : mapping, optional
         Section id -> digest of the input files the section reads.
+    workers : int
+        Processes that draw the figures not in the cache (1: this one).
 
     Returns
     -------
@@ -80,7 +84,7 @@ def build_documents(
         The HTML document, its PDF variant, the number of figures and how many of them
         came from the cache.
     """
-    figs = Figures(cache, key_base)
+    figs = Figures(cache, key_base, workers)
     keys = dict(section_keys or {})
     builders = {
         "summary": _summary,
@@ -90,16 +94,19 @@ def build_documents(
         "optimisation": _optimisation,
         "linear": _linear,
         "monte-carlo": _montecarlo,
+        "sensors-power": _sensors_power,
         "reproducibility": _reproducibility,
     }
     body = []
     for sid, num, title in SECTIONS:
         figs.start_section(keys.get(sid, ""))
         parts = [_section_notes(study, ctx, sid)]
+        pending = figs.pending
         try:
             parts.append(builders[sid](study, ctx, figs))
         except Exception as exc:  # one broken section must not lose the others
             plt.close("all")
+            figs.drop_pending(pending)
             parts.append(
                 note(
                     f"This section could not be built: {esc(type(exc).__name__)}: {esc(exc)}",
@@ -133,6 +140,7 @@ def build_documents(
         "result files only (nothing was simulated to build it).</p></footer>"
         "</body></html>\n"
     )
+    document = figs.resolve(document)
     figs.prune()
     return Documents(document, figs.pdf_document(document), figs.count, figs.hits)
 

@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 from suspension_study.models import registry
+from suspension_study.reports import conclusions as cc
 from suspension_study.reports.html import conclusions as hc
 from suspension_study.reports.html.common import (
     SECTIONS,
@@ -122,6 +123,9 @@ def _summary(study: Study, ctx: ReportContext, figs: Figures) -> str:
     mc = _mc_html(study)
     if mc:
         findings.append(mc)
+    for text in (cc.sensor_finding(study), cc.power_finding(study)):
+        if text:
+            findings.append(esc(text))
     out.append(hc.best_table(study))
     out.append(hc.margins_table(study))
     cav = hc.caveats(study, ctx)
