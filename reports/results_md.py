@@ -16,6 +16,13 @@ from suspension_study.models import registry
 from suspension_study.reports import conclusions as cc
 from suspension_study.reports.labels import axis_label
 from suspension_study.reports.loader import Study, finite
+from suspension_study.reports.power_sensor_tables import (
+    FULL_STATE_NOTE,
+    POWER_HEADER,
+    SENSOR_HEADER,
+    power_table_rows,
+    sensor_table_rows,
+)
 
 
 def _fmt(v: Any, sig: int = 4) -> str:
@@ -262,6 +269,43 @@ def _best_table(study: Study) -> str:
     return md_table(["road", "metric", "best", "value", "vs passive", "MC mean [95 % CI]"], rows)
 
 
+def _power_table(study: Study) -> str:
+    rows = power_table_rows(study)
+    cm = cc.power_comparison(study)
+    if not rows or cm is None:
+        return "No comparison on the ISO 8608 road with hydraulic power metrics."
+    kind = "tuned" if cm.tuned else "nominal"
+    text = (
+        f"ISO 8608 road ({kind} gains, {_fmt(cm.duration)} s), ideal sensors; supply power "
+        "P_s |Q_L| of the four-way valve.\n\n" + md_table(POWER_HEADER, rows)
+    )
+    finding = cc.power_finding(study)
+    return text + (f"\n\n{finding}" if finding else "")
+
+
+def _sensor_table(study: Study) -> str:
+    rows = sensor_table_rows(study)
+    pair = cc.sensor_pair(study)
+    if not rows or pair is None:
+        return (
+            "No comparison with other sensors that repeats an ideal-sensor run (the "
+            "`sensors-compare` step of `study run`)."
+        )
+    ideal, other = pair
+    th = cc.margin_thresholds(study)["disk_margin"]
+    text = (
+        f"The same run ({ideal.road_name} road, {_fmt(ideal.duration)} s, same gains and plant) "
+        f"with ideal and with `--sensors {other.sensors}` sensors (noise seed "
+        f"{other.folder.arguments.get('noise_seed', 0)}); changes against passive in the same "
+        f"run; disk margins with the sensors' filters and delays in the loop; fragile below "
+        f"{th:g}.\n\n" + md_table(SENSOR_HEADER, rows)
+    )
+    if any(r[0].endswith("*") for r in rows):
+        text += "\n\n\\" + FULL_STATE_NOTE  # a leading '*' would start a list
+    finding = cc.sensor_finding(study)
+    return text + (f"\n\n{finding}" if finding else "")
+
+
 def results_markdown(
     study: Study,
     gain_specs: Mapping[str, list],
@@ -306,6 +350,8 @@ def results_markdown(
         ("The paper's claims: design as printed against the corrected design", _paper_table(study)),
         ("Tuned results", _tuned_table(study, gain_specs)),
         ("Monte Carlo stability and limit exceedance", _mc_table(study)),
+        ("Hydraulic power", _power_table(study)),
+        ("Ideal against default sensors", _sensor_table(study)),
         ("Timings of the run's steps", _timing_table(study)),
     ]
     body = [f"## {t}\n\n{s}\n" for t, s in sections]

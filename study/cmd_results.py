@@ -17,8 +17,9 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
         help="write the measured tables (docs/RESULTS.md) from a study folder",
         description="Write the measured tables of a 'study run' folder as Markdown: best "
         "controller per road and metric, the force loop, the paper's designs against the "
-        "corrected ones, the tuned results, Monte Carlo stability and limit exceedance, and "
-        "the wall time of every step, with the commit and machine of the run. Nothing is "
+        "corrected ones, the tuned results, Monte Carlo stability and limit exceedance, "
+        "hydraulic power, ideal against default sensors, and the wall time of every step, "
+        "with the commit and machine of the run. Nothing is "
         "simulated; re-run it after every study run so the numbers never go stale.",
     )
     p.add_argument("--from", dest="source", required=True, metavar="DIR", help="study folder")

@@ -280,15 +280,16 @@ class Figures:
     def render(fig: plt.Figure) -> tuple[str, bytes]:
         """(SVG text from ``<svg``, PNG bytes) of ``fig``, fitted to the page; closes it.
 
-        The tight bounding box is computed once, after the fitting, and given to both
-        ``savefig`` calls (``bbox_inches="tight"`` would lay the figure out and measure it
-        again for each format).
+        The tight bounding box is measured once, after the fitting, and given to both
+        ``savefig`` calls, and the layout engine that ``tight_layout`` leaves behind is
+        removed (the layout is done): otherwise each format would draw the figure once more
+        to lay it out and measure it.
         """
         try:
             fit_to_page(fig)
-            renderer = fig.canvas.get_renderer()
-            fig.draw_without_rendering()
-            box = fig.get_tightbbox(renderer).padded(SAVE_PAD_IN)
+            with contextlib.suppress(RuntimeError):  # (an incompatible colorbar layout)
+                fig.set_layout_engine(None)
+            box = fig.get_tightbbox(fig.canvas.get_renderer()).padded(SAVE_PAD_IN)
             buf = io.StringIO()
             with plt.rc_context({"svg.fonttype": "none", "svg.hashsalt": "fig"}):
                 fig.savefig(buf, format="svg", bbox_inches=box, metadata={"Date": None})
