@@ -20,6 +20,7 @@ import pandas as pd
 from matplotlib.ticker import MaxNLocator
 from suspension_study.models.registry import colour_of, label_of
 from suspension_study.reports.labels import axis_label, label
+from suspension_study.reports.layout import layout
 
 LOOP_TITLES = {
     "force_loop": "force loop (at the valve current)",
@@ -104,7 +105,7 @@ def loop_bode_figure(
     _legend_below(fig, axes)
     if title:
         fig.suptitle(title, fontsize=11)
-    fig.tight_layout()
+    layout(fig)
     return fig
 
 
@@ -138,7 +139,7 @@ def sensitivity_figure(loops: pd.DataFrame, title: str = "") -> plt.Figure:
     _legend_below(fig, axes)
     if title:
         fig.suptitle(title, fontsize=11)
-    fig.tight_layout()
+    layout(fig)
     return fig
 
 
@@ -187,7 +188,7 @@ def nyquist_figure(loops: pd.DataFrame, margins: Mapping[str, Any], title: str =
     _legend_below(fig, axes)
     if title:
         fig.suptitle(title, fontsize=11)
-    fig.tight_layout()
+    layout(fig)
     return fig
 
 
@@ -228,7 +229,7 @@ def scatter_bode_figure(bode: pd.DataFrame, nyquist_hz: float, title: str = "") 
     _legend_below(fig, axes)
     if title:
         fig.suptitle(title, fontsize=11)
-    fig.tight_layout()
+    layout(fig)
     return fig
 
 
@@ -264,7 +265,7 @@ def tornado_figure(
     ax.grid(True, axis="x", alpha=0.3)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     ax.set_title(title or f"{label_of(controller)}: sensitivity of {label(metric)}", fontsize=10)
-    fig.tight_layout()
+    layout(fig)
     return fig
 
 
@@ -302,5 +303,5 @@ def mc_scatter_figure(
     fig.suptitle(
         title or f"{label_of(controller)}: cost against the most sensitive parameters", fontsize=10
     )
-    fig.tight_layout()
+    layout(fig)
     return fig

@@ -11,6 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import pandas as pd
 from suspension_study.models.registry import colour_of, label_of
+from suspension_study.reports.layout import layout
 
 #: Panels of the response figure: (column, axis label), paper Figs 10-11 order.
 RESPONSE_PANELS: tuple[tuple[str, str], ...] = (
@@ -56,7 +57,7 @@ def response_figure(
     )
     if title:
         fig.suptitle(title, fontsize=11)
-    fig.tight_layout()
+    layout(fig)
     return fig
 
 
@@ -76,7 +77,7 @@ def mass_figure(frames: Mapping[str, pd.DataFrame], title: str = "") -> plt.Figu
     ax.legend(fontsize=8)
     if title:
         ax.set_title(title)
-    fig.tight_layout()
+    layout(fig)
     return fig
 
 
@@ -98,7 +99,7 @@ def force_tracking_figure(frames: Mapping[str, pd.DataFrame], title: str = "") -
     axes[-1].set_xlabel("time t [s]")
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
+    layout(fig)
     return fig
 
 
@@ -139,7 +140,7 @@ def convergence_figure(
     for ax in (ax1, ax2):
         ax.grid(True, alpha=0.3)
     ax1.legend(fontsize=8)
-    fig.tight_layout()
+    layout(fig)
     return fig
 
 
@@ -163,5 +164,5 @@ def pareto_figure(points: pd.DataFrame) -> plt.Figure:
     ax.invert_xaxis()
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
+    layout(fig)
     return fig

@@ -9,6 +9,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 from suspension_study.models.registry import colour_of, label_of
+from suspension_study.reports.layout import layout
 
 #: Bode panels: (path, axis label), in a 2 x 2 layout.
 BODE_PANELS: tuple[tuple[str, str], ...] = (
@@ -63,7 +64,7 @@ def bode_figure(bode: pd.DataFrame, title: str = "") -> plt.Figure:
         )
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
+    layout(fig)
     return fig
 
 
@@ -138,5 +139,5 @@ def pole_figure(poles: pd.DataFrame, title: str = "", dt: float | None = None) -
         axm.text(0.5 / dt, 1.0, " Nyquist", color="0.45", fontsize=8, va="bottom")
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
+    layout(fig)
     return fig

@@ -11,6 +11,7 @@ import pandas as pd
 from matplotlib.ticker import MaxNLocator
 from suspension_study.models.registry import colour_of, label_of
 from suspension_study.reports.labels import axis_label, label
+from suspension_study.reports.layout import layout
 
 
 def _groups(samples: pd.DataFrame) -> tuple[list[str], list[str]]:
@@ -68,7 +69,7 @@ def box_figure(samples: pd.DataFrame, metric: str = "rms_body_acc", unit: str = 
         ax.grid(True, axis="y", alpha=0.3)
     axes[0, 0].set_ylabel(axis_label(metric, unit))
     fig.suptitle(f"{label(metric)} over the Monte Carlo samples (whiskers P5-P95)", fontsize=11)
-    fig.tight_layout()
+    layout(fig)
     return fig
 
 
@@ -147,5 +148,5 @@ def ecdf_figure(samples: pd.DataFrame, metric: str = "rms_body_acc", unit: str =
         frameon=False,
         ncol=min(4, len(handles)),
     )
-    fig.tight_layout()
+    layout(fig)
     return fig

@@ -14,6 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import pandas as pd
 from suspension_study.models.registry import colour_of, label_of
+from suspension_study.reports.layout import layout
 
 #: Comfort metrics the figure can use, with their axis wording.
 COMFORT_METRICS: dict[str, str] = {
@@ -148,5 +149,5 @@ def comfort_power_figure(table: pd.DataFrame, title: str = "", comfort: str = "i
         )
     if title:
         ax.set_title(title)
-    fig.tight_layout()
+    layout(fig)
     return fig

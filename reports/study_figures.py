@@ -16,6 +16,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 from suspension_study.models.registry import colour_of, label_of
+from suspension_study.reports.layout import layout
 
 #: Line styles for overlaying several runs of one controller.
 LINE_STYLES: tuple[str, ...] = ("-", "--", ":", "-.")
@@ -92,7 +93,7 @@ def mass_comparison_figure(
     ax.legend(fontsize=8)
     if title:
         ax.set_title(title, fontsize=10)
-    fig.tight_layout()
+    layout(fig)
     return fig
 
 
@@ -127,7 +128,7 @@ def mass_estimate_figure(
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
     if title:
         ax.set_title(title, fontsize=10)
-    fig.tight_layout()
+    layout(fig)
     return fig
 
 
@@ -180,7 +181,7 @@ def headline_figure(
     ax.set_ylim(lo - 0.08 * (hi - lo), hi + 0.08 * (hi - lo))
     if title:
         ax.set_title(title, fontsize=10)
-    fig.tight_layout()
+    layout(fig)
     return fig
 
 
@@ -229,7 +230,7 @@ def mc_convergence_figure(conv: pd.DataFrame, title: str = "") -> plt.Figure:
                 ax.set_xlabel("samples n")
     axes[0, 0].legend(fontsize=7, loc="best")
     fig.suptitle(title or "Mean (solid, 95 % interval shaded) and P95 (dotted) against n")
-    fig.tight_layout()
+    layout(fig)
     return fig
 
 
@@ -275,7 +276,7 @@ def sensitivity_figure(
                 )
     fig.colorbar(im, ax=ax, fraction=0.03, pad=0.02, label=value.replace("_", " "))
     ax.set_title(f"Sensitivity of {metric} to the sampled quantities", fontsize=10)
-    fig.tight_layout()
+    layout(fig)
     return fig
 
 
@@ -300,5 +301,5 @@ def pareto_figure(front: pd.DataFrame, columns: Sequence[str] | None = None) -> 
     ax.grid(True, alpha=0.3)
     if "controller" in front:
         ax.legend(fontsize=8)
-    fig.tight_layout()
+    layout(fig)
     return fig

@@ -430,8 +430,12 @@ _JOBS: list[_Job] = []
 
 def _draw_one(index: int) -> tuple[str, bytes, str]:
     """(SVG, PNG, '') of job ``index`` of :data:`_JOBS`, or ('', b'', error text)."""
+    from suspension_study.reports.layout import deferred
+
     try:
-        return (*Figures.render(_JOBS[index].make()), "")
+        with deferred():  # laid out once, by fit_to_page, at the size it prints at
+            fig = _JOBS[index].make()
+        return (*Figures.render(fig), "")
     except Exception as exc:  # a figure that cannot be drawn must not stop the report
         plt.close("all")
         return "", b"", f"{type(exc).__name__}: {exc}"
@@ -499,37 +503,59 @@ def fit_to_page(fig: plt.Figure) -> float:
     float
         The smallest text size as printed, pt.
     """
-    from matplotlib.text import Text
+    from suspension_study.reports import layout
 
     renderer = fig.canvas.get_renderer()
     titles = [getattr(fig, "_suptitle", None), *(ax.title for ax in fig.axes)]
     for t in titles:
         if t is not None:
             t.set_wrap(True)  # a long title breaks into lines instead of widening the figure
+    w0, h0 = fig.get_size_inches()
+
+    def narrow(k: float) -> None:
+        # narrower by k; the height follows, but never below 85 % of the original height
+        w = fig.get_size_inches()[0] * k
+        fig.set_size_inches(w, h0 * max(w / w0, 0.85))
+
+    if layout.pending(fig):
+        # not laid out yet (reports.layout.deferred): narrow it as a laid-out figure, which
+        # fills its width, would be, then lay it out once at that size; the loop checks
+        texts = _enlarge_small_texts(fig)
+        smallest = min((_smallest_glyph(t) for t in texts), default=MIN_FONT_PT)
+        printed = smallest * min(1.0, PAGE_WIDTH_PT / ((w0 + 2 * SAVE_PAD_IN) * 72.0))
+        if printed < MIN_TEXT_PT - 0.01:
+            narrow(printed / MIN_TEXT_PT * 0.97)
+        layout.done(fig)
     printed = 0.0
     for _ in range(4):
         bbox = fig.get_tightbbox(renderer)
-        texts = [t for t in fig.findobj(Text) if t.get_visible() and t.get_text().strip()]
-        for t in texts:
-            if t.get_fontsize() < MIN_FONT_PT:
-                t.set_fontsize(MIN_FONT_PT)
-        for ax in fig.axes:
-            for axis in (ax.xaxis, ax.yaxis):
-                for lab in axis.get_ticklabels(which="both"):
-                    if lab.get_fontsize() < MIN_FONT_PT:
-                        axis.set_tick_params(which="both", labelsize=MIN_FONT_PT)
-                        break
+        texts = _enlarge_small_texts(fig)
         smallest = min((_smallest_glyph(t) for t in texts), default=MIN_FONT_PT)
         width_pt = (bbox.width + 2 * SAVE_PAD_IN) * 72.0
         printed = smallest * min(1.0, PAGE_WIDTH_PT / width_pt)
         if printed >= MIN_TEXT_PT - 0.01:
             return printed
-        k = printed / MIN_TEXT_PT * 0.97
-        w, h = fig.get_size_inches()
-        fig.set_size_inches(w * k, h * max(k, 0.85))  # narrower, hardly flatter
+        narrow(printed / MIN_TEXT_PT * 0.97)
         with contextlib.suppress(Exception):  # a layout that cannot be redone stays as is
             fig.tight_layout()
     return printed
+
+
+def _enlarge_small_texts(fig: plt.Figure) -> list[Any]:
+    """Set every visible text below :data:`MIN_FONT_PT` to it; returns the visible texts."""
+    from matplotlib.text import Text
+
+    texts = [t for t in fig.findobj(Text) if t.get_visible() and t.get_text().strip()]
+    for t in texts:
+        if t.get_fontsize() < MIN_FONT_PT:
+            t.set_fontsize(MIN_FONT_PT)
+    for ax in fig.axes:
+        for axis in (ax.xaxis, ax.yaxis):
+            for lab in axis.get_ticklabels(which="both"):
+                if lab.get_fontsize() < MIN_FONT_PT:
+                    axis.set_tick_params(which="both", labelsize=MIN_FONT_PT)
+                    break
+    return texts
 
 
 #: Resolution of the PNG twins of the figures (the PDF's images), dots per inch.
