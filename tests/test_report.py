@@ -44,6 +44,9 @@ STEP_FOLDERS = (
     "compare-tuned-bump",
     "linear",
 )
+#: The steps after montecarlo (step 11) and their numbers; the report is step 14.
+SENSOR_STEPS = {"sensors-compare": 12, "sensors-linear": 13}
+N_STEPS = 14
 
 #: Caption fragments of the figures every complete quick study must have, with counts.
 FIGURES = {
@@ -60,6 +63,7 @@ FIGURES = {
     "plants scattered as in the Monte Carlo": 1,
     "The paper's designs": 0,
     "of AF2 against time on the sine road": 1,
+    "Comfort gain over passive (ISO 2631 weighted RMS acceleration a_w) against mean": 1,
 }
 MC_FIGURES = {
     "Distribution of the RMS body acc.": 1,
@@ -106,9 +110,9 @@ def test_run_writes_every_step_with_progress_and_records(study):
     failed = [s for s in record["steps"] if s["status"] == "failed"]
     assert study["code"] == (1 if failed else 0), out
     assert all(s["name"] == "optimize" for s in failed), failed  # 2 iterations may not converge
-    for k, name in enumerate(STEP_FOLDERS, start=1):
-        assert f"[{k}/12] {name}: running ..." in out
-        assert re.search(rf"study run: step {k}/12, \d+:\d\d elapsed, ETA ", out)
+    for k, name in [*enumerate(STEP_FOLDERS, start=1), *((v, n) for n, v in SENSOR_STEPS.items())]:
+        assert f"[{k}/{N_STEPS}] {name}: running ..." in out
+        assert re.search(rf"study run: step {k}/{N_STEPS}, \d+:\d\d elapsed, ETA ", out)
         step = json.loads((root / name / ".step.json").read_text())
         assert re.fullmatch(r"[0-9a-f]{64}", step["hash"])
         assert step["command"].startswith("study ")
@@ -118,7 +122,7 @@ def test_run_writes_every_step_with_progress_and_records(study):
         assert manifest["argv"] == step["argv"]  # the step's own command, not 'study run'
     if has_montecarlo():
         assert (root / "montecarlo" / "summary.json").is_file()
-    assert "[12/12] report" in out
+    assert f"[{N_STEPS}/{N_STEPS}] report" in out
     assert (root / "report" / "report.html").is_file()
     assert (root / "report" / "report.pdf").is_file()
     left = [p for p in root.glob(".*") if p.name != ".report-cache"]  # the report's own cache
@@ -253,11 +257,12 @@ def test_second_run_reuses_steps_also_after_moving_the_folder(study, tmp_path):
     moved = tmp_path / "moved"
     shutil.copytree(study["root"], moved)
     code, out, _ = run_main(["run", "--quick", "--out", str(moved)])
-    for name in STEP_FOLDERS:
+    for name in [*STEP_FOLDERS, *SENSOR_STEPS]:
         assert f"reuse {name} (inputs unchanged" in out, out
     assert "running" not in out
     # nothing changed: the report is reused too, and never rebuilt half
-    assert "[12/12] reuse report (its result files and code are unchanged)" in out, out
+    reuse = f"[{N_STEPS}/{N_STEPS}] reuse report (its result files and code are unchanged)"
+    assert reuse in out, out
     assert "report: building" not in out
     record = json.loads((moved / "run.json").read_text())
     assert code == (1 if any(s["status"] == "failed" for s in record["steps"]) else 0)
@@ -273,7 +278,7 @@ def test_second_run_reuses_steps_also_after_moving_the_folder(study, tmp_path):
             "0.8",
             "--skip",
             "force,optimize,compare-tuned,compare-nominal-sine,compare-nominal-iso8608,"
-            "linear,montecarlo,report",
+            "linear,montecarlo,sensors,report",
         ]
     )
     assert "compare-nominal-step: running ..." in out
@@ -446,3 +451,108 @@ def test_results_command_writes_the_measured_tables(study, tmp_path):
     assert code == 2 and "from:" in err and "Traceback" not in err
     code, _, err = run_main(["results", "--from", str(study["root"]), "--out", str(tmp_path)])
     assert code == 2 and "out:" in err
+
+
+# ------------------------------------------------------------------------------ sensors, power
+
+
+def test_sensor_comparison_matches_a_direct_api_simulation(study):
+    """The report's ideal/default-sensor numbers are those of the API on the same case.
+
+    The sensors-compare step and suspension_study.api.simulate run the same closed loop
+    (same road, gains, sensor set and noise seed 0; no JIT in both). Measured: identical to
+    the last digit; the 1e-9 relative tolerance only allows for a different evaluation
+    order, and still catches the ideal run reported as the default one (they differ by 0.1
+    to 5 % on the quick study), another noise seed (about 1 %), or unpaired noise.
+    The worst disk margin must be api.linearise's with the same sensors within 1e-3
+    relative: the API evaluates the loop on a fixed 600-point grid, study linear refines
+    the minimum (measured: up to 3e-5 apart); the sensors' filters and delays change the
+    margins by 2 to 20 %, so a margin of the wrong sensor model fails.
+    """
+    from suspension_study.reports import conclusions as cc
+    from suspension_study.reports.loader import load_study
+    from suspension_study.study.config import load_gains_file
+
+    import suspension_study as ss
+
+    root = study["root"]
+    loaded = load_study(root, exclude=(root / "report",))
+    effects = {e.controller: e for e in cc.sensor_effects(loaded)}
+    assert set(effects) >= {"passive", "skyhook", "lqr", "af", "af-afc"}, effects
+    manifest = json.loads((root / "sensors-compare" / "manifest.json").read_text())
+    args, road = manifest["arguments"], manifest["road"]
+    assert args["sensors"] == "default" and args["noise_seed"] == 0
+    gains_file = args.get("gains")
+    gains = load_gains_file(gains_file) if gains_file else {}
+    spec = ss.RoadSpec(
+        "iso8608",
+        duration=args["duration"],
+        settings={k: road[k] for k in ("road_class", "speed", "seed")},
+    )
+    for sensors in ("ideal", "default"):
+        s = ss.settings("paper", gains=gains, sensors=sensors, noise_seed=0)
+        for c in ("skyhook", "af-afc"):
+            sim = ss.simulate(c, spec, settings=s)
+            e = effects[c]
+            want = e.rms_ideal if sensors == "ideal" else e.rms_default
+            travel = e.travel_ideal if sensors == "ideal" else e.travel_default
+            assert sim.metrics["rms_body_acc"] == pytest.approx(want, rel=1e-9), (c, sensors)
+            assert sim.metrics["peak_susp_defl"] == pytest.approx(travel, rel=1e-9), (c, sensors)
+            got = ss.linearise(c, settings=s).stability["disk_margin"]  # worst loop
+            want_dm = min(v[0 if sensors == "ideal" else 1] for v in e.disk_margins.values())
+            assert got == pytest.approx(want_dm, rel=1e-3), (c, sensors)
+    # the sensor section and its table are in the report, full-state controllers starred
+    text = (root / "report" / "report.html").read_text()
+    section = text[text.index('<section id="sensors-power">') :]
+    assert "Ideal against default sensors" in section
+    assert "<td>AF-AFC*</td>" in section and "<td>skyhook</td>" in section
+    assert "full-state" in section
+    # and a sentence in the summary, made of the same numbers
+    summary = text[: text.index('<section id="setup">')]
+    assert "With default sensors instead of ideal ones" in summary
+    assert f"AF-AFC* {effects['af-afc'].rms_change_ideal_pct:+.0f} %" in summary
+
+
+def test_power_table_has_si_columns_and_the_runs_numbers(study, tmp_path):
+    """Mean/peak power [W] and energy [J/km] per controller, from the ISO road's metrics.json."""
+    from suspension_study.reports.power_sensor_tables import POWER_HEADER
+
+    root = study["root"]
+    assert POWER_HEADER[1:4] == (
+        "mean hydraulic power [W]",
+        "peak hydraulic power [W]",
+        "energy per km [J/km]",
+    )
+    metrics = json.loads((root / "compare-tuned-iso8608" / "metrics.json").read_text())
+    m = metrics["skyhook"]
+    # energy per km = mean power x time / distance (20 m/s): a closed-form check of the units
+    assert m["energy_per_km"] == pytest.approx(m["mean_hydraulic_power"] / 20.0 * 1000.0, rel=1e-6)
+    row = [
+        "skyhook",
+        f"{m['mean_hydraulic_power']:.0f}",
+        f"{m['peak_hydraulic_power']:.0f}",
+        f"{m['energy_per_km']:.0f}",
+    ]
+    text = (root / "report" / "report.html").read_text()
+    section = text[text.index('<section id="sensors-power">') :]
+    for h in POWER_HEADER:
+        assert f"<th>{h}</th>" in section, h
+    assert "".join(f"<td>{c}</td>" for c in row[:1]) in section
+    for cell in row[1:]:
+        assert f"<td>{cell}</td>" in section, cell
+    assert "Power on the ISO 8608 road" in text[: text.index('<section id="setup">')]
+    target = tmp_path / "RESULTS.md"
+    code, _, err = run_main(["results", "--from", str(root), "--out", str(target)])
+    assert code == 0, err
+    md = target.read_text()
+    assert "## Hydraulic power" in md and "## Ideal against default sensors" in md
+    assert "| " + " | ".join(POWER_HEADER) + " |" in md
+    assert "| " + " | ".join(row) + " |" in md
+
+
+def test_skip_sensors_group():
+    from suspension_study.study.pipeline import parse_skip, plan_steps
+
+    names = [s.name for s in plan_steps(None, None, 8, True, True)]
+    assert names[-2:] == ["sensors-compare", "sensors-linear"]
+    assert parse_skip("sensors", names) == {"sensors-compare", "sensors-linear"}

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import re
 
 import matplotlib
 
@@ -101,4 +102,67 @@ def test_wide_figure_is_fitted_to_print_at_7_pt():
     smallest = min(t.get_fontsize() for t in texts)
     assert printed >= MIN_TEXT_PT - 0.01
     assert smallest * min(1.0, PAGE_WIDTH_PT / width_pt) >= MIN_TEXT_PT - 0.05
+    plt.close(fig)
+
+
+def _line_figure(k: int, width: float = 10.0):
+    from suspension_study.reports.layout import layout
+
+    fig, ax = plt.subplots(figsize=(width, 3))
+    ax.plot(np.arange(50), np.sin(np.arange(50) / (k + 1)), label=f"line {k}")
+    ax.set_xlabel("sample [1]")
+    ax.legend()
+    layout(fig)
+    return fig
+
+
+def _broken_figure():
+    raise ValueError("no data")
+
+
+def test_figures_drawn_in_workers_equal_the_ones_drawn_here(tmp_path):
+    """Two forked workers give byte-identical figures to drawing in this process.
+
+    A figure that cannot be drawn becomes a note with its error; the others are kept and
+    numbered in document order; the cache then holds the drawn ones only.
+    """
+    from suspension_study.reports.html.common import Figures
+
+    out = {}
+    for workers in (1, 2):
+        figs = Figures(tmp_path / f"cache{workers}", "base", workers=workers)
+        figs.start_section("s")
+        parts = [figs.safe(lambda: _line_figure(0), "figure 0")]
+        parts.append(figs.safe(_broken_figure, "broken"))
+        parts += [figs.safe(lambda k=k: _line_figure(k), f"figure {k}") for k in (1, 2)]
+        doc = figs.resolve("<main>" + "".join(parts) + "</main>")
+        out[workers] = doc
+        assert doc.count("<svg") == 3 and "Figure not drawn (broken): ValueError: no data" in doc
+        assert [int(n) for n in re.findall(r"<b>Figure (\d+)\.</b>", doc)] == [1, 3, 4]
+        assert len(list((tmp_path / f"cache{workers}").glob("*.svg"))) == 3
+    assert out[1] == out[2]
+    # a second build reads every drawn figure from the cache, in the same places
+    figs = Figures(tmp_path / "cache2", "base", workers=2)
+    figs.start_section("s")
+    parts = [figs.safe(lambda: _line_figure(0), "figure 0")]
+    parts.append(figs.safe(_broken_figure, "broken"))
+    parts += [figs.safe(lambda k=k: _line_figure(k), f"figure {k}") for k in (1, 2)]
+    assert figs.hits == 3
+    assert figs.resolve("<main>" + "".join(parts) + "</main>") == out[2]
+
+
+def test_deferred_layout_lays_a_narrowed_figure_out_once():
+    """Inside reports.layout.deferred the fitting does the only tight_layout, at the final size."""
+    from suspension_study.reports import layout
+
+    calls = []
+    with layout.deferred():
+        fig = _line_figure(0, width=14.0)  # 10 pt text would print at 5 pt
+    assert layout.pending(fig)
+    original = fig.tight_layout
+    fig.tight_layout = lambda *a, **k: (calls.append(fig.get_size_inches()[0]), original())[1]
+    printed = fit_to_page(fig)
+    assert printed >= MIN_TEXT_PT - 0.01
+    assert not layout.pending(fig)
+    assert len(calls) == 1 and calls[0] < 10.5  # laid out once, after narrowing from 14 in
     plt.close(fig)
