@@ -20,7 +20,8 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
         description="Run the complete study with defaults: force tracking; tuning of every "
         "controller; comparisons with nominal and tuned gains on the paper's step and sine "
         "and an ISO 8608 class C road at 20 m/s (seed 1), and the tuned gains on a bump road "
-        "(not in the tuning set); linear analysis; Monte Carlo; then "
+        "(not in the tuning set); linear analysis; Monte Carlo; the ISO-road comparison and "
+        "the margins again with default sensors; then "
         "build report.html and report.pdf in OUT/report. Each step writes into its own "
         "subfolder of OUT and is reused when its inputs have not changed (keyed by a hash "
         "of its inputs in OUT/<step>/.step.json). Exit code 1 if any step failed.",
@@ -61,7 +62,8 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
         default="",
         metavar="STEP[,STEP]",
         help="steps not to run: force, optimize, compare, compare-nominal, compare-tuned, "
-        "a single compare-<kind>-<road>, linear, montecarlo, report",
+        "a single compare-<kind>-<road>, linear, montecarlo, sensors (sensors-compare and "
+        "sensors-linear), report",
     )
     p.add_argument(
         "--rerun",
