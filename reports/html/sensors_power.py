@@ -10,6 +10,7 @@ import pandas as pd
 from suspension_study.reports import conclusions as cc
 from suspension_study.reports.html.common import (
     Figures,
+    Raw,
     ReportContext,
     esc,
     fmt,
@@ -125,7 +126,10 @@ def _sensors_power(study: Study, ctx: ReportContext, figs: Figures) -> str:
     out.append(
         table(
             list(SENSOR_HEADER),
-            rows,
+            [
+                [r[0], *(Raw(f'<span class="numcell">{esc(c)}</span>') for c in r[1:3]), *r[3:]]
+                for r in rows
+            ],
             caption=f"Ideal against {other.sensors} sensors, {road_label(ideal.road)}; "
             f"fragile when a disk margin is below {cc.margin_thresholds(study)['disk_margin']:g}.",
         )
