@@ -280,16 +280,16 @@ class Figures:
     def render(fig: plt.Figure) -> tuple[str, bytes]:
         """(SVG text from ``<svg``, PNG bytes) of ``fig``, fitted to the page; closes it.
 
-        The tight bounding box is measured once, after the fitting, and given to both
+        The tight bounding box is the one the fitting measured last, given to both
         ``savefig`` calls, and the layout engine that ``tight_layout`` leaves behind is
         removed (the layout is done): otherwise each format would draw the figure once more
         to lay it out and measure it.
         """
         try:
-            fit_to_page(fig)
+            _, box = fit_to_page_box(fig)
+            box = box.padded(SAVE_PAD_IN)
             with contextlib.suppress(RuntimeError):  # (an incompatible colorbar layout)
                 fig.set_layout_engine(None)
-            box = fig.get_tightbbox(fig.canvas.get_renderer()).padded(SAVE_PAD_IN)
             buf = io.StringIO()
             with plt.rc_context({"svg.fonttype": "none", "svg.hashsalt": "fig"}):
                 fig.savefig(buf, format="svg", bbox_inches=box, metadata={"Date": None})
@@ -493,6 +493,14 @@ def _smallest_glyph(t: Any) -> float:
 def fit_to_page(fig: plt.Figure) -> float:
     """Make every text of ``fig`` at least :data:`MIN_TEXT_PT` when printed.
 
+    See :func:`fit_to_page_box`; returns the smallest text size as printed, pt.
+    """
+    return fit_to_page_box(fig)[0]
+
+
+def fit_to_page_box(fig: plt.Figure) -> tuple[float, Any]:
+    """Make every text of ``fig`` at least :data:`MIN_TEXT_PT` when printed.
+
     Texts below :data:`MIN_FONT_PT` are enlarged to it; a figure whose tight bounding box
     is wider than the text column would be scaled down when printed, so it is made
     narrower (its height kept within 15 %, layout redone) until its smallest text prints
@@ -500,8 +508,9 @@ def fit_to_page(fig: plt.Figure) -> float:
 
     Returns
     -------
-    float
-        The smallest text size as printed, pt.
+    tuple
+        The smallest text size as printed (pt) and the figure's tight bounding box in
+        inches as it is now (what ``savefig`` crops to, before padding).
     """
     from suspension_study.reports import layout
 
@@ -528,17 +537,17 @@ def fit_to_page(fig: plt.Figure) -> float:
         layout.done(fig)
     printed = 0.0
     for _ in range(4):
-        bbox = fig.get_tightbbox(renderer)
         texts = _enlarge_small_texts(fig)
+        bbox = fig.get_tightbbox(renderer)  # after the fonts: the box of the figure as saved
         smallest = min((_smallest_glyph(t) for t in texts), default=MIN_FONT_PT)
         width_pt = (bbox.width + 2 * SAVE_PAD_IN) * 72.0
         printed = smallest * min(1.0, PAGE_WIDTH_PT / width_pt)
         if printed >= MIN_TEXT_PT - 0.01:
-            return printed
+            return printed, bbox
         narrow(printed / MIN_TEXT_PT * 0.97)
         with contextlib.suppress(Exception):  # a layout that cannot be redone stays as is
             fig.tight_layout()
-    return printed
+    return printed, fig.get_tightbbox(renderer)
 
 
 def _enlarge_small_texts(fig: plt.Figure) -> list[Any]:
