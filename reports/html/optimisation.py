@@ -65,6 +65,42 @@ def _optimisation(study: Study, ctx: ReportContext, figs: Figures) -> str:
             cls="wrap small",
         )
     )
+    mrows = []
+    for c, r in opt.controllers.items():
+        mp = (r.get("stability") or {}).get("margin_plants")
+        if not mp:
+            continue
+        v = mp.get("verdicts", {})
+        mrows.append(
+            [
+                name_of(c),
+                mp.get("m"),
+                v.get("robust"),
+                v.get("fragile"),
+                v.get("unstable"),
+                v.get("worst_disk_margin"),
+                v.get("worst_min_damping"),
+            ]
+        )
+    if mrows:
+        out.append(
+            table(
+                [
+                    "controller",
+                    "plants",
+                    "robust",
+                    "fragile",
+                    "unstable",
+                    "worst disk margin",
+                    "worst damping ratio",
+                ],
+                mrows,
+                caption="The tuned loops at the scattered plants where the tuning held the margin "
+                "and damping constraints (python-control margins on a fine grid; fragile: below "
+                "the limits). The Monte Carlo (section 7) checks other samples.",
+                cls="small",
+            )
+        )
     specs = gain_specs(ctx)
     for c, r in opt.controllers.items():
         tuned = set(r.get("decisions") or [])

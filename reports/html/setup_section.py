@@ -185,8 +185,10 @@ def _cost_text(study: Study) -> str:
     cfg = opt.result.get("config", {})
     lim = cfg.get("limits", {})
     travel = lim.get("travel")
+    allow = lim.get("peak_allowance") or 0.0
+    more = f" by more than {100 * allow:g} %" if allow else ""
     travel_txt = (
-        "no larger than passive's on each scenario"
+        f"no larger than passive's on each scenario{more}"
         if travel == "passive"
         else f"at most {fmt(travel)} m"
     )
@@ -199,8 +201,32 @@ def _cost_text(study: Study) -> str:
     if lim.get("tyre_lift_off"):
         items.append(
             "<li>No tyre lift-off (dynamic tyre load below the static load, or no worse than "
-            "passive where passive lifts off).</li>"
+            f"passive{more} where passive lifts off).</li>"
+        )
+    if allow:
+        items.append(
+            f"<li>The {100 * allow:g} % allowance on the peaks referenced to passive is this "
+            "toolkit's assumption: the active hardware with its controller switched off already "
+            "exceeds passive's peaks slightly, so without it no skyhook design is feasible "
+            "(docs/MODEL.md sec. 11). Tuned results may use that much more travel and tyre "
+            "load than passive on the 6 cm step.</li>"
         )
     if force is not None:
         items.append(f"<li>Peak actuator force |f_a| &le; {fmt(force)} N.</li>")
+    dm, zeta = lim.get("disk_margin"), lim.get("min_damping")
+    if dm or zeta:
+        where = "at the nominal plant"
+        plants = [(r.get("stability") or {}).get("margin_plants") for r in opt.controllers.values()]
+        mp = next((m for m in plants if m), None)
+        if mp:
+            where += (
+                f" and at {mp['m']} plants drawn from the scatter ({esc(mp['sampler'])}, seed "
+                f"{mp['seed']}, {esc(mp['scatter'])}; not the Monte Carlo's samples)"
+            )
+        parts = []
+        if dm:
+            parts.append(f"disk margin (skew 0) of the force and outer loops &ge; {fmt(dm)}")
+        if zeta:
+            parts.append(f"damping ratio of every closed-loop pole &ge; {fmt(zeta)}")
+        items.append(f"<li>Robustness: {' and '.join(parts)}, {where}.</li>")
     return "<ul>" + "".join(items) + "</ul>"
