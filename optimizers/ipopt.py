@@ -64,6 +64,7 @@ class _Progress(IterationCallback):
         self.best_f, self.best_z, self.best_k = np.inf, None, -1
         self.t0 = time.perf_counter()
         self.times: list[float] = []
+        self.violations: list[float] = []
 
     def eval(self, arg):
         if self.should_stop is not None and self.should_stop():
@@ -96,6 +97,7 @@ class _Progress(IterationCallback):
         g = np.array(arg[2]).ravel()
         viol = float(max(0.0, np.max(g, initial=-np.inf) - 1.0)) if g.size else 0.0
         self.times.append(time.perf_counter() - self.t0)
+        self.violations.append(viol)
         if np.isfinite(f) and viol <= FEAS_TOL and f < self.best_f:
             self.best_f, self.best_z, self.best_k = f, np.array(arg[0]).ravel(), self.k
         if self.verbose:
@@ -338,6 +340,11 @@ def solve(
                     "inf_pr": float(pr),
                     "inf_du": float(du),
                     "wall_s": progress.times[i] if i < len(progress.times) else float("nan"),
+                    # the violation that judges feasibility (largest normalised constraint
+                    # minus 1): inf_pr is Ipopt's slack residual, not the same thing
+                    "violation": (
+                        progress.violations[i] if i < len(progress.violations) else float("nan")
+                    ),
                 }
             )
         z = np.array(sol["x"]).ravel()

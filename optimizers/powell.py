@@ -96,6 +96,7 @@ def solve_powell(
                 "inf_pr": viol,
                 "inf_du": float("nan"),
                 "wall_s": time.perf_counter() - t0,
+                "violation": viol,
             }
         )
         if print_level > 0:

@@ -48,8 +48,9 @@ class TuningResult:
     scenario_costs_initial, scenario_costs_final : list of float
         Raw cost per scenario (m/s^2), in scenario order.
     history : list of dict
-        Ipopt iteration log of every start (start, iter, objective, inf_pr, inf_du, and
-        wall_s: seconds since that start began).
+        Ipopt iteration log of every start (start, iter, objective, inf_pr and inf_du as
+        Ipopt reports them, wall_s: seconds since that start began, violation: the largest
+        normalised constraint minus 1, which judges feasibility at <= FEAS_TOL).
     starts : list of dict
         Status, cost and feasibility of each start.
     values_final : dict

@@ -11,6 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import pandas as pd
 from suspension_study.models.registry import colour_of, label_of
+from suspension_study.optimizers.result import FEAS_TOL
 from suspension_study.reports.layout import layout
 
 #: Panels of the response figure: (column, axis label), paper Figs 10-11 order.
@@ -110,17 +111,20 @@ def convergence_figure(
 
     Parameters
     ----------
-    history : DataFrame with columns controller, start, iter, objective, inf_pr
+    history : DataFrame with columns controller, start, iter, objective and violation (the
+        largest normalised constraint minus 1, what judges feasibility; older files: inf_pr)
     reported : dict, optional
         controller -> (start, iteration) of the iterate the result table reports (the best
         feasible one, which after an iteration limit is not the last): marked with a star.
     """
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 3.8))
+    # the violation that judges feasibility; histories written before it existed: inf_pr
+    vcol = "violation" if "violation" in history.columns else "inf_pr"
     for (ctrl, start), df in history.groupby(["controller", "start"]):
         style = "-" if start == 0 else ":"
         label = ctrl if start == 0 else f"{ctrl} (start {start})"
         ax1.plot(df["iter"], df["objective"], style, color=colour_of(ctrl), label=label)
-        ax2.semilogy(df["iter"], df["inf_pr"].clip(lower=1e-12), style, color=colour_of(ctrl))
+        ax2.semilogy(df["iter"], df[vcol].clip(lower=1e-12), style, color=colour_of(ctrl))
     for ctrl, (start, it) in (reported or {}).items():
         row = history[
             (history["controller"] == ctrl) & (history["start"] == start) & (history["iter"] == it)
@@ -129,14 +133,25 @@ def convergence_figure(
             continue
         kw = {"marker": "*", "ms": 13, "color": colour_of(ctrl), "mec": "k", "ls": "none"}
         ax1.plot(row["iter"], row["objective"], **kw)
-        ax2.plot(row["iter"], row["inf_pr"].clip(lower=1e-12), **kw)
+        ax2.plot(row["iter"], row[vcol].clip(lower=1e-12), **kw)
     if reported:
         ax1.set_title("star: the iterate the result table reports", fontsize=9)
     ax1.axhline(1.0, color="0.5", lw=0.8, ls="--")
     ax1.set_xlabel("Ipopt iteration")
     ax1.set_ylabel("cost (1 = passive)")
     ax2.set_xlabel("Ipopt iteration")
-    ax2.set_ylabel("constraint violation")
+    ax2.set_ylabel("largest constraint violation")
+    ax2.axhline(FEAS_TOL, color="0.5", lw=0.8, ls="--")
+    ax2.text(
+        0.99,
+        FEAS_TOL,
+        "feasible below",
+        transform=ax2.get_yaxis_transform(),
+        ha="right",
+        va="top",
+        fontsize=8,
+        color="0.4",
+    )
     for ax in (ax1, ax2):
         ax.grid(True, alpha=0.3)
     ax1.legend(fontsize=8)

@@ -501,7 +501,9 @@ def _load_optimize(study: Study, folder: StepFolder) -> None:
         return
     history = read_table(folder.path / "history.csv", study.notes)
     if history is None:
-        history = pd.DataFrame(columns=["controller", "start", "iter", "objective", "inf_pr"])
+        history = pd.DataFrame(
+            columns=["controller", "start", "iter", "objective", "inf_pr", "violation"]
+        )
     pareto = read_table(folder.path / "pareto.csv", study.notes)
     gains = read_toml(folder.path / "gains.toml", study.notes)
     study.optimize = Optimization(folder, result, gains, history, pareto)

@@ -373,7 +373,16 @@ def run(args: argparse.Namespace) -> int:
             save(pareto_figure(pdf), out.path("pareto.png"))
         history = pd.DataFrame(
             [{"controller": n, **h} for n, r in results.items() for h in r.history],
-            columns=["controller", "start", "iter", "objective", "inf_pr", "inf_du", "wall_s"],
+            columns=[
+                "controller",
+                "start",
+                "iter",
+                "objective",
+                "inf_pr",
+                "inf_du",
+                "wall_s",
+                "violation",
+            ],
         )
         history.to_csv(out.path("history.csv"), index=False)
         if not history.empty:
