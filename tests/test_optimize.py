@@ -535,7 +535,7 @@ def test_margin_verdict_calls_fragile_and_unstable_by_name():
 
 def test_zero_command_active_hardware_exceeds_passive_peaks_within_the_allowance():
     """Why the peak limits referenced to passive carry an allowance: skyhook with its
-    controller off (c_sky ~ 0; the force loop holds f_a near 0) still exceeds passive's
+    controller off (c_sky = 0.1 N s/m; the force loop holds f_a near 0) still exceeds passive's
     peak travel on every default scenario (measured +0.15 % step, +0.07 % sine, +0.03 % ISO
     C). With no allowance no skyhook design could meet them; the default 5 % covers it with
     room for the KS aggregate (<= 2 % above the true peak of the travel)."""
@@ -543,7 +543,9 @@ def test_zero_command_active_hardware_exceeds_passive_peaks_within_the_allowance
     from suspension_study.study.runs import RunSettings, run_controller
     from suspension_study.study.tuning import TuningConfig, make_scenarios
 
-    off = RunSettings(params=PARAMS, gains={"skyhook": {"c_sky": 1e-9}})
+    # c_sky = 0.1 N s/m: a skyhook force below 0.1 N (and not far enough outside the tuning
+    # range to be warned about, which would hide that warning from later tests)
+    off = RunSettings(params=PARAMS, gains={"skyhook": {"c_sky": 0.1}})
     passive = RunSettings(params=PARAMS)
     allowance = Limits().peak_allowance
     for s in make_scenarios(TuningConfig(), 1e-3):
