@@ -393,7 +393,8 @@ def achievements(
             float(r.get("cost_initial", math.nan)),
             float(r.get("cost_final", math.nan)),
         )
-        v = r.get("verdict")
+        # optimize writes the verdict under the controller's stability record
+        v = r.get("verdict") or (r.get("stability") or {}).get("verdict")
         if isinstance(v, Mapping):
             v = v.get("text") or v.get("verdict") or v.get("summary")
         a.verdict = str(v) if v else ""
