@@ -285,17 +285,21 @@ def stability_of(loop, params: PlantParams, gains: dict[str, float]) -> dict[str
 
 
 def robust_params(
-    nominal: PlantParams, k: int, seed: int, scatter_path: str | None = None
+    nominal: PlantParams,
+    k: int,
+    seed: int,
+    scatter_path: str | None = None,
+    tag: str = "scatter",
 ) -> tuple[PlantParams, ...]:
-    """``k`` plant parameter sets drawn (Latin hypercube) from the Monte Carlo scatter."""
+    """``k`` plant parameter sets drawn (Latin hypercube) from the Monte Carlo scatter, named
+    ``<nominal>-<tag>-<i>``."""
     from suspension_study.models.parameters import params_from_vector
     from suspension_study.study.montecarlo.sampling import draw_samples, load_scatter
 
     scatter = load_scatter(scatter_path, nominal)
     samples = draw_samples(scatter, k, "lhs", seed)
     return tuple(
-        params_from_vector(row, name=f"{nominal.name}-scatter-{i}")
-        for i, row in enumerate(samples.P)
+        params_from_vector(row, name=f"{nominal.name}-{tag}-{i}") for i, row in enumerate(samples.P)
     )
 
 
@@ -383,9 +387,8 @@ def tune_one(
     )
     margin_sets: tuple[PlantParams, ...] = ()
     if args.margin_plants:
-        margin_sets = tuple(
-            replace(q, name=q.name.replace("-scatter-", "-margin-"))
-            for q in robust_params(settings.params, args.margin_plants, args.seed, args.scatter)
+        margin_sets = robust_params(
+            settings.params, args.margin_plants, args.seed, args.scatter, tag="margin"
         )
         problem = replace(problem, margin_params=margin_sets)
     at = f"; margins also at {len(margin_sets)} scattered plants" if margin_sets else ""
