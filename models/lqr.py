@@ -10,7 +10,8 @@ The cost (MODEL_NOTES sec. 6) is
     J = integral(zs_ddot^2 + r1*(zu - z_r)^2 + r2*(zs - zu)^2 + r3*f_a^2) dt
 
 with ``zs_ddot = C xi + D f_a``, giving ``Q = C'C + diag(r2, 0, r1, 0)``, ``R = D^2 + r3``
-and the cross term ``N = C' D``. The gain is python-control's ``lqr``.
+and the cross term ``N = C' D``. The gain is ``K = R^-1 (B' P + N')`` with P from scipy's
+continuous algebraic Riccati solver (tests check it against python-control's ``lqr``).
 """
 
 from __future__ import annotations
@@ -18,7 +19,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import casadi as ca
-import control
 import numpy as np
 from suspension_study.models.parameters import PlantParams
 from suspension_study.models.plant import quarter_car
@@ -112,5 +112,8 @@ def lqr_design(params: PlantParams, weights: dict[str, float] | None = None) -> 
     q = c.T @ c + np.diag([w["r2"], 0.0, w["r1"], 0.0])
     r = d.T @ d + w["r3"]
     n = c.T @ d
-    k, _, _ = control.lqr(a, b, q, r, n)
+    from scipy.linalg import solve_continuous_are
+
+    p = solve_continuous_are(a, b, q, r, s=n)
+    k = np.linalg.solve(r, b.T @ p + n.T)
     return LqrDesign(a, b, e, q, r, n, np.asarray(k).ravel(), w)

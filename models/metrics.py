@@ -27,7 +27,6 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-from scipy import signal
 
 __all__ = [
     "ACTUATOR_METRIC_UNITS",
@@ -227,6 +226,8 @@ def _check_signal(name: str, x: Any, min_len: int = 1) -> np.ndarray:
 @functools.lru_cache(maxsize=16)
 def _wk_sos(dt: float) -> np.ndarray:
     """Discrete Wk as second-order sections (bilinear transform, prewarped per section)."""
+    from scipy import signal  # here: scipy.signal takes a second to import
+
     w_max = _PREWARP_MAX_FRACTION * math.pi / dt
     rows = []
     for b, a, w_p in _wk_sections():
@@ -266,6 +267,8 @@ def wk_filter(a: np.ndarray, dt: float) -> np.ndarray:
     ``dt = 1 ms``, 12.5 Hz at ``dt = 5 ms``) and falls to 0 at the Nyquist frequency, so use a
     fine ``dt`` (1-2 ms) when content above ~20 Hz matters.
     """
+    from scipy import signal
+
     x = _check_signal("a", a)
     step = _check_dt(dt)
     return signal.sosfilt(_wk_sos(step), x)
@@ -287,6 +290,8 @@ def wk_filter_symbolic(a: ca.MX, dt: float) -> ca.MX:
         Weighted acceleration, ``1 x N`` (m/s^2): the state space of the same prewarped
         second-order sections, rolled out with ``mapaccum``.
     """
+    from scipy import signal
+
     ad, bd, cd, dd = signal.zpk2ss(*signal.sos2zpk(_wk_sos(_check_dt(dt))))
     nx = ad.shape[0]
     xs = ca.MX.sym("xs", nx)
@@ -444,6 +449,8 @@ def ride_metrics_batch(
     dict of str to numpy.ndarray
         :data:`METRIC_UNITS` keys -> values of the leading shape, units as there.
     """
+    from scipy import signal
+
     acc = zs_ddot
     susp = zs - zu
     tyre = zu - zr

@@ -6,7 +6,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-from scipy import signal
 from suspension_study.models.roads import Road
 from suspension_study.models.simulator import SimResult
 from suspension_study.study.errors import UserError
@@ -18,6 +17,8 @@ SIGNALS: tuple[str, ...] = ("sine", "square", "sawtooth")
 
 def force_command(kind: str, t: np.ndarray, amplitude: float, frequency: float) -> np.ndarray:
     """Force command (N) of a test signal at times ``t`` (s)."""
+    from scipy import signal  # here: scipy.signal takes a second to import
+
     phase = 2 * np.pi * frequency * t
     if kind == "sine":
         return amplitude * np.sin(phase)
@@ -35,6 +36,8 @@ def tracking_metrics(res: SimResult, settle: float = 0.0) -> dict[str, float]:
     positive lag means the force follows the command late). Samples before ``settle`` (s)
     are ignored.
     """
+    from scipy import signal
+
     keep = res.t >= settle
     cmd = res["force_cmd"][keep]
     f = res["force"][keep]

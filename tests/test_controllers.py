@@ -511,11 +511,11 @@ def hand_lqr_matrices(p, w):
 def test_lqr_gain_matches_python_control_on_hand_built_matrices(pname):
     """K == control.lqr(A, B, Q, R, N) built by hand, to 1e-9 relative; A - BK is stable.
 
-    The design builds A from CasADi Jacobians and a coordinate change, so it may differ from
-    the hand matrices by rounding (~1e-16 relative); the Riccati solution amplifies that by
-    its condition number; 1e-9 leaves a wide margin (measured: bitwise equal, the design's
-    A, B, Q, R, N equal the hand-built ones exactly). The controller's
-    default gains K_1..K_4 are the same row.
+    The design builds A from CasADi Jacobians and a coordinate change and solves the Riccati
+    equation with scipy (python-control's is the reference here), so the two may differ by
+    rounding (~1e-16 relative) amplified by the equation's condition number; 1e-9 leaves a
+    wide margin (measured: 4e-15; the design's A, B, Q, R, N equal the hand-built ones
+    exactly). The controller's default gains K_1..K_4 are the same row.
     """
     p = get_params(pname)
     a, b, q, r, n = hand_lqr_matrices(p, DEFAULT_WEIGHTS)

@@ -561,3 +561,28 @@ def test_batched_summaries_reject_bad_shapes():
         lin.stability_summaries(loop, np.zeros((2, 3)), loop.gain_vector(None))
     with pytest.raises(lin.LinearizationError, match=r"^G: "):
         lin.stability_summaries(loop, np.tile(PAPER.to_vector(), (2, 1)), np.zeros(2))
+
+
+@pytest.mark.parametrize("name", ["passive", "skyhook", "af-afc"])
+def test_complex_response_equals_python_control(name):
+    """The numpy response C (zI - A)^-1 B + D equals python-control's on the same model.
+
+    Both evaluate the same rational function at the same points with different
+    algorithms (batched LU solve here, Horner/Hessenberg there); 1e-9 relative leaves room
+    for the conditioning of zI - A near the lightly damped poles.
+    """
+    loop = make_loop(name, PAPER)
+    model = lin.linearize(loop, PAPER)
+    f = np.logspace(-1, np.log10(0.99 * 0.5 / TS), 200)
+    ours = lin.complex_response(model, f)
+    ref = np.asarray(model.to_ss().frequency_response(2 * np.pi * f, squeeze=False).complex)
+    ref = ref[:, 0, :]
+    # relative per point, with a floor of 1e-12 of each output's peak (outputs that are
+    # identically zero, such as a passive car's actuator force, must come out zero)
+    row_peak = np.max(np.abs(ref), axis=1, keepdims=True)
+    bound = 1e-9 * np.abs(ref) + 1e-12 * row_peak + 1e-300
+    assert np.all(np.abs(ours - ref) <= bound), np.max(np.abs(ours - ref) / bound)
+    cont = lin.continuous_passive(PAPER)
+    ours = lin.complex_response(cont, f)
+    ref = np.asarray(cont.to_ss().frequency_response(2 * np.pi * f, squeeze=False).complex)
+    np.testing.assert_allclose(ours, ref[:, 0, :], rtol=1e-9, atol=0)

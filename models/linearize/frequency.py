@@ -50,12 +50,19 @@ def wk_response(freq_hz: np.ndarray) -> np.ndarray:
 def complex_response(model: LinearModel, freq_hz: np.ndarray) -> np.ndarray:
     """Complex frequency response of every output to z_r, shape (n_outputs, n_freq).
 
-    Evaluated by python-control (``StateSpace.frequency_response``) at ``z = exp(j w Ts)``
-    (discrete) or ``s = j w`` (continuous), ``w = 2 pi f``.
+    ``C (zI - A)^-1 B + D`` at ``z = exp(j w Ts)`` (discrete) or ``s = j w`` (continuous),
+    ``w = 2 pi f``, one batched linear solve over the frequencies (numpy only; the tests
+    check it against python-control's ``StateSpace.frequency_response``).
     """
     f = _check_freq(freq_hz, model.dt)
-    resp = model.to_ss().frequency_response(2 * np.pi * f, squeeze=False)
-    return np.asarray(resp.complex)[:, 0, :]
+    w = 2 * np.pi * f
+    z = np.exp(1j * w * model.dt) if model.dt > 0 else 1j * w
+    a = np.asarray(model.A, dtype=float)
+    b = np.asarray(model.B, dtype=float)
+    n = a.shape[0]
+    x = np.linalg.solve(z[:, None, None] * np.eye(n) - a, np.broadcast_to(b, (z.size, *b.shape)))
+    h = np.asarray(model.C) @ x + np.asarray(model.D)  # (n_freq, n_outputs, n_inputs)
+    return np.ascontiguousarray(h[:, :, 0].T)
 
 
 def frequency_response(

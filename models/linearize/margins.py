@@ -5,8 +5,8 @@ from __future__ import annotations
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
 from suspension_study.models.closed_loop import ClosedLoop
 from suspension_study.models.linearize.frequency import _check_freq
@@ -23,6 +23,9 @@ from suspension_study.models.linearize.model import (
     learning_states,
 )
 from suspension_study.models.parameters import PlantParams
+
+if TYPE_CHECKING:
+    import control  # imported where used: it takes over a second
 
 
 @dataclass(frozen=True, eq=False)
@@ -51,6 +54,8 @@ class LoopTransfer:
 
     def to_ss(self) -> control.StateSpace:
         """python-control system of L."""
+        import control
+
         return control.ss(self.A, self.B, self.C, self.D, dt=self.dt, name=self.name)
 
     def response(self, omega: np.ndarray) -> np.ndarray:
@@ -170,6 +175,8 @@ def margins_of(lt: LoopTransfer, freq_hz: np.ndarray, disk: bool = True) -> dict
         ``disk_margin`` (alpha), ``disk_gain_margin_db``, ``disk_phase_margin_deg``.
         ``None`` means no such crossover on the grid (infinite margin).
     """
+    import control
+
     omega = 2 * np.pi * np.asarray(freq_hz, dtype=float)
     resp = lt.response(omega)
     mag = np.abs(resp)

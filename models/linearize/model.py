@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import casadi as ca
-import control
 import numpy as np
 import pandas as pd
 from suspension_study.models.closed_loop import ClosedLoop, _rk4
@@ -14,6 +14,9 @@ from suspension_study.models.controllers import MEAS_NAMES, force_tracking
 from suspension_study.models.parameters import PARAM_NAMES, PlantParams
 from suspension_study.models.plant import quarter_car
 from suspension_study.models.sensors import measure
+
+if TYPE_CHECKING:
+    import control  # imported where used: it takes over a second
 
 #: Default bound on ||step(x_op) - x_op||_inf (scaled state units) for an equilibrium.
 EQUILIBRIUM_TOL = 1e-9
@@ -112,6 +115,8 @@ class LinearModel:
 
     def to_ss(self) -> control.StateSpace:
         """The python-control state-space system (``dt = Ts`` or continuous)."""
+        import control
+
         return control.ss(
             self.A,
             self.B,

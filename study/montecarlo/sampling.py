@@ -69,16 +69,18 @@ import numbers
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
 from scipy import special
-from scipy.stats import qmc
 from suspension_study.models.parameters import PARAM_NAMES, PARAM_UNITS, PlantParams
 from suspension_study.models.roads import ISO8608_CLASSES, ROADS
 from suspension_study.models.sensors import IDEAL, SensorSet, param_unit
 from suspension_study.study.errors import UserError
+
+if TYPE_CHECKING:
+    from scipy.stats import qmc  # imported where used: scipy.stats takes most of a second
 
 #: Samplers of the unit hypercube. ``saltelli`` is SALib's Sobol'-sequence design for Sobol
 #: indices (``n * (D + 2)`` points for a base sample ``n``, first and total order indices).
@@ -754,6 +756,8 @@ def unit_design(n: int, d: int, sampler: str, seed: int) -> np.ndarray:
     rng = np.random.default_rng(int(seed))
     if sampler == "random":
         return rng.random((n, d))
+    from scipy.stats import qmc
+
     if sampler == "lhs":
         return _qmc(qmc.LatinHypercube, d, rng).random(n)
     if sampler == "sobol":

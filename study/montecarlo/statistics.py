@@ -7,7 +7,6 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from scipy import stats
 from suspension_study.models import registry
 from suspension_study.models.roads import ISO8608_CLASSES
 from suspension_study.study.montecarlo.sampling import (
@@ -31,6 +30,8 @@ from suspension_study.study.montecarlo.spec import (
 
 def mean_ci(x: np.ndarray, level: float = CONFIDENCE) -> tuple[float, float, float]:
     """Mean and Student-t confidence interval (NaN interval for fewer than 2 values)."""
+    from scipy import stats  # here: scipy.stats takes most of a second to import
+
     x = np.asarray(x, dtype=float)
     n = x.size
     if n == 0:
@@ -44,6 +45,8 @@ def mean_ci(x: np.ndarray, level: float = CONFIDENCE) -> tuple[float, float, flo
 
 def wilson(k: int, n: int, level: float = CONFIDENCE) -> tuple[float, float, float]:
     """Proportion ``k/n`` with its Wilson score interval (NaN for n = 0)."""
+    from scipy import stats  # here: scipy.stats takes most of a second to import
+
     if n == 0:
         return math.nan, math.nan, math.nan
     z = float(stats.norm.ppf(0.5 + level / 2))
@@ -377,6 +380,8 @@ def _spearman(
     the Pearson correlation of the ranks (columns without spread give NaN), all columns at
     once; the p-value is that of ``scipy.stats.spearmanr`` (t distribution, n - 2).
     """
+    from scipy import stats  # here: scipy.stats takes most of a second to import
+
     n, d = X.shape
     if n < 3 or np.ptp(y) == 0:
         return np.full(d, np.nan), np.full(d, np.nan)
@@ -399,6 +404,8 @@ def sensitivity_table(data: pd.DataFrame, samples: SampleSet, spec: MonteCarloSp
     sampler; with the ``saltelli`` sampler also SALib's first-order and total Sobol indices
     (``S1``, ``ST`` with 95 % bootstrap half-widths), when no row of that group diverged.
     """
+    from scipy import stats  # here: scipy.stats takes most of a second to import
+
     names = samples.names
     rows = []
     problem = salib_problem(names)
