@@ -2,7 +2,7 @@
 
 The figure functions end with ``layout(fig)``, which lays the figure out at once (files
 written by the commands, interactive use). The report fits every figure to the PDF's text
-column first (:func:`reports.html.common.fit_to_page`: larger fonts, a narrower figure),
+column first (:func:`reports.html.drawing.fit_to_page`: larger fonts, a narrower figure),
 which needs a layout of its own; inside :func:`deferred` the figure is only marked, and
 the fitting lays it out once, at its final size, instead of twice.
 """

@@ -8,8 +8,10 @@ section on a new page, figures and tables never split.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 from types import ModuleType
+from typing import Any
 
 #: Debian packages WeasyPrint needs besides the Python wheel.
 SYSTEM_PACKAGES: tuple[str, ...] = ("libpango-1.0-0", "libpangoft2-1.0-0", "fonts-dejavu-core")
@@ -74,3 +76,96 @@ def render_pdf(document: str) -> bytes:
         return wp.HTML(string=document, base_url=".").write_pdf()
     finally:
         log.setLevel(level)
+
+
+class PdfJob:
+    """One PDF rendering in a process forked at construction, fed the document later.
+
+    WeasyPrint's import (about a second) and the rendering then run beside the caller's
+    work: the report builder starts the job before it reads the study, hands over the
+    document as soon as its PNG figures are in (:meth:`submit`) and collects the PDF after
+    the HTML's SVG figures (:meth:`result`). Where processes cannot be forked the document
+    is rendered in :meth:`result`. Use as a context manager: leaving it ends the process.
+    """
+
+    def __init__(self) -> None:
+        import multiprocessing as mp
+
+        from suspension_study.reports import forking
+
+        self._document: str | None = None
+        self._proc = None
+        if "fork" in mp.get_all_start_methods():
+            ctx = mp.get_context("fork")
+            self._conn, child = ctx.Pipe()
+            self._proc = ctx.Process(target=_serve, args=(child,), daemon=True)
+            forking.start(self._proc)
+            child.close()
+
+    def submit(self, document: str) -> None:
+        """Hand over the complete, self-contained HTML document to print."""
+        if self._proc is None:
+            self._document = document
+        else:
+            self._conn.send_bytes(document.encode("utf-8"))
+
+    def result(self) -> bytes:
+        """The PDF bytes of the submitted document.
+
+        Raises
+        ------
+        PdfUnavailable
+            WeasyPrint or Pango cannot be loaded.
+        RuntimeError
+            WeasyPrint failed, or its process ended without an answer.
+        """
+        if self._proc is None:
+            if self._document is None:
+                raise RuntimeError("no document was submitted")
+            return render_pdf(self._document)
+        try:
+            kind, value = self._conn.recv()
+        except EOFError:
+            raise RuntimeError(
+                f"the PDF process ended without a result (exit code {self._proc.exitcode})"
+            ) from None
+        if kind == "unavailable":
+            raise PdfUnavailable(value)
+        if kind == "error":
+            raise RuntimeError(value)
+        return value
+
+    def close(self) -> None:
+        """End the process (at once if it is still rendering)."""
+        if self._proc is not None:
+            if self._proc.is_alive():
+                self._proc.terminate()
+            self._proc.join()
+            self._conn.close()
+
+    def __enter__(self) -> PdfJob:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _serve(conn: Any) -> None:
+    """The PDF process: import WeasyPrint, wait for the document, answer (kind, value)."""
+    from suspension_study.reports.forking import child_signals
+
+    child_signals()
+    with contextlib.suppress(PdfUnavailable):
+        _weasyprint()  # now, while the parent reads the study and draws
+    try:
+        document = conn.recv_bytes().decode("utf-8")
+    except EOFError:
+        return
+    try:
+        answer = ("ok", render_pdf(document))
+    except PdfUnavailable as exc:
+        answer = ("unavailable", str(exc))
+    except Exception as exc:  # reported by the parent, with the type
+        answer = ("error", f"{type(exc).__name__}: {exc}")
+    with contextlib.suppress(OSError):
+        conn.send(answer)

@@ -9,6 +9,7 @@ files are written to temporary names and renamed into place only when both are c
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import shlex
@@ -319,28 +320,33 @@ def build_report(
             f"out: {target} holds a 'study {held.get('command')}' run (manifest.json); the "
             "report needs a folder of its own"
         )
-    study = load_study(root, exclude=(target,))
-    _check_not_empty(study, root)
-    _check_one_parameter_set(study, root)
-    ctx = report_context(study, root)
-    _attach_views(study)
-    docs = build_documents(
-        study,
-        ctx,
-        cache=root / CACHE / "figures",
-        key_base=_figure_key_base(),
-        section_keys=section_keys(study),
-        workers=default_workers() if workers is None else workers,
-    )
-    files = {target / HTML_NAME: docs.html.encode("utf-8")}
-    print(f"report: {docs.figures} figures, {docs.reused} reused from the cache", flush=True)
-    if pdf:
-        from suspension_study.reports.pdf import PdfUnavailable, render_pdf
+    from suspension_study.reports.pdf import PdfJob, PdfUnavailable
 
-        try:
-            files[target / PDF_NAME] = render_pdf(docs.pdf)
-        except PdfUnavailable as exc:
-            raise RunFailed(f"pdf: {exc}; or add --no-pdf for the HTML report only") from None
+    # the PDF's process starts now: WeasyPrint's import runs while the study is read
+    with PdfJob() if pdf else contextlib.nullcontext() as job:
+        study = load_study(root, exclude=(target,))
+        _check_not_empty(study, root)
+        _check_one_parameter_set(study, root)
+        ctx = report_context(study, root)
+        _attach_views(study)
+        docs = build_documents(
+            study,
+            ctx,
+            cache=root / CACHE / "figures",
+            key_base=_figure_key_base(),
+            section_keys=section_keys(study),
+            workers=default_workers() if workers is None else workers,
+            on_pdf=job.submit if job is not None else None,
+        )
+        files = {target / HTML_NAME: docs.html.encode("utf-8")}
+        print(f"report: {docs.figures} figures, {docs.reused} reused from the cache", flush=True)
+        if job is not None:
+            try:
+                files[target / PDF_NAME] = job.result()
+            except PdfUnavailable as exc:
+                raise RunFailed(f"pdf: {exc}; or add --no-pdf for the HTML report only") from None
+            except RuntimeError as exc:
+                raise RunFailed(f"pdf: WeasyPrint failed: {exc}; nothing was written") from None
     try:
         target.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

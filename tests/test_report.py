@@ -419,7 +419,7 @@ def test_summary_first_lines_answer_which_is_best_and_how_robust(study):
 
 def test_figures_print_at_7_pt_or_more(study):
     """Every text of every inline SVG, scaled to the PDF's text column, is >= 7 pt."""
-    from suspension_study.reports.html.common import PAGE_WIDTH_PT
+    from suspension_study.reports.html.drawing import PAGE_WIDTH_PT
 
     text = (study["root"] / "report" / "report.html").read_text()
     worst = []

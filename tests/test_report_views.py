@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import os
 import re
 
 import matplotlib
@@ -23,7 +24,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 from suspension_study.reports.control_figures import exclusion_disk
-from suspension_study.reports.html.common import MIN_TEXT_PT, PAGE_WIDTH_PT, fit_to_page
+from suspension_study.reports.html.drawing import MIN_TEXT_PT, PAGE_WIDTH_PT, fit_to_page
 from suspension_study.reports.loader import load_study
 from suspension_study.study.cli import main
 from suspension_study.study.report_data import CACHE, control_views
@@ -166,3 +167,54 @@ def test_deferred_layout_lays_a_narrowed_figure_out_once():
     assert not layout.pending(fig)
     assert len(calls) == 1 and calls[0] < 10.5  # laid out once, after narrowing from 14 in
     plt.close(fig)
+
+
+def _dying_figure():
+    os._exit(3)  # a worker killed in the middle of a figure (segfault, OOM killer)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_every_png_is_handed_over_before_the_svgs(workers):
+    """draw_all calls on_pngs once, with every PNG in and no SVG yet (the PDF can start),
+    and returns both for every figure; a figure that raises has its error instead."""
+    from suspension_study.reports.html.drawing import draw_all
+
+    seen = []
+
+    def on_pngs(drawn):
+        seen.append([(bool(d.png), bool(d.svg), d.error) for d in drawn])
+
+    makes = [lambda: _line_figure(0), _broken_figure, lambda: _line_figure(1)]
+    drawn = draw_all(makes, workers=workers, on_pngs=on_pngs)
+    assert seen == [[(True, False, ""), (False, False, "ValueError: no data"), (True, False, "")]]
+    assert [(bool(d.png), d.svg.startswith("<svg"), d.error) for d in drawn] == [
+        (True, True, ""),
+        (False, False, "ValueError: no data"),
+        (True, True, ""),
+    ]
+
+
+def test_a_worker_that_dies_costs_its_figures_not_the_report():
+    """A figure worker that dies is reported as its figures' error; no hang, PDF still told."""
+    from suspension_study.reports.html.drawing import draw_all
+
+    told = []
+    makes = [lambda: _line_figure(0), _dying_figure, lambda: _line_figure(1)]
+    drawn = draw_all(makes, workers=2, on_pngs=lambda d: told.append(len(d)))
+    assert told == [3]
+    errors = [d.error for d in drawn]
+    assert any("exit code 3" in e for e in errors), errors
+    assert all(d.error or d.svg.startswith("<svg") for d in drawn)
+
+
+def test_png_prints_at_png_dpi_across_the_column():
+    """A figure's PNG has PNG_DPI x the column width in pixels, whatever its own width."""
+    from PIL import Image
+    from suspension_study.reports.html.drawing import PNG_DPI, _prepare, render_png
+
+    for width in (6.0, 11.0):
+        fig, box = _prepare(lambda w=width: _line_figure(0, width=w))
+        png = render_png(fig, box)
+        plt.close(fig)
+        px = Image.open(io.BytesIO(png)).size[0]
+        assert abs(px - PNG_DPI * PAGE_WIDTH_PT / 72.0) <= 1.0, (width, px)

@@ -141,3 +141,37 @@ def test_staging_of_a_killed_run_is_cleaned_by_the_next_run(tmp_path) -> None:
     assert rerun.returncode == 0, rerun.stderr
     assert f"removed {leftover}" in rerun.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["o"]
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
+    except OSError:
+        return []
+    return [int(c) for c in text.split()]
+
+
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_signal_while_the_report_draws_ends_its_workers(tmp_path, sig, code) -> None:
+    """The report forks a PDF process and two figure workers; a signal while they run
+    stops all of them and writes no report (the workers ignore Ctrl-C and are ended by
+    the parent, so none is left behind drawing)."""
+    src = tmp_path / "s"
+    done = subprocess.run(
+        [sys.executable, "-m", "suspension_study", "compare", "--duration", "2", "--no-jit",
+         "--out", str(src / "compare")],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    before = sorted(p.name for p in src.iterdir())
+    proc = start(["report", "--from", str(src)])
+    # the PDF process at once, then the two figure workers
+    wait_until(lambda: len(_children(proc.pid)) >= 3, 120, "the figure workers")
+    kids = _children(proc.pid)
+    proc.send_signal(sig)
+    rc, _, err, dt = finish(proc)
+    assert rc == code, err
+    assert_one_line(err, signal.Signals(sig).name)
+    assert sorted(p.name for p in src.iterdir()) == before  # no report folder
+    wait_until(lambda: not any(Path(f"/proc/{k}").exists() for k in kids), 10, "workers gone")
+    assert dt < 10, dt

@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import base64
-import contextlib
 import hashlib
 import html
-import io
 import math
 import re
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -241,21 +239,20 @@ _ID_REFS = re.compile(r'(\bid="|url\(#|href="#)([^")]+)')
 
 
 class Figures:
-    """Turns matplotlib figures into numbered inline SVG figures, each with a PNG twin.
+    """Turns matplotlib figures into numbered figures: inline SVG for the HTML, PNG for the PDF.
 
-    The HTML shows the SVG; the PDF (:meth:`pdf_document`) shows the PNG at
-    :data:`PNG_DPI`, which WeasyPrint lays out with 2.4x less CPU than an SVG of many
-    ticks (benchmarks/bench_report.py). With a ``cache`` folder, :meth:`safe` keys every
-    figure by ``key_base`` (code and builder versions), the current section's input
-    digest (:attr:`section_key`, set by the document builder), its caption and its place
-    in the section, and reuses the stored SVG and PNG instead of drawing when the key is
-    unchanged.
+    The HTML shows the SVG; the PDF (:attr:`pdf`) shows the PNG at
+    :data:`reports.html.drawing.PNG_DPI`, which WeasyPrint lays out with far less CPU than
+    an SVG of many ticks (benchmarks/bench_report.py). With a ``cache`` folder, :meth:`safe`
+    keys every figure by ``key_base`` (code and builder versions), the current section's
+    input digest (:attr:`section_key`, set by the document builder), its caption and its
+    place in the section, and reuses the stored SVG and PNG instead of drawing when the key
+    is unchanged.
 
-    Figures that are not in the cache are drawn by :meth:`resolve`, after every section
-    has been written (:meth:`safe` returns a placeholder meanwhile): in ``workers``
-    processes forked from this one (the figure functions and their data are inherited,
-    nothing is pickled but the SVG and PNG coming back), or here when ``workers`` is 1 or
-    the platform cannot fork.
+    :meth:`safe` returns a placeholder; :meth:`resolve`, called once every section has been
+    written, draws the figures not in the cache (:func:`reports.html.drawing.draw_all`, in
+    ``workers`` forked processes or here) and fills the placeholders: first the PDF variant,
+    as soon as every PNG is in, then the HTML.
     """
 
     def __init__(self, cache: Path | None = None, key_base: str = "", workers: int = 1) -> None:
@@ -268,50 +265,14 @@ class Figures:
         self.section_count = 0
         self.used: set[str] = set()
         self.hits = 0
-        self._png: dict[str, str] = {}
-        self._pending: list[_Job] = []
+        #: The PDF variant of the document (set by :meth:`resolve`).
+        self.pdf = ""
+        self._figures: list[_Figure] = []
 
     def start_section(self, key: str) -> None:
         """Begin a section whose figures depend on inputs with digest ``key``."""
         self.section_key = key
         self.section_count = 0
-
-    @staticmethod
-    def render(fig: plt.Figure) -> tuple[str, bytes]:
-        """(SVG text from ``<svg``, PNG bytes) of ``fig``, fitted to the page; closes it.
-
-        The tight bounding box is the one the fitting measured last, given to both
-        ``savefig`` calls, and the layout engine that ``tight_layout`` leaves behind is
-        removed (the layout is done): otherwise each format would draw the figure once more
-        to lay it out and measure it.
-        """
-        try:
-            _, box = fit_to_page_box(fig)
-            box = box.padded(SAVE_PAD_IN)
-            with contextlib.suppress(RuntimeError):  # (an incompatible colorbar layout)
-                fig.set_layout_engine(None)
-            buf = io.StringIO()
-            with plt.rc_context({"svg.fonttype": "none", "svg.hashsalt": "fig"}):
-                fig.savefig(buf, format="svg", bbox_inches=box, metadata={"Date": None})
-            png = io.BytesIO()
-            fig.savefig(png, format="png", dpi=PNG_DPI, bbox_inches=box)
-        finally:
-            plt.close(fig)
-        text = buf.getvalue()
-        return text[text.index("<svg") :], png.getvalue()
-
-    def _markup(self, number: int, svg: str, png: bytes, caption: str, wide: bool) -> str:
-        uid = f"f{number}"
-        text = _ID_REFS.sub(lambda m: f"{m.group(1)}{uid}-{m.group(2)}", svg)
-        head, rest = text.split(">", 1)
-        head = re.sub(r'\s(width|height)="[^"]*"', "", head)
-        text = f'{head} role="img" aria-label="{esc(caption)}" data-uid="{uid}">{rest}'
-        self._png[uid] = base64.b64encode(png).decode("ascii")
-        klass = "fig wide" if wide else "fig"
-        return (
-            f'<figure class="{klass}" id="figure-{number}" data-figure="{number}">'
-            f"{text}<figcaption><b>Figure {number}.</b> {esc(caption)}</figcaption></figure>"
-        )
 
     def _key(self, caption: str) -> str:
         self.section_count += 1
@@ -322,50 +283,77 @@ class Figures:
         return h.hexdigest()[:24]
 
     def safe(self, make: Callable[[], plt.Figure], caption: str, wide: bool = True) -> str:
-        """A numbered figure (markup, or a placeholder until :meth:`resolve`).
+        """A numbered figure (a placeholder until :meth:`resolve`).
 
         A figure that cannot be drawn becomes a note instead, and keeps its number.
         """
         key = self._key(caption)
         self.count += 1
         self.captions.append(caption)
+        figure = _Figure(self.count, key, make, caption, wide)
         if self.cache is not None:
             try:
-                svg = (self.cache / f"{key}.svg").read_text()
-                png = (self.cache / f"{key}.png").read_bytes()
+                figure.svg = (self.cache / f"{key}.svg").read_text()
+                figure.png = (self.cache / f"{key}.png").read_bytes()
             except OSError:
-                pass
+                figure.svg, figure.png = "", b""
             else:
+                figure.cached = True
                 self.used.add(key)
                 self.hits += 1
-                return self._markup(self.count, svg, png, caption, wide)
-        job = _Job(self.count, key, make, caption, wide)
-        self._pending.append(job)
-        return job.token
+        self._figures.append(figure)
+        return figure.token
 
     @property
     def pending(self) -> int:
-        """Number of figures waiting for :meth:`resolve`."""
-        return len(self._pending)
+        """Number of figures registered so far (waiting for :meth:`resolve`)."""
+        return len(self._figures)
 
     def drop_pending(self, keep: int) -> None:
-        """Forget the waiting figures after the first ``keep`` (their section failed)."""
-        del self._pending[keep:]
+        """Forget the figures after the first ``keep`` (their section failed)."""
+        for figure in self._figures[keep:]:
+            if figure.cached:
+                self.hits -= 1
+                self.used.discard(figure.key)
+        del self._figures[keep:]
 
-    def resolve(self, document: str) -> str:
-        """``document`` with the placeholders of :meth:`safe` replaced by the drawn figures."""
-        jobs, self._pending = self._pending, []
-        if not jobs:
-            return document
-        drawn = _draw_all(jobs, self.workers)
-        parts = {}
-        for job, (svg, png, error) in zip(jobs, drawn, strict=True):
-            if error:
-                parts[job.token] = note(f"Figure not drawn ({esc(job.caption)}): {esc(error)}")
-                continue
-            self._store(job.key, svg, png)
-            parts[job.token] = self._markup(job.number, svg, png, job.caption, job.wide)
-        return _PLACEHOLDER.sub(lambda m: parts.get(m.group(0), m.group(0)), document)
+    def resolve(self, document: str, on_pdf: Callable[[str], None] | None = None) -> str:
+        """``document`` with the placeholders of :meth:`safe` replaced by the figures.
+
+        Parameters
+        ----------
+        document : str
+            The HTML with placeholders.
+        on_pdf : callable, optional
+            Called with the PDF variant (:attr:`pdf`) as soon as it is complete, before
+            the HTML's SVGs are in.
+
+        Returns
+        -------
+        str
+            The HTML document.
+        """
+        from suspension_study.reports.html.drawing import draw_all
+
+        figures, self._figures = self._figures, []
+        todo = [f for f in figures if not f.cached]
+
+        def pdf_ready(drawn: list) -> None:
+            for f, d in zip(todo, drawn, strict=True):
+                f.png, f.error = d.png, d.error
+            self.pdf = _fill(document, {f.token: f.markup(pdf=True) for f in figures})
+            if on_pdf is not None:
+                on_pdf(self.pdf)
+
+        if todo:
+            drawn = draw_all([f.make for f in todo], self.workers, on_pngs=pdf_ready)
+            for f, d in zip(todo, drawn, strict=True):
+                f.png, f.svg, f.error = d.png, d.svg, d.error
+                if not f.error:
+                    self._store(f.key, f.svg, f.png)
+        else:
+            pdf_ready([])
+        return _fill(document, {f.token: f.markup(pdf=False) for f in figures})
 
     def _store(self, key: str, svg: str, png: bytes) -> None:
         if self.cache is None:
@@ -391,186 +379,53 @@ class Figures:
             if f.name.split(".", 1)[0] not in self.used:
                 f.unlink(missing_ok=True)
 
-    def pdf_document(self, document: str) -> str:
-        """``document`` with every inline SVG replaced by its PNG twin (for the PDF)."""
-
-        def swap(m: re.Match) -> str:
-            uid = re.search(r'data-uid="([^"]+)"', m.group(0)[:2000])
-            data = self._png.get(uid.group(1)) if uid else None
-            if data is None:
-                return m.group(0)
-            label = re.search(r'aria-label="([^"]*)"', m.group(0)[:4000])
-            alt = label.group(1) if label else ""
-            return f'<img class="figpng" alt="{alt}" src="data:image/png;base64,{data}">'
-
-        return _SVG_BLOCK.sub(swap, document)
-
 
 _PLACEHOLDER = re.compile(r"\x00figure-[0-9]+\x00")
 
 
+def _fill(document: str, parts: Mapping[str, str]) -> str:
+    return _PLACEHOLDER.sub(lambda m: parts.get(m.group(0), m.group(0)), document)
+
+
 @dataclass
-class _Job:
-    """A figure to draw: its number, cache key, figure function, caption and width."""
+class _Figure:
+    """A figure of the report: number, cache key, function, caption, and what was drawn."""
 
     number: int
     key: str
     make: Callable[[], plt.Figure]
     caption: str
     wide: bool
+    svg: str = ""
+    png: bytes = b""
+    error: str = ""
+    cached: bool = False
 
     @property
     def token(self) -> str:
         return f"\x00figure-{self.number}\x00"
 
-
-#: The jobs of the :func:`_draw_all` in progress (read by the forked workers).
-_JOBS: list[_Job] = []
-
-
-def _draw_one(index: int) -> tuple[str, bytes, str]:
-    """(SVG, PNG, '') of job ``index`` of :data:`_JOBS`, or ('', b'', error text)."""
-    from suspension_study.reports.layout import deferred
-
-    try:
-        with deferred():  # laid out once, by fit_to_page, at the size it prints at
-            fig = _JOBS[index].make()
-        return (*Figures.render(fig), "")
-    except Exception as exc:  # a figure that cannot be drawn must not stop the report
-        plt.close("all")
-        return "", b"", f"{type(exc).__name__}: {exc}"
-
-
-def _draw_all(jobs: list[_Job], workers: int) -> list[tuple[str, bytes, str]]:
-    """Draw ``jobs`` in ``workers`` forked processes (here when 1 or fork is unavailable)."""
-    import multiprocessing as mp
-
-    _JOBS[:] = jobs
-    try:
-        n = min(workers, len(jobs))
-        if n <= 1 or "fork" not in mp.get_all_start_methods():
-            return [_draw_one(i) for i in range(len(jobs))]
-        pool = mp.get_context("fork").Pool(n, initializer=_worker_signals)
-        try:
-            drawn = pool.map(_draw_one, range(len(jobs)), chunksize=1)
-            pool.close()
-        finally:
-            pool.terminate()  # at once on Ctrl-C or an error; the workers are done otherwise
-            pool.join()
-        return drawn
-    finally:
-        _JOBS.clear()
-
-
-def _worker_signals() -> None:
-    """A drawing worker ends on SIGTERM and leaves Ctrl-C to its parent (which stops it)."""
-    import signal
-
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-#: Width of the PDF's text column (A4 less the 13 mm margins), pt.
-PAGE_WIDTH_PT: float = (210.0 - 26.0) / 25.4 * 72.0
-#: Smallest text size of a figure as printed (after scaling to the text column), pt.
-MIN_TEXT_PT: float = 7.0
-#: Texts of a figure smaller than this are enlarged to it before fitting, pt.
-MIN_FONT_PT: float = 8.0
-
-
-#: ``savefig(bbox_inches="tight")`` pads the bounding box by this on every side, in.
-SAVE_PAD_IN: float = 0.1
-#: Size of a mathtext superscript relative to its text (``10^{2}`` tick labels).
-SUPERSCRIPT: float = 0.7
-
-
-def _smallest_glyph(t: Any) -> float:
-    """Smallest glyph size of a text, pt (mathtext superscripts are smaller)."""
-    text = t.get_text()
-    return t.get_fontsize() * (SUPERSCRIPT if "$" in text and "^" in text else 1.0)
-
-
-def fit_to_page(fig: plt.Figure) -> float:
-    """Make every text of ``fig`` at least :data:`MIN_TEXT_PT` when printed.
-
-    See :func:`fit_to_page_box`; returns the smallest text size as printed, pt.
-    """
-    return fit_to_page_box(fig)[0]
-
-
-def fit_to_page_box(fig: plt.Figure) -> tuple[float, Any]:
-    """Make every text of ``fig`` at least :data:`MIN_TEXT_PT` when printed.
-
-    Texts below :data:`MIN_FONT_PT` are enlarged to it; a figure whose tight bounding box
-    is wider than the text column would be scaled down when printed, so it is made
-    narrower (its height kept within 15 %, layout redone) until its smallest text prints
-    at :data:`MIN_TEXT_PT`.
-
-    Returns
-    -------
-    tuple
-        The smallest text size as printed (pt) and the figure's tight bounding box in
-        inches as it is now (what ``savefig`` crops to, before padding).
-    """
-    from suspension_study.reports import layout
-
-    renderer = fig.canvas.get_renderer()
-    titles = [getattr(fig, "_suptitle", None), *(ax.title for ax in fig.axes)]
-    for t in titles:
-        if t is not None:
-            t.set_wrap(True)  # a long title breaks into lines instead of widening the figure
-    w0, h0 = fig.get_size_inches()
-
-    def narrow(k: float) -> None:
-        # narrower by k; the height follows, but never below 85 % of the original height
-        w = fig.get_size_inches()[0] * k
-        fig.set_size_inches(w, h0 * max(w / w0, 0.85))
-
-    if layout.pending(fig):
-        # not laid out yet (reports.layout.deferred): narrow it as a laid-out figure, which
-        # fills its width, would be, then lay it out once at that size; the loop checks
-        texts = _enlarge_small_texts(fig)
-        smallest = min((_smallest_glyph(t) for t in texts), default=MIN_FONT_PT)
-        printed = smallest * min(1.0, PAGE_WIDTH_PT / ((w0 + 2 * SAVE_PAD_IN) * 72.0))
-        if printed < MIN_TEXT_PT - 0.01:
-            narrow(printed / MIN_TEXT_PT * 0.97)
-        layout.done(fig)
-    printed = 0.0
-    for _ in range(4):
-        texts = _enlarge_small_texts(fig)
-        bbox = fig.get_tightbbox(renderer)  # after the fonts: the box of the figure as saved
-        smallest = min((_smallest_glyph(t) for t in texts), default=MIN_FONT_PT)
-        width_pt = (bbox.width + 2 * SAVE_PAD_IN) * 72.0
-        printed = smallest * min(1.0, PAGE_WIDTH_PT / width_pt)
-        if printed >= MIN_TEXT_PT - 0.01:
-            return printed, bbox
-        narrow(printed / MIN_TEXT_PT * 0.97)
-        with contextlib.suppress(Exception):  # a layout that cannot be redone stays as is
-            fig.tight_layout()
-    return printed, fig.get_tightbbox(renderer)
-
-
-def _enlarge_small_texts(fig: plt.Figure) -> list[Any]:
-    """Set every visible text below :data:`MIN_FONT_PT` to it; returns the visible texts."""
-    from matplotlib.text import Text
-
-    texts = [t for t in fig.findobj(Text) if t.get_visible() and t.get_text().strip()]
-    for t in texts:
-        if t.get_fontsize() < MIN_FONT_PT:
-            t.set_fontsize(MIN_FONT_PT)
-    for ax in fig.axes:
-        for axis in (ax.xaxis, ax.yaxis):
-            for lab in axis.get_ticklabels(which="both"):
-                if lab.get_fontsize() < MIN_FONT_PT:
-                    axis.set_tick_params(which="both", labelsize=MIN_FONT_PT)
-                    break
-    return texts
-
-
-#: Resolution of the PNG twins of the figures (the PDF's images), dots per inch.
-PNG_DPI = 150
-
-_SVG_BLOCK = re.compile(r"<svg\b.*?</svg>", re.S)
+    def markup(self, pdf: bool) -> str:
+        """The ``<figure>`` with the SVG (HTML) or the PNG (PDF), or a note if not drawn."""
+        if self.error or not (self.png if pdf else self.svg):
+            why = self.error or "no image came back"
+            return note(f"Figure not drawn ({esc(self.caption)}): {esc(why)}")
+        uid = f"f{self.number}"
+        if pdf:
+            data = base64.b64encode(self.png).decode("ascii")
+            alt = esc(self.caption)
+            image = f'<img class="figpng" alt="{alt}" src="data:image/png;base64,{data}">'
+        else:
+            text = _ID_REFS.sub(lambda m: f"{m.group(1)}{uid}-{m.group(2)}", self.svg)
+            head, rest = text.split(">", 1)
+            head = re.sub(r'\s(width|height)="[^"]*"', "", head)
+            image = f'{head} role="img" aria-label="{esc(self.caption)}" data-uid="{uid}">{rest}'
+        klass = "fig wide" if self.wide else "fig"
+        return (
+            f'<figure class="{klass}" id="figure-{self.number}" data-figure="{self.number}">'
+            f"{image}<figcaption><b>Figure {self.number}.</b> {esc(self.caption)}</figcaption>"
+            "</figure>"
+        )
 
 
 def road_label(road: Mapping[str, Any]) -> str:

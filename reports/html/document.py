@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import NamedTuple
 
@@ -62,6 +62,7 @@ def build_documents(
     key_base: str = "",
     section_keys: Mapping[str, str] | None = None,
     workers: int = 1,
+    on_pdf: Callable[[str], None] | None = None,
 ) -> Documents:
     """The report for the screen (inline SVG) and for the PDF (the same with PNG figures).
 
@@ -77,6 +78,9 @@ def build_documents(
         Section id -> digest of the input files the section reads.
     workers : int
         Processes that draw the figures not in the cache (1: this one).
+    on_pdf : callable, optional
+        Called with the PDF variant as soon as it is complete (every figure's PNG in),
+        while the workers still write the HTML's SVGs: a PDF renderer can start then.
 
     Returns
     -------
@@ -140,9 +144,9 @@ def build_documents(
         "result files only (nothing was simulated to build it).</p></footer>"
         "</body></html>\n"
     )
-    document = figs.resolve(document)
+    document = figs.resolve(document, on_pdf)
     figs.prune()
-    return Documents(document, figs.pdf_document(document), figs.count, figs.hits)
+    return Documents(document, figs.pdf, figs.count, figs.hits)
 
 
 def _section_notes(study: Study, ctx: ReportContext, sid: str) -> str:

@@ -1,0 +1,55 @@
+"""Worker processes that stop with their parent: started with signals held, never orphaned.
+
+The report forks a PDF process and figure workers (:mod:`reports.pdf`,
+:mod:`reports.html.drawing`). A signal that reaches the parent while it forks one would
+raise in the middle of ``Process.start()``, after the fork but before the parent holds the
+child's handle, so the parent could not end it: the orphan then kept drawing, held the
+terminal's pipes open and never exited. :func:`start` therefore blocks SIGINT and SIGTERM
+around the fork (a pending signal is raised right after, with the handle in place), and the
+child's :func:`child_signals` installs its own dispositions before it lets signals in:
+SIGTERM ends it, Ctrl-C is left to the parent (which ends it), and on Linux it also ends
+when the parent dies.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+from typing import Any
+
+_HELD = {signal.SIGINT, signal.SIGTERM}
+
+
+def start(process: Any) -> None:
+    """``process.start()`` with SIGINT and SIGTERM held until the parent has its handle."""
+    if not hasattr(signal, "pthread_sigmask"):
+        process.start()
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD)
+    try:
+        process.start()
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def child_signals() -> None:
+    """In a child made by :func:`start`: SIGTERM ends it, SIGINT is ignored, then unblock."""
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's; it ends us
+    _end_with_parent()
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, _HELD)
+
+
+def _end_with_parent() -> None:
+    """Linux: have the kernel send SIGTERM when the parent dies (prctl PR_SET_PDEATHSIG)."""
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    with contextlib.suppress(Exception):  # only a safety net
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        pr_set_pdeathsig = 1
+        libc.prctl(pr_set_pdeathsig, int(signal.SIGTERM), 0, 0, 0)
