@@ -1,54 +1,51 @@
 """The ``study`` command line: the parser, the entry point and the in-process executor.
 
-This is the composition root: it imports every ``cmd_*`` module (no command imports another
-command or this module) and hands ``study run`` the executor that runs its steps.
+This is the composition root: it imports the ``cmd_*`` modules (no command imports another
+command or this module) and hands ``study run`` the executor that runs its steps. A command
+line naming one subcommand imports that command's module only (``study report`` does not
+load the tuning, the Monte Carlo or the C export); ``study --help`` and anything else
+imports them all.
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
+import importlib
 import sys
 import traceback
+from types import ModuleType
 
 from suspension_study.models.controllers import ControllerError
 from suspension_study.models.parameters import ParameterError
 from suspension_study.models.roads import RoadError
-from suspension_study.study import (
-    cmd_compare,
-    cmd_export,
-    cmd_force_tracking,
-    cmd_identify,
-    cmd_linear,
-    cmd_montecarlo,
-    cmd_optimize,
-    cmd_report,
-    cmd_results,
-    cmd_run,
-    cmd_simulate,
-    cmd_sweep,
-    signals,
-)
+from suspension_study.study import signals
 from suspension_study.study.cli_common import common_options
 from suspension_study.study.errors import RunFailed, UserError, describe_os_error
 
 import suspension_study
 
-#: Subcommand modules; each has ``register(subparsers, parents)``.
-COMMANDS = [
-    cmd_simulate,
-    cmd_compare,
-    cmd_force_tracking,
-    cmd_optimize,
-    cmd_export,
-    cmd_linear,
-    cmd_montecarlo,
-    cmd_run,
-    cmd_report,
-    cmd_sweep,
-    cmd_identify,
-    cmd_results,
-]
+#: Subcommand -> its module in suspension_study.study (each has ``register(subparsers,
+#: parents)``), in the order ``study --help`` lists them.
+COMMANDS: dict[str, str] = {
+    "simulate": "cmd_simulate",
+    "compare": "cmd_compare",
+    "force-tracking": "cmd_force_tracking",
+    "optimize": "cmd_optimize",
+    "export": "cmd_export",
+    "linear": "cmd_linear",
+    "montecarlo": "cmd_montecarlo",
+    "run": "cmd_run",
+    "report": "cmd_report",
+    "sweep": "cmd_sweep",
+    "identify": "cmd_identify",
+    "results": "cmd_results",
+}
+
+
+def command_module(name: str) -> ModuleType:
+    """The module of subcommand ``name`` (imported now)."""
+    return importlib.import_module(f"suspension_study.study.{COMMANDS[name]}")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -59,7 +56,8 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The ``study`` parser; with ``only`` (a subcommand), with that subcommand alone."""
     parser = _Parser(
         prog="study",
         description="Optimisation and robustness studies of active quarter-car suspensions: "
@@ -72,10 +70,17 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     parents = [common_options()]
-    for mod in COMMANDS:
-        mod.register(sub, parents)
-    sub.choices["run"].set_defaults(func=functools.partial(cmd_run.run, execute=execute))
+    for name in [only] if only in COMMANDS else COMMANDS:
+        command_module(name).register(sub, parents)
+    if "run" in sub.choices:
+        run = command_module("run").run
+        sub.choices["run"].set_defaults(func=functools.partial(run, execute=execute))
     return parser
+
+
+def _parser_for(argv: list[str]) -> argparse.ArgumentParser:
+    """The parser for ``argv``: its subcommand's alone when it starts with one."""
+    return build_parser(argv[0] if argv and argv[0] in COMMANDS else None)
 
 
 def subcommands() -> dict[str, argparse.ArgumentParser]:
@@ -111,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     command = "study"
     try:
-        args = build_parser().parse_args(argv)
+        args = _parser_for(argv).parse_args(argv)
         command = f"study {args.command}"
         code = _dispatch(args, argv)[0]
         signals.check()  # a signal swallowed on the way (CasADi) still stops with its code
@@ -138,7 +143,7 @@ def execute(argv: list[str]) -> tuple[int, str]:
     """
     try:
         try:
-            args = build_parser().parse_args(argv)
+            args = _parser_for(list(argv)).parse_args(argv)
         except SystemExit as exc:
             code = exc.code if isinstance(exc.code, int) else 2
             return code, "invalid arguments (see the message above)"

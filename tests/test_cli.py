@@ -7,6 +7,7 @@ exit code and the absence of a traceback are those a user sees.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import io
 import json
@@ -471,3 +472,31 @@ def test_the_shell_commands_call_the_public_api() -> None:
         found = _imports(STUDY / f"{name}.py")
         assert "suspension_study.api" in found, name
         assert not found & orchestration, f"{name} imports {sorted(found & orchestration)}"
+
+
+def test_one_subcommand_parser_is_the_full_parsers_subparser():
+    """A command line naming a subcommand is parsed by a parser holding that subcommand alone
+    (study/cli.py imports its module only): its help and its defaults are the full parser's."""
+    from suspension_study.study import cli
+
+    full = cli.subcommands()
+    assert list(full) == list(cli.COMMANDS)
+    for name in cli.COMMANDS:
+        alone = cli.build_parser(name)
+        (action,) = (a for a in alone._actions if isinstance(a, argparse._SubParsersAction))
+        assert list(action.choices) == [name]
+        assert action.choices[name].format_help() == full[name].format_help()
+
+
+def test_study_report_does_not_load_the_other_commands():
+    code = (
+        "import sys; from suspension_study.study import cli; "
+        "cli._parser_for(['report', '--from', 'x']); "
+        "print(sorted(m for m in sys.modules if m.startswith('suspension_study.study.cmd_'))); "
+        "print('suspension_study.api' in sys.modules, 'control' in sys.modules)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout.split("\n")
+    assert out[0] == "['suspension_study.study.cmd_report']", out
+    assert out[1] == "False False", out

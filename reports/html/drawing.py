@@ -302,14 +302,16 @@ def draw_all(
 
     out = [Drawn() for _ in makes]
     n = min(max(1, int(workers)), len(makes))
-    if n <= 1 or "fork" not in mp.get_all_start_methods():
-        _draw_here(makes, out, on_pngs)
-        return out
-    _MAKES[:] = makes
-    try:
-        _draw_in_workers(n, out, on_pngs)
-    finally:
-        _MAKES.clear()
+    # the figures stay open between their PNG and their SVG: more than matplotlib's 20
+    with plt.rc_context({"figure.max_open_warning": 0}):
+        if n <= 1 or "fork" not in mp.get_all_start_methods():
+            _draw_here(makes, out, on_pngs)
+            return out
+        _MAKES[:] = makes
+        try:
+            _draw_in_workers(n, out, on_pngs)
+        finally:
+            _MAKES.clear()
     return out
 
 
