@@ -327,17 +327,20 @@ def build_report(
         study = load_study(root, exclude=(target,))
         _check_not_empty(study, root)
         _check_one_parameter_set(study, root)
+        views = study.views = _ViewsInBackground(study)
         ctx = report_context(study, root)
-        _attach_views(study)
-        docs = build_documents(
-            study,
-            ctx,
-            cache=root / CACHE / "figures",
-            key_base=_figure_key_base(),
-            section_keys=section_keys(study),
-            workers=default_workers() if workers is None else workers,
-            on_pdf=job.submit if job is not None else None,
-        )
+        try:
+            docs = build_documents(
+                study,
+                ctx,
+                cache=root / CACHE / "figures",
+                key_base=_figure_key_base(),
+                section_keys=section_keys(study),
+                workers=default_workers() if workers is None else workers,
+                on_pdf=job.submit if job is not None else None,
+            )
+        finally:
+            views.close()
         files = {target / HTML_NAME: docs.html.encode("utf-8")}
         print(f"report: {docs.figures} figures, {docs.reused} reused from the cache", flush=True)
         if job is not None:
@@ -414,6 +417,85 @@ def _attach_views(study: Study) -> None:
         return
     if views is not None:
         study.views["loops"], study.views["scatter_bode"] = views
+
+
+class _ViewsInBackground(dict):
+    """``study.views`` while a forked process computes them; the first read waits for them.
+
+    The views (loop responses and scattered-plant Bode, :mod:`study.report_data`) are
+    read by the linear section only, so the context and the sections before it are built
+    meanwhile on the other core. Without fork, or with the views in their cache already,
+    they are attached at once (:func:`_attach_views`).
+    """
+
+    def __init__(self, study: Study) -> None:
+        super().__init__()
+        import multiprocessing as mp
+
+        from suspension_study.reports import forking
+        from suspension_study.study.report_data import views_cached
+
+        self._study = study
+        self._proc = None
+        if views_cached(study) or "fork" not in mp.get_all_start_methods():
+            _attach_views(study)
+            self.update(study.views)
+            return
+        ctx = mp.get_context("fork")
+        self._conn, child = ctx.Pipe(duplex=False)
+        self._proc = ctx.Process(target=_views_child, args=(study, child), daemon=True)
+        forking.start(self._proc)
+        child.close()
+
+    def _collect(self) -> None:
+        if self._proc is None:
+            return
+        proc, self._proc = self._proc, None
+        try:
+            kind, value = self._conn.recv()
+        except EOFError:
+            kind, value = "error", f"the process ended (exit code {proc.exitcode})"
+        finally:
+            proc.join()
+            self._conn.close()
+        if kind == "error":
+            self._study.notes.append(f"control views not computed: {value}")
+        elif value is not None:
+            self["loops"], self["scatter_bode"] = value
+
+    def close(self) -> None:
+        """End the process if nobody waited for it (the report stopped early)."""
+        if self._proc is not None:
+            self._proc.terminate()
+            self._proc.join()
+            self._conn.close()
+            self._proc = None
+
+    def get(self, key: str, default: object = None) -> object:  # type: ignore[override]
+        self._collect()
+        return super().get(key, default)
+
+    def __getitem__(self, key: str) -> object:
+        self._collect()
+        return super().__getitem__(key)
+
+    def __contains__(self, key: object) -> bool:
+        self._collect()
+        return super().__contains__(key)
+
+
+def _views_child(study: Study, conn: object) -> None:
+    """The views' process: compute (and cache) them, send ("ok", views) or ("error", text)."""
+    from suspension_study.reports.forking import child_signals
+    from suspension_study.study.report_data import control_views
+
+    child_signals()
+    try:
+        answer: tuple = ("ok", control_views(study))
+    except Exception as exc:  # the views must never stop the report
+        answer = ("error", f"{type(exc).__name__}: {exc}")
+    with contextlib.suppress(OSError):
+        conn.send(answer)  # type: ignore[attr-defined]
 
 
 def _print_sections(study: Study, missing: list[Missing]) -> None:

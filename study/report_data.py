@@ -137,6 +137,15 @@ def compute_views(study: Study) -> tuple[pd.DataFrame, pd.DataFrame]:
     )
 
 
+def views_cached(study: Study) -> bool:
+    """Whether the views of ``study`` are in the cache already (or there are none to make)."""
+    key = views_key(study)
+    if key is None:
+        return True
+    folder = study.root / CACHE / f"views-{key}"
+    return (folder / "loops.parquet").is_file() and (folder / "scatter_bode.parquet").is_file()
+
+
 def control_views(study: Study) -> tuple[pd.DataFrame, pd.DataFrame] | None:
     """The views of ``study``, from the cache when its inputs are unchanged (else computed).
 

@@ -22,6 +22,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+import pandas as pd
 import pytest
 from suspension_study.reports.control_figures import exclusion_disk
 from suspension_study.reports.html.drawing import MIN_TEXT_PT, PAGE_WIDTH_PT, fit_to_page
@@ -218,3 +219,39 @@ def test_png_prints_at_png_dpi_across_the_column():
         plt.close(fig)
         px = Image.open(io.BytesIO(png)).size[0]
         assert abs(px - PNG_DPI * PAGE_WIDTH_PT / 72.0) <= 1.0, (width, px)
+
+
+def test_views_computed_in_the_background_equal_the_ones_computed_here(linear_study, tmp_path):
+    """build_report computes the views in a forked process while it builds the first
+    sections; what the linear section reads is what control_views gives here."""
+    import shutil
+
+    from suspension_study.study.report_builder import _ViewsInBackground
+
+    root = tmp_path / "s"
+    shutil.copytree(linear_study, root, ignore=shutil.ignore_patterns(CACHE))
+    study = load_study(root)
+    views = _ViewsInBackground(study)
+    assert views._proc is not None  # not in the cache yet: computed in the background
+    loops, bode = control_views(load_study(linear_study))
+    pd.testing.assert_frame_equal(views.get("loops"), loops)
+    pd.testing.assert_frame_equal(views.get("scatter_bode"), bode)
+    assert _ViewsInBackground(load_study(root))._proc is None  # cached by the child
+
+
+def test_views_that_fail_in_the_background_become_a_note(linear_study, tmp_path, monkeypatch):
+    import shutil
+
+    from suspension_study.study import report_data
+    from suspension_study.study.report_builder import _ViewsInBackground
+
+    def broken(study):
+        raise ValueError("no loop here")
+
+    monkeypatch.setattr(report_data, "compute_views", broken)
+    root = tmp_path / "s"
+    shutil.copytree(linear_study, root, ignore=shutil.ignore_patterns(CACHE))
+    study = load_study(root)
+    views = _ViewsInBackground(study)
+    assert views.get("loops") is None
+    assert study.notes[-1] == "control views not computed: ValueError: no loop here"
