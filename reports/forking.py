@@ -8,7 +8,7 @@ terminal's pipes open and never exited. :func:`start` therefore blocks SIGINT an
 around the fork (a pending signal is raised right after, with the handle in place), and the
 child's :func:`child_signals` installs its own dispositions before it lets signals in:
 SIGTERM ends it, Ctrl-C is left to the parent (which ends it), and on Linux it also ends
-when the parent dies.
+when the parent dies (the tuning's worker processes use :func:`end_with_parent` too).
 """
 
 from __future__ import annotations
@@ -36,12 +36,14 @@ def child_signals() -> None:
     """In a child made by :func:`start`: SIGTERM ends it, SIGINT is ignored, then unblock."""
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's; it ends us
-    _end_with_parent()
+    with contextlib.suppress(ValueError):  # the parent's signal watchdog socket is not ours
+        signal.set_wakeup_fd(-1)
+    end_with_parent()
     if hasattr(signal, "pthread_sigmask"):
         signal.pthread_sigmask(signal.SIG_UNBLOCK, _HELD)
 
 
-def _end_with_parent() -> None:
+def end_with_parent() -> None:
     """Linux: have the kernel send SIGTERM when the parent dies (prctl PR_SET_PDEATHSIG)."""
     import sys
 

@@ -175,3 +175,32 @@ def test_signal_while_the_report_draws_ends_its_workers(tmp_path, sig, code) -> 
     assert sorted(p.name for p in src.iterdir()) == before  # no report folder
     wait_until(lambda: not any(Path(f"/proc/{k}").exists() for k in kids), 10, "workers gone")
     assert dt < 10, dt
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_a_worker_ends_when_its_parent_dies(tmp_path) -> None:
+    """end_with_parent (the report's and the tuning's workers): killing the parent, as a
+    signal arriving mid-fork used to leave it, ends the child instead of orphaning it."""
+    code = (
+        "import os, time, multiprocessing as mp\n"
+        "from suspension_study.reports.forking import end_with_parent\n"
+        "def child():\n"
+        "    end_with_parent()\n"
+        "    os.close(1); os.close(2)  # not holding the test's pipes\n"
+        "    time.sleep(60)\n"
+        "p = mp.get_context('fork').Process(target=child)\n"
+        "p.start()\n"
+        "print(p.pid, flush=True)\n"
+        "time.sleep(1.0)\n"
+        "os._exit(0)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    pid = int(out.stdout.split()[0])
+
+    def gone() -> bool:
+        try:
+            return Path(f"/proc/{pid}/status").read_text().split("State:")[1].split()[0] == "Z"
+        except (OSError, IndexError):
+            return True
+
+    wait_until(gone, 10, "the orphaned child to end")
