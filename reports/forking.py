@@ -8,7 +8,7 @@ terminal's pipes open and never exited. :func:`start` therefore blocks SIGINT an
 around the fork (a pending signal is raised right after, with the handle in place), and the
 child's :func:`child_signals` installs its own dispositions before it lets signals in:
 SIGTERM ends it, Ctrl-C is left to the parent (which ends it), and on Linux it also ends
-when the parent dies (the tuning's worker processes use :func:`end_with_parent` too).
+when the parent dies.
 """
 
 from __future__ import annotations

@@ -515,12 +515,9 @@ def _quiet_worker() -> None:
     the interrupt and cleans up), and never reach the parent's signal watchdog."""
     import signal as _signal
 
-    from suspension_study.reports.forking import end_with_parent
-
     _signal.set_wakeup_fd(-1)
     for sig in (_signal.SIGINT, _signal.SIGTERM):
         _signal.signal(sig, _signal.SIG_DFL)
-    end_with_parent()  # a worker forked while a signal stopped the parent must not outlive it
 
 
 def _tune_in_worker(job: tuple) -> tuple:

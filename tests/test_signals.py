@@ -179,8 +179,8 @@ def test_signal_while_the_report_draws_ends_its_workers(tmp_path, sig, code) -> 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
 def test_a_worker_ends_when_its_parent_dies(tmp_path) -> None:
-    """end_with_parent (the report's and the tuning's workers): killing the parent, as a
-    signal arriving mid-fork used to leave it, ends the child instead of orphaning it."""
+    """end_with_parent (the report's workers): killing the parent, as a signal arriving
+    mid-fork used to leave it, ends the child instead of orphaning it."""
     code = (
         "import os, time, multiprocessing as mp\n"
         "from suspension_study.reports.forking import end_with_parent\n"
