@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -512,12 +514,36 @@ def tune_one(
 
 def _quiet_worker() -> None:
     """Worker start-up: the signals end the process at once and silently (the parent reports
-    the interrupt and cleans up), and never reach the parent's signal watchdog."""
+    the interrupt and cleans up), and never reach the parent's signal watchdog.
+
+    The worker leads a process group of its own, so that the parent ends it together with
+    the C compiler a CasADi JIT build may be running (:func:`_end_workers`; a compiler left
+    behind kept the terminal's pipes open for ten seconds after Ctrl-C), and it ends when
+    the parent dies (Linux).
+    """
     import signal as _signal
+
+    from suspension_study.reports.forking import end_with_parent
 
     _signal.set_wakeup_fd(-1)
     for sig in (_signal.SIGINT, _signal.SIGTERM):
         _signal.signal(sig, _signal.SIG_DFL)
+    with contextlib.suppress(OSError):
+        os.setpgid(0, 0)
+    end_with_parent()
+
+
+def _end_workers(procs: list) -> None:
+    """SIGTERM to each worker's process group (the worker and its compiler), else to it."""
+    import signal as _signal
+
+    for proc in procs:
+        try:
+            if os.getpgid(proc.pid) != proc.pid:
+                raise ProcessLookupError  # not its own group leader yet
+            os.killpg(proc.pid, _signal.SIGTERM)
+        except OSError:
+            proc.terminate()
 
 
 def _tune_in_worker(job: tuple) -> tuple:
@@ -572,8 +598,7 @@ def tune_many(
     except BaseException:
         # a tuning in flight would otherwise run to its end (shutdown forgets the processes)
         procs = list((getattr(ex, "_processes", None) or {}).values())
-        for proc in procs:
-            proc.terminate()
+        _end_workers(procs)
         ex.shutdown(wait=False, cancel_futures=True)
         for proc in procs:
             proc.join(timeout=5)
