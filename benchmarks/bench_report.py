@@ -110,8 +110,8 @@ def main(argv: list[str] | None = None) -> int:
         docs = documents(2)
         cpu_png, wall_png, _ = _cpu(lambda: render_pdf(docs.pdf))
         cpu_svg, wall_svg, _ = _cpu(lambda: render_pdf(docs.html))
-    table = [(name, cpu, wall, med) for name, cpu, wall, med in rows]
-    table += [
+    table = [
+        *rows,
         ("WeasyPrint, PNG figures", cpu_png, wall_png, None),
         ("WeasyPrint, SVG figures", cpu_svg, wall_svg, None),
     ]

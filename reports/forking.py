@@ -55,3 +55,51 @@ def end_with_parent() -> None:
         libc = ctypes.CDLL(None, use_errno=True)
         pr_set_pdeathsig = 1
         libc.prctl(pr_set_pdeathsig, int(signal.SIGTERM), 0, 0, 0)
+
+
+def can_fork() -> bool:
+    """Whether worker processes can be forked here."""
+    import multiprocessing as mp
+
+    return "fork" in mp.get_all_start_methods()
+
+
+def _run(target: Any, conn: Any, args: tuple) -> None:
+    child_signals()
+    target(conn, *args)
+
+
+class Child:
+    """A process forked now (see :func:`start`) running ``target(conn, *args)``, where
+    ``conn`` is its end of one pipe; :attr:`conn` is ours. :meth:`close` ends it."""
+
+    def __init__(self, target: Any, *args: Any) -> None:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("fork")
+        self.conn, theirs = ctx.Pipe()
+        self._proc: Any = ctx.Process(target=_run, args=(target, theirs, args), daemon=True)
+        start(self._proc)
+        theirs.close()
+
+    def recv(self, what: str) -> Any:
+        """The next object the child sends.
+
+        Raises
+        ------
+        RuntimeError
+            The child ended without sending one (``what`` names it in the message).
+        """
+        try:
+            return self.conn.recv()
+        except EOFError:
+            raise RuntimeError(
+                f"the {what} process ended without a result (exit code {self._proc.exitcode})"
+            ) from None
+
+    def close(self) -> None:
+        """End the child (at once if it is still working) and close our end of the pipe."""
+        if self._proc.is_alive():
+            self._proc.terminate()
+        self._proc.join()
+        self.conn.close()

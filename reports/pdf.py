@@ -89,25 +89,17 @@ class PdfJob:
     """
 
     def __init__(self) -> None:
-        import multiprocessing as mp
-
         from suspension_study.reports import forking
 
         self._document: str | None = None
-        self._proc = None
-        if "fork" in mp.get_all_start_methods():
-            ctx = mp.get_context("fork")
-            self._conn, child = ctx.Pipe()
-            self._proc = ctx.Process(target=_serve, args=(child,), daemon=True)
-            forking.start(self._proc)
-            child.close()
+        self._child = forking.Child(_serve) if forking.can_fork() else None
 
     def submit(self, document: str) -> None:
         """Hand over the complete, self-contained HTML document to print."""
-        if self._proc is None:
+        if self._child is None:
             self._document = document
         else:
-            self._conn.send_bytes(document.encode("utf-8"))
+            self._child.conn.send_bytes(document.encode("utf-8"))
 
     def result(self) -> bytes:
         """The PDF bytes of the submitted document.
@@ -119,16 +111,11 @@ class PdfJob:
         RuntimeError
             WeasyPrint failed, or its process ended without an answer.
         """
-        if self._proc is None:
+        if self._child is None:
             if self._document is None:
                 raise RuntimeError("no document was submitted")
             return render_pdf(self._document)
-        try:
-            kind, value = self._conn.recv()
-        except EOFError:
-            raise RuntimeError(
-                f"the PDF process ended without a result (exit code {self._proc.exitcode})"
-            ) from None
+        kind, value = self._child.recv("PDF")
         if kind == "unavailable":
             raise PdfUnavailable(value)
         if kind == "error":
@@ -137,11 +124,8 @@ class PdfJob:
 
     def close(self) -> None:
         """End the process (at once if it is still rendering)."""
-        if self._proc is not None:
-            if self._proc.is_alive():
-                self._proc.terminate()
-            self._proc.join()
-            self._conn.close()
+        if self._child is not None:
+            self._child.close()
 
     def __enter__(self) -> PdfJob:
         return self
@@ -152,9 +136,6 @@ class PdfJob:
 
 def _serve(conn: Any) -> None:
     """The PDF process: import WeasyPrint, wait for the document, answer (kind, value)."""
-    from suspension_study.reports.forking import child_signals
-
-    child_signals()
     with contextlib.suppress(PdfUnavailable):
         _weasyprint()  # now, while the parent reads the study and draws
     try:

@@ -430,34 +430,27 @@ class _ViewsInBackground(dict):
 
     def __init__(self, study: Study) -> None:
         super().__init__()
-        import multiprocessing as mp
-
         from suspension_study.reports import forking
         from suspension_study.study.report_data import views_cached
 
         self._study = study
         self._proc = None
-        if views_cached(study) or "fork" not in mp.get_all_start_methods():
+        if views_cached(study) or not forking.can_fork():
             _attach_views(study)
             self.update(study.views)
-            return
-        ctx = mp.get_context("fork")
-        self._conn, child = ctx.Pipe(duplex=False)
-        self._proc = ctx.Process(target=_views_child, args=(study, child), daemon=True)
-        forking.start(self._proc)
-        child.close()
+        else:
+            self._proc = forking.Child(_views_child, study)
 
     def _collect(self) -> None:
         if self._proc is None:
             return
-        proc, self._proc = self._proc, None
+        child, self._proc = self._proc, None
         try:
-            kind, value = self._conn.recv()
-        except EOFError:
-            kind, value = "error", f"the process ended (exit code {proc.exitcode})"
+            kind, value = child.recv("control views")
+        except RuntimeError as exc:
+            kind, value = "error", str(exc)
         finally:
-            proc.join()
-            self._conn.close()
+            child.close()
         if kind == "error":
             self._study.notes.append(f"control views not computed: {value}")
         elif value is not None:
@@ -466,9 +459,7 @@ class _ViewsInBackground(dict):
     def close(self) -> None:
         """End the process if nobody waited for it (the report stopped early)."""
         if self._proc is not None:
-            self._proc.terminate()
-            self._proc.join()
-            self._conn.close()
+            self._proc.close()
             self._proc = None
 
     def get(self, key: str, default: object = None) -> object:  # type: ignore[override]
@@ -484,12 +475,10 @@ class _ViewsInBackground(dict):
         return super().__contains__(key)
 
 
-def _views_child(study: Study, conn: object) -> None:
+def _views_child(conn: object, study: Study) -> None:
     """The views' process: compute (and cache) them, send ("ok", views) or ("error", text)."""
-    from suspension_study.reports.forking import child_signals
     from suspension_study.study.report_data import control_views
 
-    child_signals()
     try:
         answer: tuple = ("ok", control_views(study))
     except Exception as exc:  # the views must never stop the report

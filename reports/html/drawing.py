@@ -13,7 +13,7 @@ from __future__ import annotations
 import contextlib
 import io
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -271,7 +271,7 @@ def _error(exc: BaseException) -> str:
 #: in, then gets the CPU it competes for with the workers' SVGs (3 processes on 2 cores).
 SVG_NICENESS = 10
 
-#: The figure functions of the :func:`draw_all` in progress (read by the forked workers).
+#: The figure functions of the :func:`draw_all` in progress (inherited by forked workers).
 _MAKES: list[Callable[[], plt.Figure]] = []
 
 
@@ -303,46 +303,64 @@ def draw_all(
     out = [Drawn() for _ in makes]
     n = min(max(1, int(workers)), len(makes))
     # the figures stay open between their PNG and their SVG: more than matplotlib's 20
-    with plt.rc_context({"figure.max_open_warning": 0}):
-        if n <= 1 or "fork" not in mp.get_all_start_methods():
-            _draw_here(makes, out, on_pngs)
-            return out
-        _MAKES[:] = makes
-        try:
-            _draw_in_workers(n, out, on_pngs)
-        finally:
-            _MAKES.clear()
+    _MAKES[:] = makes
+    try:
+        with plt.rc_context({"figure.max_open_warning": 0}):
+            if n <= 1 or "fork" not in mp.get_all_start_methods():
+                _draw_here(out, on_pngs)
+            else:
+                _draw_in_workers(n, out, on_pngs)
+    finally:
+        _MAKES.clear()
     return out
 
 
-def _draw_here(
-    makes: Sequence[Callable[[], plt.Figure]],
-    out: list[Drawn],
-    on_pngs: Callable[[list[Drawn]], None] | None,
-) -> None:
+#: (index, kind "png" or "svg", data, error) of one drawn image, as a phase reports it.
+_Emit = Callable[[int, str, Any, str], None]
+
+
+def _png_phase(indices: Iterable[int], emit: _Emit) -> list[tuple[int, plt.Figure, Any]]:
+    """Make, fit and render the PNG of each figure; the open figures, to draw as SVG next."""
+    kept = []
+    for i in indices:
+        try:
+            fig, box = _prepare(_MAKES[i])
+            emit(i, "png", render_png(fig, box), "")
+        except Exception as exc:  # a figure that cannot be drawn must not stop the report
+            plt.close("all")
+            emit(i, "png", b"", _error(exc))
+            continue
+        kept.append((i, fig, box))
+    return kept
+
+
+def _svg_phase(kept: list[tuple[int, plt.Figure, Any]], emit: _Emit) -> None:
+    """Render the SVG of each figure kept by :func:`_png_phase`, closing it."""
+    for i, fig, box in kept:
+        try:
+            emit(i, "svg", render_svg(fig, box), "")
+        except Exception as exc:
+            emit(i, "svg", "", _error(exc))
+        finally:
+            plt.close(fig)
+
+
+def _draw_here(out: list[Drawn], on_pngs: Callable[[list[Drawn]], None] | None) -> None:
+    def emit(i: int, kind: str, data: Any, error: str) -> None:
+        if error:
+            out[i].error = error
+        else:
+            setattr(out[i], kind, data)
+
     kept = []
     try:
-        for i, make in enumerate(makes):
-            try:
-                fig, box = _prepare(make)
-                out[i].png = render_png(fig, box)
-            except Exception as exc:  # a figure that cannot be drawn must not stop the report
-                plt.close("all")
-                out[i].error = _error(exc)
-                continue
-            kept.append((i, fig, box))
+        kept = _png_phase(range(len(out)), emit)
         if on_pngs is not None:
             on_pngs(out)
-        for i, fig, box in kept:
-            try:
-                out[i].svg = render_svg(fig, box)
-            except Exception as exc:
-                out[i].error = _error(exc)
-            finally:
-                plt.close(fig)
+        _svg_phase(kept, emit)
     finally:
         for _, fig, _ in kept:
-            plt.close(fig)
+            plt.close(fig)  # (after an interrupt; closing twice is harmless)
 
 
 def _worker(tasks: Any, results: Any) -> None:
@@ -350,25 +368,14 @@ def _worker(tasks: Any, results: Any) -> None:
     from suspension_study.reports.forking import child_signals
 
     child_signals()
-    kept = []
-    for i in iter(tasks.get, None):
-        try:
-            fig, box = _prepare(_MAKES[i])
-            results.put(("png", i, render_png(fig, box), ""))
-        except Exception as exc:
-            plt.close("all")
-            results.put(("png", i, b"", _error(exc)))
-            continue
-        kept.append((i, fig, box))
+
+    def emit(i: int, kind: str, data: Any, error: str) -> None:
+        results.put((kind, i, data, error))
+
+    kept = _png_phase(iter(tasks.get, None), emit)
     with contextlib.suppress(OSError):  # the PDF, rendered from the PNGs now, goes first
         os.nice(SVG_NICENESS)
-    for i, fig, box in kept:
-        try:
-            results.put(("svg", i, render_svg(fig, box), ""))
-        except Exception as exc:
-            results.put(("svg", i, "", _error(exc)))
-        finally:
-            plt.close(fig)
+    _svg_phase(kept, emit)
     results.put(("end", -1, b"", ""))
 
 
