@@ -47,7 +47,8 @@ def make_loop(
 ) -> ClosedLoop:
     """The closed loop of controller ``name``.
 
-    Cached per settings, nominal parameters and sensor set (:mod:`models.sensors`).
+    Its plant has the tyre contact law of ``params.tyre``. Cached per settings, nominal
+    parameters, tyre law and sensor set (:mod:`models.sensors`).
     """
     e = registry.entry(name)
     key = (
@@ -61,9 +62,10 @@ def make_loop(
         smooth,
         tuple(sorted((lqr_weights or {}).items())),
         sensors,
+        params.tyre,
     )
     if key not in _LOOPS:
         _LOOPS[key] = build_closed_loop(
-            make_controller(name, params, ts, lqr_weights), smooth, n_sub, sensors
+            make_controller(name, params, ts, lqr_weights), smooth, n_sub, sensors, params.tyre
         )
     return _LOOPS[key]

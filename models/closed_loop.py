@@ -26,12 +26,15 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 from suspension_study.models.controllers import Controller
-from suspension_study.models.parameters import PARAM_NAMES, PlantParams
+from suspension_study.models.parameters import PARAM_NAMES, G, PlantParams
 from suspension_study.models.plant import (
+    DEFAULT_TYRE,
     EPS_P,
     Plant,
     hydraulic_quarter_car,
     quarter_car,
+    tyre_contact_force,
+    unpack_params,
     valve_load_flow,
 )
 from suspension_study.models.sensors import IDEAL, N_NOISE, SensorSet, measure
@@ -53,6 +56,7 @@ OUTPUT_NAMES: tuple[str, ...] = (
     "x_v",
     "i_v",
     "q_valve",
+    "dyn_tyre_load",
 )
 
 OUTPUT_UNITS: dict[str, str] = {
@@ -72,6 +76,7 @@ OUTPUT_UNITS: dict[str, str] = {
     "x_v": "m",
     "i_v": "A",
     "q_valve": "m^3/s",
+    "dyn_tyre_load": "N",
     "f_outer": "N",
     "m_est": "kg",
     "q_est": "N",
@@ -203,6 +208,7 @@ def build_closed_loop(
     smooth: bool = True,
     n_sub: int = DEFAULT_SUBSTEPS,
     sensors: SensorSet = IDEAL,
+    tyre: str = DEFAULT_TYRE,
 ) -> ClosedLoop:
     """Join a plant and ``controller`` into the closed-loop step Function.
 
@@ -217,13 +223,20 @@ def build_closed_loop(
     sensors : SensorSet
         Measurement model between plant and controller (:mod:`models.sensors`); the passive
         suspension measures nothing and ignores it.
+    tyre : {'unilateral', 'linear'}
+        Tyre contact law (:data:`models.parameters.TYRES`); the output ``dyn_tyre_load`` is
+        the contact force F_c of that law minus the static load (N; -static load when the
+        tyre is off the road).
     """
     if not isinstance(n_sub, int) or n_sub < 1:
         raise ValueError(f"substeps: must be an integer >= 1, got {n_sub!r}")
     ts = controller.sample_time
     if not np.isfinite(ts) or ts <= 0:
         raise ValueError(f"dt: control period must be > 0 s, got {ts}")
-    plant = quarter_car() if controller.step is None else hydraulic_quarter_car(smooth)
+    if controller.step is None:
+        plant = quarter_car(tyre, smooth)
+    else:
+        plant = hydraulic_quarter_car(smooth, tyre)
     if controller.step is None:
         sensors = IDEAL
     nxp, nxc, nxs = plant.nx, controller.nxc, len(sensors.state_names)
@@ -249,6 +262,7 @@ def build_closed_loop(
         xc_next, u, aux = controller.step(xc, meas, ref, g[:ngc])
     xp_next = _rk4(plant, xp, u, zr0, zr1, p, ts, n_sub)
     zs, zs_dot, zu, zu_dot, zs_ddot, zu_ddot, force, p_l, x_v = (yp[i] for i in range(9))
+    q = unpack_params(p)
     i_v = u[0] if controller.step is not None else ca.SX(0)
     q_valve = ca.SX(0)
     if controller.step is not None:
@@ -269,6 +283,7 @@ def build_closed_loop(
         x_v,
         i_v,
         q_valve,
+        tyre_contact_force(zu, zr0, q, tyre, plant.smooth) - (q["m_s"] + q["m_u"]) * G,
         *[aux[i] for i in range(1, aux.numel())],
     )
     # common-subexpression elimination: the RK4 stages and the fuzzy rule bases repeat

@@ -27,6 +27,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+from suspension_study.models.parameters import G
 
 __all__ = [
     "ACTUATOR_METRIC_UNITS",
@@ -36,9 +37,11 @@ __all__ = [
     "G",
     "MetricError",
     "actuator_metrics",
+    "check_metric_name",
     "comfort_band",
     "hydraulic_power_metrics",
     "iso2631_awk",
+    "mechanical_power_metrics",
     "peak",
     "ride_metrics",
     "ride_metrics_batch",
@@ -50,8 +53,6 @@ __all__ = [
     "wk_weighting_tf",
 ]
 
-#: Standard gravity, m/s^2.
-G: float = 9.80665
 
 #: ISO 2631-1 annex C comfort reactions as (lower limit of a_w in m/s^2, label). The standard's
 #: bands overlap; :func:`comfort_band` returns the highest band whose lower limit is reached.
@@ -72,7 +73,12 @@ METRIC_UNITS: dict[str, str] = {
     "peak_susp_defl": "m",
     "rms_tyre_defl": "m",
     "peak_tyre_defl": "m",
-    "max_dyn_tyre_load_ratio": "1",
+    "lift_off_ratio": "1",
+    "lift_off_time": "s",
+    "peak_tyre_compression_ratio": "1",
+    "rms_dyn_tyre_load_ratio": "1",
+    "rattle_space_use": "1",
+    "final_body_offset": "m",
     "rms_force": "N",
     "peak_force": "N",
     "iso2631_awk": "m/s^2",
@@ -87,9 +93,26 @@ METRIC_DESCRIPTIONS: dict[str, str] = {
     "peak_susp_defl": "maximum of |zs - zu|",
     "rms_tyre_defl": "RMS of the tyre deflection zu - zr",
     "peak_tyre_defl": "maximum of |zu - zr|",
-    "max_dyn_tyre_load_ratio": (
-        "maximum of |k_t (zu - zr)| / ((m_s + m_u) G), dynamic over static tyre load; "
-        ">= 1 means the tyre lifts off"
+    "lift_off_ratio": (
+        "maximum of k_t (zu - zr) / ((m_s + m_u) G), the tyre's unloading over the static load "
+        "(one-sided); >= 1 means the tyre leaves the road"
+    ),
+    "lift_off_time": "time the tyre spends off the road (k_t (zu - zr) >= static load), s",
+    "peak_tyre_compression_ratio": (
+        "maximum of -k_t (zu - zr) / ((m_s + m_u) G), the tyre's dynamic compression over the "
+        "static load"
+    ),
+    "rms_dyn_tyre_load_ratio": (
+        "RMS of the dynamic tyre load F_c - (m_s + m_u) G over the static load (road holding "
+        "on random roads; F_c the contact force of the run's tyre law, 0 off the road)"
+    ),
+    "rattle_space_use": (
+        "maximum of |zs - zu| over the parameter set's rattle space (>= 1: the suspension "
+        "reaches a bump stop)"
+    ),
+    "final_body_offset": (
+        "mean of zs - zr over the last 10 % of the run: how far the body is from the road's "
+        "level at the end (on a road that ends level, e.g. step and bump, 0 once settled)"
     ),
     "rms_force": "RMS of the actuator force",
     "peak_force": "maximum of |actuator force|",
@@ -107,12 +130,34 @@ POWER_METRIC_UNITS: dict[str, str] = {
     "energy_per_km": "J/km",
 }
 
+#: Units of the mechanical power metrics of :func:`mechanical_power_metrics`.
+MECH_POWER_METRIC_UNITS: dict[str, str] = {
+    "mean_mech_power": "W",
+    "mean_positive_mech_power": "W",
+}
+
+#: Units of the power of a controller above the zero-command hardware's own (``study``
+#: layer: needs a second run of the same road and plant with the force command at zero).
+IDLE_POWER_METRIC_UNITS: dict[str, str] = {"mean_hydraulic_power_above_idle": "W"}
+
 POWER_METRIC_DESCRIPTIONS: dict[str, str] = {
     "mean_hydraulic_power": "mean of the supply power P_s |Q_L| drawn by the four-way valve",
     "peak_hydraulic_power": "maximum of P_s |Q_L|",
     "energy_per_km": (
         "mean hydraulic power / vehicle speed * 1000 m (roads with a speed: iso8608, bump; "
         "NaN otherwise)"
+    ),
+    "mean_mech_power": (
+        "mean of f_a (zs_dot - zu_dot), the power the actuator delivers to the masses "
+        "(< 0: it dissipates on average)"
+    ),
+    "mean_positive_mech_power": (
+        "mean of max(0, f_a (zs_dot - zu_dot)): what an actuator that cannot recover energy "
+        "must deliver"
+    ),
+    "mean_hydraulic_power_above_idle": (
+        "mean hydraulic power minus that of the same hardware with the force command at zero "
+        "on the same road and plant: the supply power the control itself costs"
     ),
 }
 
@@ -130,6 +175,30 @@ _PREWARP_MAX_FRACTION = 0.9
 
 class MetricError(ValueError):
     """Invalid input to a ride metric."""
+
+
+#: Metric names that no longer exist, with what replaced them: a script that asks for one gets
+#: :class:`MetricError` naming the replacement (:func:`check_metric_name`), never a metric of
+#: another meaning under the old name.
+RENAMED_METRICS: dict[str, str] = {
+    "max_dyn_tyre_load_ratio": (
+        "it was max |k_t (zu - zr)| / static load, which counted the tyre's compression as "
+        "lift-off; use lift_off_ratio (one-sided unloading, >= 1: the tyre leaves the road), "
+        "peak_tyre_compression_ratio or rms_dyn_tyre_load_ratio"
+    ),
+}
+
+
+def check_metric_name(field_name: str, name: str, allowed: Any = None) -> str:
+    """``name`` if it is a metric of ``allowed`` (default :data:`METRIC_UNITS`), else
+    :class:`MetricError` starting with ``field_name`` (and naming the replacement of a
+    renamed metric)."""
+    names = tuple(METRIC_UNITS) if allowed is None else tuple(allowed)
+    if name in names:
+        return name
+    if name in RENAMED_METRICS:
+        raise MetricError(f"{field_name}: metric {name!r} was removed: {RENAMED_METRICS[name]}")
+    raise MetricError(f"{field_name}: unknown metric {name!r} (allowed: {', '.join(names)})")
 
 
 def _wk_sections() -> list[tuple[np.ndarray, np.ndarray, float]]:
@@ -412,6 +481,12 @@ def _check_param(name: str, value: Any, unit: str) -> float:
     return out
 
 
+def _per_run(v: Any) -> Any:
+    """A per-run value (a number, or one per leading index) broadcast along the time axis."""
+    arr = np.asarray(v, dtype=float)
+    return arr[..., None] if arr.ndim else float(arr)
+
+
 def ride_metrics_batch(
     zs: np.ndarray,
     zu: np.ndarray,
@@ -422,6 +497,8 @@ def ride_metrics_batch(
     m_s: Any,
     m_u: Any,
     k_t: Any,
+    dyn_tyre_load: np.ndarray | None = None,
+    rattle_space: Any = math.nan,
 ) -> dict[str, np.ndarray]:
     """The ride metrics of :func:`ride_metrics` along the last axis of any number of runs.
 
@@ -443,6 +520,12 @@ def ride_metrics_batch(
         Sprung and unsprung masses in kg (one per run: the leading shape).
     k_t : float or numpy.ndarray
         Tyre stiffness in N/m.
+    dyn_tyre_load : numpy.ndarray, optional
+        Dynamic tyre load in N: the contact force of the road on the tyre minus the static
+        load (closed-loop output ``dyn_tyre_load``), same shape as ``zs``; default: the
+        linear tyre's ``-k_t (zu - zr)``.
+    rattle_space : float or numpy.ndarray
+        Suspension working space in m (NaN: ``rattle_space_use`` is NaN).
 
     Returns
     -------
@@ -454,7 +537,11 @@ def ride_metrics_batch(
     acc = zs_ddot
     susp = zs - zu
     tyre = zu - zr
+    static = _per_run((m_s + m_u) * G)
+    unload = _per_run(k_t) * tyre / static  # k_t (zu - zr) / static load
+    dyn = -unload if dyn_tyre_load is None else dyn_tyre_load / static
     a_w = signal.sosfilt(_wk_sos(dt), acc, axis=-1)
+    tail = max(1, round(0.1 * acc.shape[-1]))
     return {
         "rms_body_acc": rms(acc),
         "peak_body_acc": peak(acc),
@@ -463,7 +550,12 @@ def ride_metrics_batch(
         "peak_susp_defl": peak(susp),
         "rms_tyre_defl": rms(tyre),
         "peak_tyre_defl": peak(tyre),
-        "max_dyn_tyre_load_ratio": k_t * peak(tyre) / ((m_s + m_u) * G),
+        "lift_off_ratio": np.max(unload, axis=-1),
+        "lift_off_time": np.sum(unload >= 1.0, axis=-1) * dt,
+        "peak_tyre_compression_ratio": np.max(-unload, axis=-1),
+        "rms_dyn_tyre_load_ratio": rms(dyn),
+        "rattle_space_use": peak(susp) / np.asarray(rattle_space, dtype=float),
+        "final_body_offset": np.mean((zs - zr)[..., -tail:], axis=-1),
         "rms_force": rms(force),
         "peak_force": peak(force),
         "iso2631_awk": rms(a_w),
@@ -527,6 +619,29 @@ def hydraulic_power_metrics(
     }
 
 
+def mechanical_power_metrics(force: np.ndarray, v_rel: np.ndarray) -> dict[str, np.ndarray]:
+    """Mechanical actuator power along the last axis (keys of :data:`MECH_POWER_METRIC_UNITS`).
+
+    Parameters
+    ----------
+    force : numpy.ndarray
+        Actuator force f_a in N (on the body upward, on the wheel downward).
+    v_rel : numpy.ndarray
+        Suspension deflection rate zs_dot - zu_dot in m/s, same shape.
+
+    Returns
+    -------
+    dict of str to numpy.ndarray
+        ``mean_mech_power`` = mean of f_a v_rel (W) and ``mean_positive_mech_power`` = mean
+        of max(0, f_a v_rel) (W).
+    """
+    power = np.asarray(force, dtype=float) * np.asarray(v_rel, dtype=float)
+    return {
+        "mean_mech_power": np.mean(power, axis=-1),
+        "mean_positive_mech_power": np.mean(np.maximum(power, 0.0), axis=-1),
+    }
+
+
 def ride_metrics(
     t: np.ndarray,
     zs: np.ndarray,
@@ -537,6 +652,8 @@ def ride_metrics(
     m_s: float,
     m_u: float,
     k_t: float,
+    dyn_tyre_load: np.ndarray | None = None,
+    rattle_space: float = math.nan,
 ) -> dict[str, float]:
     """Standard ride metrics of one quarter-car response.
 
@@ -555,14 +672,18 @@ def ride_metrics(
         Sprung and unsprung masses in kg, > 0.
     k_t : float
         Tyre stiffness in N/m, > 0.
+    dyn_tyre_load : array_like, optional
+        Contact force of the road on the tyre minus the static load, N, same shape as ``t``
+        (default: the linear tyre's, ``-k_t (zu - zr)``).
+    rattle_space : float
+        Suspension working space in m (default NaN: ``rattle_space_use`` is NaN).
 
     Returns
     -------
     dict of str to float
-        Keys and units as in :data:`METRIC_UNITS`: ``rms_body_acc``, ``peak_body_acc``,
-        ``peak_body_disp``, ``rms_susp_defl``, ``peak_susp_defl``, ``rms_tyre_defl``,
-        ``peak_tyre_defl``, ``max_dyn_tyre_load_ratio``, ``rms_force``, ``peak_force``,
-        ``iso2631_awk``, ``vdv``. RMS values are over the whole record (plain sample means).
+        Keys and units as in :data:`METRIC_UNITS` (descriptions in
+        :data:`METRIC_DESCRIPTIONS`). RMS values are over the whole record (plain sample
+        means).
     """
     t_arr = _check_signal("t", t, min_len=2)
     n = t_arr.size
@@ -573,6 +694,7 @@ def ride_metrics(
         ("zr", zr),
         ("zs_ddot", zs_ddot),
         ("force", force),
+        *((("dyn_tyre_load", dyn_tyre_load),) if dyn_tyre_load is not None else ()),
     ):
         arr = _check_signal(name, value)
         if arr.size != n:
@@ -596,5 +718,13 @@ def ride_metrics(
         ms,
         mu,
         kt,
+        arrays.get("dyn_tyre_load"),
+        _check_space(rattle_space),
     )
     return {k: float(v) for k, v in values.items()}
+
+
+def _check_space(value: Any) -> float:
+    if isinstance(value, float) and math.isnan(value):
+        return value
+    return _check_param("rattle_space", value, "m")

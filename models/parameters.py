@@ -12,6 +12,9 @@ from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
+#: Standard gravity, m/s^2 (static tyre load (m_s + m_u) G).
+G: float = 9.80665
+
 
 class ParameterError(ValueError):
     """A parameter name or value a user gave is not allowed (one-line message)."""
@@ -49,11 +52,19 @@ PARAM_UNITS: dict[str, str] = {
     "k_v": "m/A",
 }
 
-#: Actuator limits that belong to a parameter set but are not inputs ``p`` of the compiled
-#: Functions (the controllers saturate against them; their designs read them).
-LIMIT_NAMES: tuple[str, ...] = ("i_max",)
+#: Limits that belong to a parameter set but are not inputs ``p`` of the compiled Functions:
+#: the valve current limit (the controllers saturate against it; their designs read it) and
+#: the suspension working space to the bump stops (a design limit of the tuning, and the
+#: reference of the metric ``rattle_space_use``).
+LIMIT_NAMES: tuple[str, ...] = ("i_max", "rattle_space")
 
-LIMIT_UNITS: dict[str, str] = {"i_max": "A"}
+LIMIT_UNITS: dict[str, str] = {"i_max": "A", "rattle_space": "m"}
+
+#: Tyre contact laws (:mod:`models.plant` implements them): name -> one line.
+TYRES: dict[str, str] = {
+    "unilateral": "the tyre pushes on the road and leaves it when unloaded (default)",
+    "linear": "the paper's linear tyre spring, which also pulls on the road (reproduction)",
+}
 
 PARAM_DESCRIPTIONS: dict[str, str] = {
     "m_s": "sprung mass (quarter body)",
@@ -69,6 +80,7 @@ PARAM_DESCRIPTIONS: dict[str, str] = {
     "tau": "servo-valve time constant",
     "k_v": "servo-valve gain (spool position per valve current)",
     "i_max": "valve current limit (sets the spool travel k_v*i_max and the valve capacity)",
+    "rattle_space": "suspension working space: travel |zs - zu| from static to either bump stop",
 }
 
 #: Plausible range of every parameter (SI units): the search box of ``study identify``, which
@@ -115,6 +127,14 @@ class PlantParams:
         Servo-valve time constant s and gain m/A.
     i_max : float
         Valve current limit, A (:data:`LIMIT_NAMES`: not part of ``p``).
+    rattle_space : float
+        Suspension working space, m: the largest |zs - zu| from the static position before
+        the suspension reaches a bump stop, either way (:data:`LIMIT_NAMES`: not part of
+        ``p``).
+    tyre : {'unilateral', 'linear'}
+        Tyre contact law (:data:`TYRES`): the tyre leaves the road when unloaded, or the
+        paper's linear spring that also pulls on it. Not part of ``p``: it sets the form of
+        the plant's equations.
     name : str
         Name of the set (``paper``, ``alleyne1995`` or a file name).
     provenance : Mapping[str, str]
@@ -134,6 +154,8 @@ class PlantParams:
     tau: float
     k_v: float
     i_max: float = 0.1
+    rattle_space: float = 0.1
+    tyre: str = "unilateral"
     name: str = "custom"
     provenance: Mapping[str, str] = field(default_factory=dict, compare=False)
 
@@ -150,6 +172,10 @@ class PlantParams:
             elif value <= 0:
                 unit = PARAM_UNITS.get(key) or LIMIT_UNITS[key]
                 raise ParameterError(f"{key}: must be > 0 {unit}, got {value}")
+        if self.tyre not in TYRES:
+            raise ParameterError(
+                f"tyre: unknown tyre model {self.tyre!r} (allowed: {', '.join(TYRES)})"
+            )
 
     def to_vector(self) -> np.ndarray:
         """Pack into the plant parameter vector ``p`` (order :data:`PARAM_NAMES`)."""
@@ -159,11 +185,12 @@ class PlantParams:
         """Parameter values by name (SI units)."""
         return {k: float(getattr(self, k)) for k in PARAM_NAMES}
 
-    def with_values(self, name: str | None = None, **values: float) -> PlantParams:
-        """Return a copy with some values replaced (validated like the original)."""
-        unknown = sorted(set(values) - set(PARAM_NAMES) - set(LIMIT_NAMES))
+    def with_values(self, name: str | None = None, **values: float | str) -> PlantParams:
+        """Return a copy with some values replaced (validated like the original); ``tyre``
+        takes a name of :data:`TYRES`."""
+        unknown = sorted(set(values) - set(PARAM_NAMES) - set(LIMIT_NAMES) - {"tyre"})
         if unknown:
-            allowed = ", ".join((*PARAM_NAMES, *LIMIT_NAMES))
+            allowed = ", ".join((*PARAM_NAMES, *LIMIT_NAMES, "tyre"))
             raise ParameterError(f"{unknown[0]}: unknown plant parameter (allowed: {allowed})")
         prov = dict(self.provenance)
         for k in values:
@@ -173,7 +200,7 @@ class PlantParams:
     @property
     def static_tyre_load(self) -> float:
         """Static tyre load (m_s + m_u)*g, N."""
-        return (self.m_s + self.m_u) * 9.80665
+        return (self.m_s + self.m_u) * G
 
     @property
     def max_force(self) -> float:
@@ -199,7 +226,7 @@ class PlantParams:
         return self.valve_capacity / self.A
 
     def limits(self) -> dict[str, float]:
-        """Actuator limits by name (:data:`LIMIT_NAMES`), SI units."""
+        """The limits of the set by name (:data:`LIMIT_NAMES`), SI units."""
         return {k: float(getattr(self, k)) for k in LIMIT_NAMES}
 
 
@@ -214,6 +241,14 @@ def params_from_vector(p: np.ndarray, name: str = "vector") -> PlantParams:
 _I_MAX_SOURCE = (
     "not in the paper nor its sources: this toolkit's assumption (0.1 A gives k_v*i_max = "
     "1.57 mm of spool travel); conclusions that depend on it say so (docs/MODEL.md)"
+)
+_TYRE_SOURCE = (
+    "this toolkit's model: the paper's tyre is a linear spring, which pulls the wheel onto the "
+    "road after it would have left it; tyre = 'linear' reproduces it (docs/MODEL.md sec. 1)"
+)
+_RATTLE_SOURCE = (
+    "not in the paper nor its sources: this toolkit's assumption, 10 cm from static to either "
+    "bump stop, the order of a passenger car's jounce and rebound travel (docs/MODEL.md sec. 11)"
 )
 
 
@@ -234,6 +269,8 @@ def _paper() -> PlantParams:
     )
     prov = {k: _PAPER_SOURCE for k in values}
     prov["i_max"] = _I_MAX_SOURCE
+    prov["rattle_space"] = _RATTLE_SOURCE
+    prov["tyre"] = _TYRE_SOURCE
     prov["alpha"] = _PAPER_SOURCE + " (probably a typo for 4.515e13, see alleyne1995)"
     prov["beta"] = _PAPER_SOURCE + " (printed as 1.00; leakage coefficient in 1/s)"
     return PlantParams(**values, name="paper", provenance=prov)
@@ -245,6 +282,8 @@ def _alleyne() -> PlantParams:
     prov["k_v"] = _PAPER_SOURCE + " (sources drive x_v directly)"
     prov["tau"] = "Lin & Kanellakopoulos, IEEE CSM 17(3), 1997 (1/30 s)"
     prov["i_max"] = _I_MAX_SOURCE
+    prov["rattle_space"] = _RATTLE_SOURCE
+    prov["tyre"] = _TYRE_SOURCE
     return replace(base, alpha=4.515e13, tau=1.0 / 30.0, name="alleyne1995", provenance=prov)
 
 

@@ -5,7 +5,10 @@ A road is data: the vertical road displacement ``z_r`` (m) at uniformly spaced s
 equilibrium is at rest. :func:`make_road` builds one of four road types:
 
 ``step``
-    ``z_r = height`` for ``t >= t_step``, else 0.
+    ``z_r = height`` for ``t >= t_step``, else 0; with a contact ``patch`` (m) driven at
+    ``speed`` (m/s), the step as the tyre sees it: averaged over the patch, a linear ramp
+    from 0 at ``t_step`` to ``height`` at ``t_step + patch/speed`` (a tyre envelops a kerb over
+    its contact patch, 0.1-0.2 m for a car, rather than following its edge).
 ``sine``
     ``z_r = amplitude * sin(2 pi frequency (t - t_start))`` for ``t >= t_start``, else 0.
 ``bump``
@@ -37,12 +40,14 @@ __all__ = [
     "ISO8608_N0",
     "ISO8608_WAVINESS",
     "ROADS",
+    "ROAD_KINDS",
     "ROAD_NAMES",
     "Road",
     "RoadError",
     "RoadType",
     "make_road",
     "register_road",
+    "road_kind",
     "road_names",
 ]
 
@@ -231,12 +236,23 @@ def _before_end(key: str, time: float, t: np.ndarray) -> None:
 def _step(t: np.ndarray, s: dict[str, Any]) -> tuple[np.ndarray, dict[str, Any]]:
     height = _real("height", s["height"])
     t_step = _real("t_step", s["t_step"])
+    patch = _non_negative("patch", s["patch"], "m")
+    speed = _positive("speed", s["speed"], "m/s")
     if t_step <= 0.0:
         raise RoadError(f"t_step: must be > 0 s so that the road starts at 0, got {_fmt(t_step)}")
     _before_end("t_step", t_step, t)
     reached = t >= t_step * (1.0 - _STEP_RTOL)
     z_r = np.where(reached, height, 0.0)
-    return z_r, {"height": height, "t_step": t_step}
+    rise = patch / speed
+    if rise > 0.0:
+        z_r = height * np.clip((t - t_step) / rise, 0.0, 1.0)
+    return z_r, {
+        "height": height,
+        "t_step": t_step,
+        "patch": patch,
+        "speed": speed,
+        "rise_time": rise,
+    }
 
 
 def _sine(t: np.ndarray, s: dict[str, Any]) -> tuple[np.ndarray, dict[str, Any]]:
@@ -363,8 +379,10 @@ def make_road(name: str, duration: float, dt: float, **settings: Any) -> Road:
     **settings
         Settings of the chosen road (defaults in ``ROADS[name].defaults``):
 
-        - ``step``: ``height`` (m, 0.06), ``t_step`` (s, 0.5, must be > 0). A step time equal
-          to a sample time up to a relative 1e-9 counts as reached at that sample.
+        - ``step``: ``height`` (m, 0.06), ``t_step`` (s, 0.5, must be > 0), ``patch`` (m, 0:
+          the bare step, >= 0) and ``speed`` (m/s, 10.0, > 0): the step averaged over a
+          contact patch of that length, a ramp of ``patch/speed`` s. A step time equal to a
+          sample time up to a relative 1e-9 counts as reached at that sample.
         - ``sine``: ``amplitude`` (m, 0.05), ``frequency`` (Hz, 3.0, > 0 and below the
           Nyquist frequency 0.5/dt), ``t_start`` (s, 0.0, >= 0).
         - ``bump``: ``height`` (m, 0.05), ``length`` (m, 2.0, > 0), ``speed`` (m/s, 10.0,
@@ -425,16 +443,30 @@ class RoadType:
         Every setting the road accepts with its default (SI units).
     description : str
         One line for help texts.
+    kind : {'event', 'periodic', 'random'}
+        What the road stands for: a single obstacle (peaks are what matter: bump-stop
+        checks), a steady periodic input, or a random road (RMS values and their 3-sigma
+        levels are what matter: the tuning's road-holding limits apply there).
     """
 
     name: str
     generate: Callable[[np.ndarray, float, dict[str, Any]], tuple[np.ndarray, dict[str, Any]]]
     defaults: dict[str, Any]
     description: str = ""
+    kind: str = "event"
 
 
 #: The road table: name -> :class:`RoadType` (:func:`make_road` and the CLI read it).
 ROADS: dict[str, RoadType] = {}
+
+#: What a road type can stand for (:attr:`RoadType.kind`).
+ROAD_KINDS: tuple[str, ...] = ("event", "periodic", "random")
+
+
+def road_kind(name: str) -> str:
+    """The :attr:`RoadType.kind` of road type ``name`` (``'event'`` if not registered)."""
+    entry = ROADS.get(name)
+    return entry.kind if entry is not None else "event"
 
 
 def register_road(
@@ -442,8 +474,9 @@ def register_road(
     generate: Callable[[np.ndarray, float, dict[str, Any]], tuple[np.ndarray, dict[str, Any]]],
     defaults: dict[str, Any],
     description: str = "",
+    kind: str = "event",
 ) -> RoadType:
-    """Add a road type to :data:`ROADS`.
+    """Add a road type to :data:`ROADS` (``kind``: :data:`ROAD_KINDS`).
 
     Raises
     ------
@@ -456,7 +489,9 @@ def register_road(
         raise RoadError(f"name: road {name!r} is already registered")
     if not callable(generate):
         raise RoadError(f"generate: must be callable, got {type(generate).__name__}")
-    road = RoadType(name, generate, dict(defaults), description)
+    if kind not in ROAD_KINDS:
+        raise RoadError(f"kind: must be one of {', '.join(ROAD_KINDS)}, got {_fmt(kind)}")
+    road = RoadType(name, generate, dict(defaults), description, kind)
     ROADS[name] = road
     return road
 
@@ -469,14 +504,15 @@ def road_names() -> tuple[str, ...]:
 register_road(
     "step",
     lambda t, dt, s: _step(t, s),
-    {"height": 0.06, "t_step": 0.5},
-    "step of a height at a time",
+    {"height": 0.06, "t_step": 0.5, "patch": 0.0, "speed": 10.0},
+    "step of a height at a time, optionally as a tyre of a contact patch sees it",
 )
 register_road(
     "sine",
     lambda t, dt, s: _sine(t, s),
     {"amplitude": 0.05, "frequency": 3.0, "t_start": 0.0},
     "sine of an amplitude and frequency from a start time",
+    kind="periodic",
 )
 register_road(
     "bump",
@@ -489,6 +525,7 @@ register_road(
     lambda t, dt, s: _iso8608(t, t.size - 1, dt, s),
     {"road_class": "C", "speed": 20.0, "seed": 0, "n_min": 0.011, "n_max": 2.83, "fade": 0.5},
     "random road of an ISO 8608 class at a speed",
+    kind="random",
 )
 
 #: The built-in road types (:func:`road_names` includes the registered ones).

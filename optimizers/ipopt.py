@@ -228,6 +228,7 @@ def solve(
     margin_start: bool = True,
     should_stop: Callable[[], object] | None = None,
     log_file: str | Path | None = None,
+    extra_starts: list[tuple[str, np.ndarray]] | None = None,
 ) -> TuningResult:
     """Tune ``problem`` with Ipopt.
 
@@ -242,7 +243,9 @@ def solve(
         Wall-time limit per start, s.
     starts : int
         Number of starts: the nominal gains first, then points drawn uniformly in the scaled
-        box with ``numpy.random.default_rng(seed)``.
+        box with ``numpy.random.default_rng(seed)``. The result is the best feasible point
+        of all starts, and never worse than a feasible nominal start: when no start found a
+        feasible point below the nominal cost, the nominal start itself is the result.
     print_level : int
         0 silent; > 0 one line per Ipopt iteration (cost, constraint violation).
     hessian : {'limited-memory', 'exact'}
@@ -264,6 +267,9 @@ def solve(
     log_file : path, optional
         Ipopt's own iteration log (print level 5) goes to this file; the console gets one
         interpreted line per iteration (``print_level > 0``).
+    extra_starts : list of (str, array), optional
+        Further named scaled starts, tried after the nominal one (e.g. the gains equivalent
+        to another controller's tuned design); clipped to the box.
     """
     t0 = time.perf_counter()
     parts = parts or build_nlp(problem, loop, passive_loop, jit=jit)
@@ -311,7 +317,13 @@ def solve(
     solver = ca.nlpsol(solver_name, "ipopt", nlp, opts)
     z_nominal = problem.start_z() if z_start is None else np.asarray(z_start, float)
     rng = np.random.default_rng(seed)
-    candidates = [z_nominal] + [lbz + (ubz - lbz) * rng.random(lbz.size) for _ in range(starts - 1)]
+    named = [("nominal" if z_start is None else "given", z_nominal)]
+    named += [(label, np.clip(np.asarray(zx, float), lbz, ubz)) for label, zx in extra_starts or ()]
+    named += [
+        (f"random {k + 1} (seed {seed})", lbz + (ubz - lbz) * rng.random(lbz.size))
+        for k in range(starts - 1)
+    ]
+    candidates = [zx for _, zx in named]
     f0, g0, s0 = (np.array(v).ravel() for v in evaluate(z_nominal))
     history: list[dict] = []
     runs: list[dict] = []
@@ -323,7 +335,7 @@ def solve(
         if phase1 is not None:
             zs, moved = margin_feasible_start(phase1, parts, zs, lbz, ubz, first)
         progress.reset()
-        progress.label = problem.controller.name + (f" start {k}" if starts > 1 else "")
+        progress.label = problem.controller.name + (f" start {k}" if len(named) > 1 else "")
         sol = solver(x0=zs, lbx=lbz, ubx=ubz, lbg=-np.inf, ubg=1.0)
         if progress.interrupt is not None:
             raise progress.interrupt
@@ -359,6 +371,7 @@ def solve(
             picked_iter = progress.best_k
         run = {
             "start": k,
+            "start_from": named[k][0],
             "status": st["return_status"],
             "iterations": int(st["iter_count"]),
             "cost": float(f[0]),
@@ -374,6 +387,8 @@ def solve(
             best = (key, run, z, f, g, sc)
     wall = time.perf_counter() - t0
     feasible0 = is_feasible(g0)
+    if best is None and feasible0:
+        best = ((False, True, float(f0[0])), {**runs[0], "feasible": False}, z_nominal, f0, g0, s0)
     if best is None:
         run = runs[0]
         return TuningResult(
@@ -400,21 +415,39 @@ def solve(
             message="every start ended at a non-finite cost",
         )
     _, run, z, f, g, sc = best
+    feasible0 = is_feasible(g0)
+    if feasible0 and (not run["feasible"] or float(f[0]) > float(f0[0])):
+        # a tuned result is never worse than a feasible start: no start found a feasible
+        # point below the nominal cost, so the nominal start is the result
+        run = {
+            **run,
+            "feasible": True,
+            "cost": float(f0[0]),
+            "picked": "nominal start (no feasible iterate of any start was better)",
+            "picked_iter": -1,
+        }
+        z, f, g, sc = z_nominal, f0, g0, s0
     values, limits, violated = judged(parts, z)
     improved = (not feasible0) or float(f[0]) <= float(f0[0]) + 1e-12
+    kept_start = run["picked"].startswith("nominal start")
     converged = run["status"] in SUCCESS_STATUSES
-    usable_status = converged or run["status"] in LIMIT_STATUSES
+    usable_status = converged or run["status"] in LIMIT_STATUSES or kept_start
     success = usable_status and run["feasible"] and improved
     msg = ""
     if not run["feasible"]:
         msg = "result violates " + describe_violations(violated)
     elif not improved:
         msg = "result is worse than the start"
+    elif kept_start:
+        msg = (
+            "no start reached a feasible point below the nominal design's cost "
+            f"(Ipopt: {run['status']}): the result is the nominal design"
+        )
     elif not usable_status:
         msg = f"Ipopt failed ({run['status']})"
     elif not converged:
         msg = f"feasible and no worse than the start, but not converged ({run['status']})"
-    if run["picked"] != "last iterate":
+    if run["picked"] != "last iterate" and not kept_start:
         msg = (msg + "; " if msg else "") + f"result is Ipopt's {run['picked']}"
     return TuningResult(
         controller=problem.controller.name,

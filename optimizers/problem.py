@@ -7,20 +7,27 @@ with the gains as symbols.
 
 Cost: the weighted mean over scenarios of RMS body acceleration (or ISO 2631 Wk-weighted
 RMS, ``cost="iso2631_awk"``) *relative to the passive suspension on the same scenario*, so
-1.0 means "as good as passive" and each scenario counts by its weight whatever its level.
+1.0 means "as good as passive" and each scenario counts by its weight whatever its level. A
+scenario of weight 0 is a check only: its constraints hold, it does not enter the cost.
 
-Constraints (per scenario, each ``<= 1`` after normalisation), peaks aggregated with the
-Kreisselmeier-Steinhauser function ``KS(v) = max(v) + log(sum(exp(rho*(v - max v))))/rho``
-of the normalised signal (``rho = KS_RHO``), an upper bound of the true peak that is at most
-``log(N)/rho`` (4 % of the limit at N = 5000) above it:
+Constraints: upper bounds on the quantities of :mod:`optimizers.constraints` (named as the
+metrics of :mod:`models.metrics`), per scenario and plant, each ``<= 1`` after
+normalisation. :class:`Limits` poses them; two kinds (:data:`LIMIT_KINDS`):
 
-- travel: peak |zs - zu| <= the passive suspension's peak on that scenario (or a fixed
-  travel limit in m);
-- tyre lift-off: peak of k_t*(zu - zr)/static load <= 1, or the passive value where the
-  passive suspension itself already lifts off (the paper's 6 cm step does);
-- force: peak |f_a| <= f_limit (default 2000 N);
-- hydraulic power (optional, ``Limits.mean_power``): mean of P_s |Q_L| <= the limit in W,
-  |Q_L| smoothed as sqrt(Q_L^2 + Q_EPS^2).
+- ``physical`` (default): the vehicle's data. Peak |zs - zu| <= the plant's rattle space
+  (``PlantParams.rattle_space``, or ``Limits.travel`` in m) on every scenario (on the step
+  and the bump these are bump-stop checks); on random roads the RMS dynamic tyre load <=
+  ``road_holding`` (1/3) of the static load (the 3-sigma rule: the dynamic load is nearly
+  Gaussian there, so lift-off is a 3-sigma event, one-sided probability 0.13 %) and no
+  lift-off (peak k_t (zu - zr) <= the static load); peak |f_a| <= ``force`` (2000 N); peak
+  |p_L| <= P_s.
+- ``passive-relative`` (the earlier default, kept to reproduce it): peak travel and, where
+  passive lifts off, peak unloading within ``peak_allowance`` of the passive suspension's own
+  peaks on the same scenario, lift-off ratio <= 1 elsewhere, and the force.
+
+``Limits.bounds`` adds bounds of any quantity on named scenarios (the epsilon of a trade-off
+front), and ``Limits.mean_power`` the mean hydraulic supply power P_s |Q_L| (|Q_L| smoothed as
+sqrt(Q_L^2 + Q_EPS^2)).
 
 With a measurement model (a loop built with non-ideal sensors) the rollout gets the sensor
 noise of seed 0 and the loop's sensor parameters: the gains are tuned under that noise.
@@ -37,6 +44,11 @@ The valve current needs no constraint: the controller saturates it at i_max.
 Every constraint also carries its *real* value (the true peak in SI units, the grid disk
 margin, the smallest damping ratio) and its limit, :attr:`NlpParts.values`, so that a failed
 tuning names the violated constraint with numbers a user can check, not only the KS aggregate.
+
+Structure (for fast evaluators): each scenario and plant is one :class:`RolloutBlock`, the
+rollout of the loop and a Function ``post(Y)`` of the output rows it needs to that block's
+raw cost, normalised constraints and real values; the NLP is the blocks' ``post`` of their
+rollouts plus the margin constraints.
 """
 
 from __future__ import annotations
@@ -49,12 +61,27 @@ from suspension_study.models.closed_loop import ClosedLoop
 from suspension_study.models.controllers import Controller
 from suspension_study.models.margins_symbolic import N_FREQ, margin_expressions
 from suspension_study.models.parameters import PlantParams
-from suspension_study.models.roads import Road
+from suspension_study.models.roads import Road, road_kind
 from suspension_study.models.simulator import loop_inputs, road_inputs, rollout_function
+from suspension_study.optimizers.constraints import QUANTITIES, quantity
 from suspension_study.optimizers.costs import COSTS
 
-KS_RHO = 200.0  #: sharpness of the KS peak aggregate on signals normalised by their limit
 Q_EPS = 1e-7  #: m^3/s, smoothing of |Q_L| in the power constraint (0.006 L/min)
+
+#: The kinds of :class:`Limits` (module docstring).
+LIMIT_KINDS: dict[str, str] = {
+    "physical": (
+        "vehicle data: the rattle space on every scenario, road holding on random roads, the "
+        "actuator's force and pressure"
+    ),
+    "passive-relative": (
+        "the passive suspension's own peaks on each scenario, plus an allowance (the earlier "
+        "default)"
+    ),
+}
+
+#: Default road-holding limit: RMS dynamic tyre load over the static load on random roads.
+ROAD_HOLDING = 1.0 / 3.0
 
 
 class TuningError(ValueError):
@@ -63,14 +90,14 @@ class TuningError(ValueError):
 
 @dataclass(frozen=True)
 class Scenario:
-    """One road the cost is evaluated on.
+    """One road the tuning runs on.
 
     Attributes
     ----------
     name : str
     road : Road
     weight : float
-        Weight in the cost (> 0).
+        Weight in the cost (>= 0; 0: the scenario's constraints hold, it is not in the cost).
     """
 
     name: str
@@ -79,28 +106,57 @@ class Scenario:
 
 
 @dataclass(frozen=True)
-class Limits:
-    """Constraint settings.
+class Bound:
+    """An upper bound on one quantity (:data:`optimizers.constraints.QUANTITIES`).
 
     Attributes
     ----------
-    travel : 'passive' or float
-        Peak suspension deflection limit: the passive suspension's peak on each scenario, or a
-        fixed value in m.
-    tyre_lift_off : bool
-        Constrain the tyre's dynamic load (no lift-off, or no worse than passive).
+    quantity : str
+        A name of the quantity table (``rattle_space_use``, ``rms_dyn_tyre_load_ratio``,
+        ``lift_off_ratio``, ``peak_susp_defl``, ``peak_force``, ``max_pressure_ratio``).
+    upper : float
+        The bound, in the quantity's unit (> 0).
+    scenario : str or None
+        The scenario it holds on (None: every scenario).
+    """
+
+    quantity: str
+    upper: float
+    scenario: str | None = None
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Constraint settings (module docstring).
+
+    Attributes
+    ----------
+    kind : {'physical', 'passive-relative'}
+        How the peak limits are posed (:data:`LIMIT_KINDS`).
+    travel : float or None
+        Peak suspension deflection limit in m (None: the plant's rattle space with
+        ``physical``, passive's peak times ``1 + peak_allowance`` with ``passive-relative``).
+    road_holding : float or None
+        ``physical``: limit of the RMS dynamic tyre load over the static load on random
+        roads (default 1/3, the 3-sigma rule; None: none).
+    lift_off : bool
+        No tyre lift-off: ``physical``, peak k_t (zu - zr) <= static load on random roads;
+        ``passive-relative``, on every scenario (or no worse than passive where passive lifts
+        off).
     force : float or None
         Peak actuator force limit, N (None: no force constraint).
+    pressure : bool
+        Peak |p_L| <= P_s on every scenario (``physical``).
     travel_factor : float
         Multiplier of the travel limit (for Pareto sweeps; 1 = the limit itself).
     peak_allowance : float
-        Fraction by which the peaks referenced to the passive suspension (travel with
-        ``travel='passive'``, lift-off where passive lifts off) may exceed passive's, >= 0.
-        Default 0.05: the active hardware with its controller switched off already exceeds
-        passive's peaks on the 6 cm step (docs/MODEL.md), so 0 poses a problem no design of
-        some controllers can meet.
+        ``passive-relative`` only: fraction by which the peaks referenced to the passive
+        suspension may exceed passive's, >= 0 (default 0.05: the active hardware with its
+        controller switched off already exceeds passive's peaks on the 6 cm step).
     mean_power : float or None
         Limit of the mean hydraulic supply power P_s |Q_L| on every scenario, W (None: none).
+    bounds : tuple of Bound
+        Further bounds (the epsilon constraints of a trade-off front).
     disk_margin : float or None
         Smallest disk margin (skew 0) of the force loop and of the outer loop, in (0, 2)
         (None: no disk-margin constraint).
@@ -110,15 +166,40 @@ class Limits:
         Frequencies of the disk-margin grid (log-spaced, 0.01 Hz to Nyquist).
     """
 
-    travel: str | float = "passive"
-    tyre_lift_off: bool = True
+    kind: str = "physical"
+    travel: float | None = None
+    road_holding: float | None = ROAD_HOLDING
+    lift_off: bool = True
     force: float | None = 2000.0
+    pressure: bool = True
     travel_factor: float = 1.0
     peak_allowance: float = 0.05
     mean_power: float | None = None
+    bounds: tuple[Bound, ...] = ()
     disk_margin: float | None = 0.3
     min_damping: float | None = 0.1
     margin_freqs: int = N_FREQ
+
+    def describe(self) -> dict:
+        """JSON-able summary: kind, every limit by name with its value (SI units)."""
+        return {
+            "kind": self.kind,
+            "travel_m": self.travel,
+            "road_holding": self.road_holding if self.kind == "physical" else None,
+            "lift_off": self.lift_off,
+            "force_N": self.force,
+            "pressure": self.pressure if self.kind == "physical" else False,
+            "travel_factor": self.travel_factor,
+            "peak_allowance": self.peak_allowance if self.kind == "passive-relative" else None,
+            "mean_power_W": self.mean_power,
+            "bounds": [
+                {"quantity": b.quantity, "upper": b.upper, "scenario": b.scenario}
+                for b in self.bounds
+            ],
+            "disk_margin": self.disk_margin,
+            "min_damping": self.min_damping,
+            "margin_freqs": self.margin_freqs,
+        }
 
 
 @dataclass(frozen=True)
@@ -208,29 +289,11 @@ class TuningProblem:
         if not self.scenarios:
             raise TuningError("scenarios: at least one scenario is needed")
         for s in self.scenarios:
-            if not np.isfinite(s.weight) or s.weight <= 0:
-                raise TuningError(f"scenarios.{s.name}.weight: must be > 0, got {s.weight}")
-        lim = self.limits
-        if not np.isfinite(lim.travel_factor) or lim.travel_factor <= 0:
-            raise TuningError(f"limits.travel_factor: must be > 0, got {lim.travel_factor}")
-        if not np.isfinite(lim.peak_allowance) or not 0 <= lim.peak_allowance < 1:
-            raise TuningError(f"limits.peak_allowance: must be in [0, 1), got {lim.peak_allowance}")
-        if lim.force is not None and (not np.isfinite(lim.force) or lim.force <= 0):
-            raise TuningError(f"limits.force: must be > 0 N, got {lim.force}")
-        if lim.mean_power is not None and not lim.mean_power > 0:
-            raise TuningError(f"limits.mean_power: must be > 0 W, got {lim.mean_power}")
-        if lim.travel != "passive" and (
-            isinstance(lim.travel, str) or not np.isfinite(lim.travel) or lim.travel <= 0
-        ):
-            raise TuningError(f"limits.travel: must be 'passive' or > 0 m, got {lim.travel!r}")
-        if lim.disk_margin is not None and not (0 < lim.disk_margin < 2):
-            raise TuningError(f"limits.disk_margin: must be in (0, 2), got {lim.disk_margin}")
-        if lim.min_damping is not None and not (0 <= lim.min_damping < 1):
-            raise TuningError(f"limits.min_damping: must be in [0, 1), got {lim.min_damping}")
-        if isinstance(lim.margin_freqs, bool) or not isinstance(lim.margin_freqs, int):
-            raise TuningError(f"limits.margin_freqs: must be an integer, got {lim.margin_freqs!r}")
-        if lim.margin_freqs < 10:
-            raise TuningError(f"limits.margin_freqs: must be >= 10, got {lim.margin_freqs}")
+            if not np.isfinite(s.weight) or s.weight < 0:
+                raise TuningError(f"scenarios.{s.name}.weight: must be >= 0, got {s.weight}")
+        if not sum(s.weight for s in self.scenarios) > 0:
+            raise TuningError("scenarios: at least one scenario needs a weight > 0 (the cost)")
+        check_limits(self.limits, {s.name for s in self.scenarios})
 
     def start_z(self) -> np.ndarray:
         """Scaled start point."""
@@ -248,10 +311,80 @@ class TuningProblem:
         return out
 
 
-def ks_peak(v: ca.MX) -> ca.MX:
-    """Kreisselmeier-Steinhauser smooth upper bound of max(v) (v normalised, row vector)."""
-    m = ca.mmax(v)
-    return m + ca.log(ca.sum2(ca.exp(KS_RHO * (v - m)))) / KS_RHO
+def check_limits(lim: Limits, scenarios: set[str] | None = None) -> None:
+    """Raise :class:`TuningError` naming the field of a limit that cannot be posed
+    (``scenarios``: the names a bound may refer to; None: not checked)."""
+    if lim.kind not in LIMIT_KINDS:
+        raise TuningError(f"limits.kind: must be one of {', '.join(LIMIT_KINDS)}, got {lim.kind!r}")
+    if not np.isfinite(lim.travel_factor) or lim.travel_factor <= 0:
+        raise TuningError(f"limits.travel_factor: must be > 0, got {lim.travel_factor}")
+    if not np.isfinite(lim.peak_allowance) or not 0 <= lim.peak_allowance < 1:
+        raise TuningError(f"limits.peak_allowance: must be in [0, 1), got {lim.peak_allowance}")
+    for key in ("travel", "force", "mean_power", "road_holding"):
+        v = getattr(lim, key)
+        if v is not None and (isinstance(v, (bool, str)) or not np.isfinite(v) or v <= 0):
+            unit = {"travel": " m", "force": " N", "mean_power": " W"}.get(key, "")
+            raise TuningError(f"limits.{key}: must be > 0{unit}, got {v!r}")
+    if lim.disk_margin is not None and not (0 < lim.disk_margin < 2):
+        raise TuningError(f"limits.disk_margin: must be in (0, 2), got {lim.disk_margin}")
+    if lim.min_damping is not None and not (0 <= lim.min_damping < 1):
+        raise TuningError(f"limits.min_damping: must be in [0, 1), got {lim.min_damping}")
+    if isinstance(lim.margin_freqs, bool) or not isinstance(lim.margin_freqs, int):
+        raise TuningError(f"limits.margin_freqs: must be an integer, got {lim.margin_freqs!r}")
+    if lim.margin_freqs < 10:
+        raise TuningError(f"limits.margin_freqs: must be >= 10, got {lim.margin_freqs}")
+    for b in lim.bounds:
+        if b.quantity not in QUANTITIES:
+            raise TuningError(
+                f"limits.bounds: cannot bound {b.quantity!r} (allowed: {', '.join(QUANTITIES)})"
+            )
+        if not np.isfinite(b.upper) or b.upper <= 0:
+            raise TuningError(f"limits.bounds.{b.quantity}: must be > 0, got {b.upper}")
+        if b.scenario is not None and scenarios is not None and b.scenario not in scenarios:
+            raise TuningError(
+                f"limits.bounds.{b.quantity}: unknown scenario {b.scenario!r} "
+                f"(allowed: {', '.join(sorted(scenarios))})"
+            )
+
+
+@dataclass(frozen=True, eq=False)
+class RolloutBlock:
+    """One scenario at one plant (or several, mapped): its rollout and what the NLP reads.
+
+    ``post(Y) -> (raw_costs, constraints, values)`` takes the output rows :attr:`rows` of
+    the rollout (``len(rows) x (N * n_params)``, the plants side by side) and returns the
+    raw cost of each plant (m/s^2), the normalised constraints (each ``<= 1``) and their
+    real values, in the order of the block's slice of :attr:`NlpParts.constraint_names`.
+
+    Attributes
+    ----------
+    scenario : Scenario
+    params : tuple of PlantParams
+        The plants the rollout is mapped over (one column each).
+    rollout : casadi.Function
+        ``(x0, W, p, g) -> (X, Y)`` over the scenario's N periods (mapped over the plants
+        when there are several).
+    x0, w : numpy.ndarray
+        Initial state and input rows of the rollout.
+    p : numpy.ndarray
+        Plant parameter vector(s), ``n_p x n_params``.
+    rows : tuple of int
+        Indices of the rollout's outputs ``post`` reads.
+    post : casadi.Function
+    cost_weights : numpy.ndarray
+        Weight of each plant's raw cost in the NLP cost (weight / total weight / passive's
+        value / number of plants).
+    """
+
+    scenario: Scenario
+    params: tuple[PlantParams, ...]
+    rollout: ca.Function
+    x0: np.ndarray
+    w: np.ndarray
+    p: np.ndarray
+    rows: tuple[int, ...]
+    post: ca.Function
+    cost_weights: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -284,6 +417,14 @@ class NlpParts:
         :func:`optimizers.ipopt.solve`).
     margin_names : tuple of str
         ``disk_margin[...]`` / ``min_damping`` for each entry of ``margin_constraints``.
+    blocks : tuple of RolloutBlock
+        The rollouts behind the cost and the peak constraints (module docstring); their
+        constraints come first, in block order, then the margin constraints.
+    gains : casadi.MX
+        The loop's gain vector ``g`` as a function of ``z``.
+    quantities : tuple of str
+        For each constraint, the quantity it bounds (:mod:`optimizers.constraints`, or
+        ``disk_margin`` / ``min_damping`` / ``mean_hydraulic_power``).
     """
 
     z: ca.MX
@@ -297,6 +438,9 @@ class NlpParts:
     senses: tuple[str, ...] = ()
     margin_constraints: ca.MX = field(default_factory=lambda: ca.MX(0, 1))
     margin_names: tuple[str, ...] = ()
+    blocks: tuple[RolloutBlock, ...] = ()
+    gains: ca.MX = field(default_factory=lambda: ca.MX(0, 1))
+    quantities: tuple[str, ...] = ()
 
 
 def passive_reference(
@@ -318,6 +462,110 @@ def passive_reference(
     }
 
 
+@dataclass(frozen=True)
+class _Posed:
+    """One bound as posed on one scenario and plant: quantity, limit, constraint name."""
+
+    quantity: str
+    limit: float
+    name: str
+
+
+def _fmt_limit(q: str, limit: float, params: PlantParams) -> str:
+    unit = quantity(q).unit
+    text = f"{limit:.4g}" + ("" if unit == "1" else f" {unit}")
+    if q == "rattle_space_use":
+        return f"peak |zs-zu| <= {limit * params.rattle_space:.4g} m ({text} x rattle space)"
+    if q == "peak_susp_defl":
+        return f"peak |zs-zu| <= {text}"
+    if q == "lift_off_ratio":
+        return f"k_t(zu-zr)/static load <= {text}"
+    if q == "rms_dyn_tyre_load_ratio":
+        return f"RMS dyn. tyre load/static <= {text}"
+    if q == "peak_force":
+        return f"peak |f_a| <= {text}"
+    if q == "max_pressure_ratio":
+        return f"peak |p_L| <= {text} P_s"
+    return f"{q} <= {text}"
+
+
+def posed_bounds(
+    lim: Limits, scenario: Scenario, params: PlantParams, ref: dict[str, float], tag: str
+) -> list[_Posed]:
+    """The bounds ``lim`` puts on one scenario and plant (``ref``: passive's values there)."""
+    out: list[tuple[str, str, float]] = []  # (constraint head, quantity, limit)
+    random_road = road_kind(scenario.road.name) == "random"
+    if lim.kind == "physical":
+        if lim.travel is None:
+            out.append(("travel", "rattle_space_use", lim.travel_factor))
+        else:
+            out.append(("travel", "peak_susp_defl", lim.travel * lim.travel_factor))
+        if random_road and lim.road_holding is not None:
+            out.append(("road_holding", "rms_dyn_tyre_load_ratio", float(lim.road_holding)))
+        if random_road and lim.lift_off:
+            out.append(("lift_off", "lift_off_ratio", 1.0))
+        if lim.force is not None:
+            out.append(("force", "peak_force", float(lim.force)))
+        if lim.pressure:
+            out.append(("pressure", "max_pressure_ratio", 1.0))
+    else:
+        allow = 1.0 + lim.peak_allowance
+        travel = allow * ref["peak_susp_defl"] if lim.travel is None else float(lim.travel)
+        out.append(("travel", "peak_susp_defl", travel * lim.travel_factor))
+        if lim.lift_off:
+            lift_ref = ref["lift_off_ratio"]
+            out.append(("lift_off", "lift_off_ratio", allow * lift_ref if lift_ref > 1 else 1.0))
+        if lim.force is not None:
+            out.append(("force", "peak_force", float(lim.force)))
+    for b in lim.bounds:
+        if b.scenario is None or b.scenario == scenario.name:
+            out.append((f"bound.{b.quantity}", b.quantity, float(b.upper)))
+    return [
+        _Posed(q, limit, f"{head}[{tag}] ({_fmt_limit(q, limit, params)})")
+        for head, q, limit in out
+    ]
+
+
+def _post_function(
+    loop: ClosedLoop,
+    problem: TuningProblem,
+    scenario: Scenario,
+    posed: list[list[_Posed]],
+    n: int,
+) -> tuple[ca.Function, tuple[int, ...]]:
+    """``post(Y) -> (raw costs, constraints, values)`` of one block and the rows it reads."""
+    names = loop.output_names
+    signals = {"zs_ddot"}
+    for plant in posed:
+        for b in plant:
+            signals.update(QUANTITIES[b.quantity].signals)
+    if problem.limits.mean_power is not None:
+        signals.add("q_valve")
+    rows = tuple(sorted(names.index(sg) for sg in signals))
+    y = ca.MX.sym("Y", len(rows), n * len(problem.params))
+    raw, cons, vals = [], [], []
+    for k, params in enumerate(problem.params):
+        r = {names[i]: y[j, k * n : (k + 1) * n] for j, i in enumerate(rows)}
+        raw.append(COSTS[problem.cost].symbolic(r["zs_ddot"], scenario.road.dt))
+        for b in posed[k]:
+            q = QUANTITIES[b.quantity]
+            cons.append(q.normalised(r, params, b.limit))
+            vals.append(q.value(r, params))
+        if problem.limits.mean_power is not None:
+            q_abs = ca.sqrt(r["q_valve"] ** 2 + Q_EPS**2)
+            mean_p = params.P_s * ca.sum2(q_abs) / n
+            cons.append(mean_p / problem.limits.mean_power)
+            vals.append(mean_p)
+    post = ca.Function(
+        f"post_{scenario.name.replace('-', '_')}",
+        [y],
+        [ca.vertcat(*raw), ca.vertcat(*cons), ca.vertcat(*vals)],
+        ["Y"],
+        ["raw_costs", "constraints", "values"],
+    )
+    return post, rows
+
+
 def build_nlp(
     problem: TuningProblem, loop: ClosedLoop, passive_loop: ClosedLoop, jit: bool = False
 ) -> NlpParts:
@@ -330,82 +578,68 @@ def build_nlp(
     Raises
     ------
     TuningError
-        If the limits are infeasible before solving (e.g. a fixed travel limit below what the
-        road itself imposes at t = 0, or non-positive reference values).
+        If the limits are infeasible before solving (e.g. non-positive reference values).
     """
     z = ca.MX.sym("z", len(problem.decisions))
     g_values = dict(problem.fixed_gains)
     for i, d in enumerate(problem.decisions):
         g_values[d.name] = d.from_z(z[i])
     g = ca.vertcat(*[g_values[n] for n in loop.controller.gain_names], loop.sensors.vector())
-    names = loop.output_names
-    i_acc, i_susp = names.index("zs_ddot"), names.index("susp_defl")
-    i_tyre, i_force = names.index("tyre_defl"), names.index("force")
     total_w = sum(s.weight for s in problem.scenarios)
+    n_par = len(problem.params)
     cost = 0
-    cons, cons_names, raw, reference = [], [], [], {}
+    cons, cons_names, raw, reference, quantities = [], [], [], {}, []
     values, limits, senses = [], [], []
+    blocks = []
     for s in problem.scenarios:
         w = loop_inputs(loop, s.road)
         n = w.shape[1]
         roll = rollout_function(loop, n, jit)
         x0 = loop.initial_state(float(s.road.z_r[0]))
-        n_par = len(problem.params)
-        if n_par == 1:
-            _, y_all = roll(x0, w, problem.params[0].to_vector(), g)
-        else:
-            # robust tuning: all parameter sets in one mapped call
-            p_cols = np.column_stack([q.to_vector() for q in problem.params])
-            _, y_all = roll.map(n_par)(x0, w, p_cols, g)
+        p_cols = np.column_stack([q.to_vector() for q in problem.params])
+        if n_par > 1:  # robust tuning: all parameter sets in one mapped call
+            roll = roll.map(n_par)
+        posed, weights = [], []
         for k, params in enumerate(problem.params):
             ref = passive_reference(passive_loop, s, params, problem.cost)
             reference[f"{s.name}#{k}"] = ref
             if not ref["cost"] > 0:
                 raise TuningError(
                     f"scenarios.{s.name}: the passive suspension's cost is {ref['cost']:.3g} on "
-                    "this road (a flat road?); the relative cost and the travel limit are undefined"
+                    "this road (a flat road?); the relative cost is undefined"
                 )
-            if problem.limits.travel == "passive" and not ref["peak_susp_defl"] > 0:
+            if problem.limits.kind == "passive-relative" and not ref["peak_susp_defl"] > 0:
                 raise TuningError(
-                    f"limits.travel: the passive travel on {s.name} is 0, 'passive' is infeasible"
+                    f"limits.travel: the passive travel on {s.name} is 0, a limit relative to "
+                    "it is infeasible"
                 )
-            y = y_all if n_par == 1 else y_all[:, k * n : (k + 1) * n]
-            value = COSTS[problem.cost].symbolic(y[i_acc, :], s.road.dt)
-            raw.append(value)
-            cost = cost + s.weight / total_w / len(problem.params) * value / ref["cost"]
-            tag = f"{s.name}#{k}" if len(problem.params) > 1 else s.name
-            lim = problem.limits
-            allow = 1.0 + lim.peak_allowance
-            travel = allow * ref["peak_susp_defl"] if lim.travel == "passive" else float(lim.travel)
-            travel *= lim.travel_factor
-            cons.append(ks_peak((y[i_susp, :] / travel) ** 2))
-            cons_names.append(f"travel[{tag}] (peak |zs-zu| <= {travel:.4g} m)")
-            values.append(ca.mmax(ca.fabs(y[i_susp, :])))
-            limits.append(travel)
-            senses.append("<=")
-            if lim.tyre_lift_off:
-                lift_ref = ref["lift_off_ratio"]
-                lift_lim = allow * lift_ref if lift_ref > 1 else 1.0
-                lift = params.k_t * y[i_tyre, :] / params.static_tyre_load / lift_lim
-                cons.append(ks_peak(lift))
-                cons_names.append(f"lift_off[{tag}] (k_t(zu-zr)/static load <= {lift_lim:.3g})")
-                values.append(ca.mmax(lift) * lift_lim)
-                limits.append(lift_lim)
+            tag = f"{s.name}#{k}" if n_par > 1 else s.name
+            posed.append(posed_bounds(problem.limits, s, params, ref, tag))
+            weights.append(s.weight / total_w / n_par / ref["cost"])
+        post, rows = _post_function(loop, problem, s, posed, n)
+        block = RolloutBlock(
+            s, tuple(problem.params), roll, x0, w, p_cols, rows, post, np.array(weights)
+        )
+        blocks.append(block)
+        _, y_all = roll(x0, w, p_cols if n_par > 1 else p_cols[:, 0], g)
+        b_raw, b_cons, b_vals = post(y_all[list(rows), :])
+        raw.append(b_raw)
+        cost = cost + ca.dot(ca.DM(block.cost_weights), b_raw)
+        cons.append(b_cons)
+        values.append(b_vals)
+        for k in range(n_par):
+            for b in posed[k]:
+                cons_names.append(b.name)
+                limits.append(b.limit)
                 senses.append("<=")
-            if lim.force is not None:
-                cons.append(ks_peak((y[i_force, :] / lim.force) ** 2))
-                cons_names.append(f"force[{tag}] (peak |f_a| <= {lim.force:g} N)")
-                values.append(ca.mmax(ca.fabs(y[i_force, :])))
-                limits.append(float(lim.force))
+                quantities.append(b.quantity)
+            if problem.limits.mean_power is not None:
+                tag = f"{s.name}#{k}" if n_par > 1 else s.name
+                mp = problem.limits.mean_power
+                cons_names.append(f"power[{tag}] (mean P_s|Q_L| <= {mp:g} W)")
+                limits.append(float(mp))
                 senses.append("<=")
-            if lim.mean_power is not None:
-                q_abs = ca.sqrt(y[names.index("q_valve"), :] ** 2 + Q_EPS**2)
-                mean_p = params.P_s * ca.sum2(q_abs) / n
-                cons.append(mean_p / lim.mean_power)
-                cons_names.append(f"power[{tag}] (mean P_s|Q_L| <= {lim.mean_power:g} W)")
-                values.append(mean_p)
-                limits.append(float(lim.mean_power))
-                senses.append("<=")
+                quantities.append("mean_hydraulic_power")
     lim = problem.limits
     margin_sets = tuple(problem.params) + tuple(problem.margin_params)
     margin_cons: list[ca.MX] = []
@@ -422,12 +656,13 @@ def build_nlp(
                 tag = f"#{params.name}"
             margin_cons.append(me.constraints)
             margin_names.extend(me.names)
+            cons.append(me.constraints)
+            values.append(me.values)
             for j, name in enumerate(me.names):
-                cons.append(me.constraints[j])
                 cons_names.append(f"{name}{tag} (>= {me.limits[j]:g})")
-                values.append(me.values[j])
                 limits.append(me.limits[j])
                 senses.append(">=")
+                quantities.append(name.split("[")[0])
     return NlpParts(
         z=z,
         cost=cost,
@@ -440,6 +675,9 @@ def build_nlp(
         senses=tuple(senses),
         margin_constraints=ca.vertcat(*margin_cons),
         margin_names=tuple(margin_names),
+        blocks=tuple(blocks),
+        gains=g,
+        quantities=tuple(quantities),
     )
 
 
@@ -489,18 +727,3 @@ def describe_violations(viol: list[dict]) -> str:
                 f"aggregate is {v['normalised']:.4f} > 1"
             )
     return "; ".join(parts)
-
-
-def _filter_mx(u: ca.MX, a, b, c, d) -> ca.MX:
-    """Apply a discrete state-space filter to a 1 x N MX signal (via mapaccum)."""
-    nx = a.shape[0]
-    xs = ca.MX.sym("xs", nx)
-    us = ca.MX.sym("us")
-    step = ca.Function(
-        "wk_step",
-        [xs, us],
-        [ca.mtimes(ca.DM(a), xs) + ca.DM(b) * us, ca.mtimes(ca.DM(c), xs) + ca.DM(d) * us],
-    )
-    roll = step.mapaccum("wk_roll", u.shape[1])
-    _, yw = roll(ca.DM.zeros(nx), u)
-    return yw

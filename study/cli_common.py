@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from suspension_study.models.parameters import TYRES
 from suspension_study.models.roads import Road, RoadError, make_road, road_names
 from suspension_study.models.sensors import SensorError, SensorSet, load_sensors
 from suspension_study.study.config import gains_file_meta, load_gains_file, load_params
@@ -135,7 +136,15 @@ def common_options() -> argparse.ArgumentParser:
     g.add_argument(
         "--exact",
         action="store_true",
-        help="use the exact sign/square root in the valve flow instead of the smooth ones",
+        help="use the exact sign/square root in the valve flow and the exact corner of the "
+        "unilateral tyre instead of the smooth ones",
+    )
+    g.add_argument(
+        "--tyre",
+        choices=tuple(TYRES),
+        default=None,
+        help="tyre contact law (default: the parameter set's, unilateral): "
+        + "; ".join(f"{k}: {v}" for k, v in TYRES.items()),
     )
     g.add_argument(
         "--sensors",
@@ -211,7 +220,15 @@ def road_options(p: argparse.ArgumentParser, default: str | None = "step") -> No
         "--speed",
         type=positive_float,
         metavar="M/S",
-        help="vehicle speed over a bump or ISO 8608 road, m/s (default 10 bump, 20 iso8608)",
+        help="vehicle speed over a step, bump or ISO 8608 road, m/s (default 10 step and "
+        "bump, 20 iso8608)",
+    )
+    g.add_argument(
+        "--patch",
+        type=nonneg_float,
+        metavar="M",
+        help="step: length of the tyre's contact patch, m; the step is averaged over it (a "
+        "ramp of patch/speed s; default 0, the bare step)",
     )
     g.add_argument(
         "--seed",
@@ -233,6 +250,7 @@ def road_settings(args: argparse.Namespace) -> dict[str, Any]:
         "road_class": args.road_class,
         "speed": args.speed,
         "seed": args.seed,
+        "patch": getattr(args, "patch", None),
     }
     return {k: v for k, v in pairs.items() if v is not None}
 
@@ -249,6 +267,8 @@ def run_title(road, args: argparse.Namespace, params_name: str) -> str:
         what = f"sine {1e3 * st.get('amplitude', 0):g} mm at {st.get('frequency'):g} Hz"
     elif road.name == "step":
         what = f"step {1e3 * st.get('height', 0):g} mm at {st.get('t_step'):g} s"
+        if st.get("patch"):
+            what += f" (over a {1e3 * st['patch']:g} mm patch at {st['speed']:g} m/s)"
     elif road.name == "bump":
         what = f"bump {1e3 * st.get('height', 0):g} mm"
     else:
@@ -271,6 +291,7 @@ _ROAD_OPTIONS = {
     "road_class": "road-class",
     "speed": "speed",
     "seed": "seed",
+    "patch": "patch",
     "duration": "duration",
     "dt": "dt",
     "fade": "duration",
@@ -320,8 +341,11 @@ def settings_from_args(args: argparse.Namespace) -> RunSettings:
         raise UserError(
             f"gains: {args.gains} was tuned at dt = {meta['dt']:g} s, but --dt is {args.dt:g} s"
         )
+    params = load_params(args.params)
+    if getattr(args, "tyre", None) and args.tyre != params.tyre:
+        params = params.with_values(tyre=args.tyre)
     return RunSettings(
-        params=load_params(args.params),
+        params=params,
         dt=args.dt,
         n_sub=args.substeps,
         smooth=not args.exact,

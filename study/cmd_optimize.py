@@ -13,6 +13,7 @@ import pandas as pd
 import tomli_w
 from suspension_study.models import registry
 from suspension_study.optimizers.costs import cost_names
+from suspension_study.optimizers.problem import LIMIT_KINDS
 from suspension_study.optimizers.result import TuningResult
 from suspension_study.reports.figures import convergence_figure, pareto_figure, save
 from suspension_study.study import gainsfile
@@ -30,6 +31,7 @@ from suspension_study.study.output import OutputDir, versions, write_json
 from suspension_study.study.runs import RunSettings
 from suspension_study.study.tables import format_table
 from suspension_study.study.tuning import (
+    DEFAULT_MARGIN_PLANTS,
     SolverOptions,
     TuningConfig,
     load_tuning_config,
@@ -54,12 +56,15 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
         help="tune controller gains with Ipopt (exact gradients through the simulation)",
         description="Tune the gains of one or all controllers with Ipopt against the weighted "
         "mean RMS body acceleration relative to passive (1.0 = passive) over the scenarios "
-        "(default: paper step, paper sine, ISO 8608 class C at 20 m/s; 5 s each), subject to "
-        "peak suspension travel <= passive, no tyre lift-off (or no worse than passive where "
-        "passive lifts off), |f_a| <= 2000 N. Writes gains.toml, result.json, history.csv, "
-        "convergence.png, manifest.json. gains.toml keeps the sections of controllers not "
-        "tuned now; "
-        "a run that fails writes its record to --out/failed/ and leaves the rest unchanged.",
+        "(default: a 6 cm kerb, the paper's sine, ISO 8608 class C at 20 m/s; 5 s each; a "
+        "1 - cos bump as a check), subject to the vehicle's limits (default --limits "
+        "physical): peak suspension travel within the plant's rattle space on every "
+        "scenario, RMS dynamic tyre load <= 1/3 of the static load and no tyre lift-off on "
+        "the random road, |f_a| <= 2000 N, |p_L| <= P_s, and disk margins >= 0.3 and pole "
+        f"damping >= 0.1 at the nominal plant and {DEFAULT_MARGIN_PLANTS} scattered ones. "
+        "Writes gains.toml, result.json, history.csv, convergence.png, manifest.json. "
+        "gains.toml keeps the sections of controllers not tuned now; a run that fails writes "
+        "its record to --out/failed/ and leaves the rest unchanged.",
     )
     p.add_argument(
         "--controller",
@@ -84,9 +89,27 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
         help="cost: RMS body acceleration (default) or ISO 2631 Wk-weighted RMS",
     )
     p.add_argument(
+        "--limits",
+        choices=tuple(LIMIT_KINDS),
+        default=None,
+        help="how the limits are posed: "
+        + "; ".join(f"{k}: {v}" for k, v in LIMIT_KINDS.items())
+        + " (default physical)",
+    )
+    p.add_argument(
         "--travel",
-        metavar="passive|M",
-        help="peak suspension travel limit: 'passive' (default) or a value in m",
+        type=positive_float,
+        metavar="M",
+        help="peak suspension travel limit in m on every scenario (default: the parameter "
+        "set's rattle_space with --limits physical, passive's peak + --peak-allowance with "
+        "passive-relative)",
+    )
+    p.add_argument(
+        "--road-holding",
+        type=positive_float,
+        metavar="R",
+        help="limit of the RMS dynamic tyre load over the static load on random roads "
+        "(default 1/3: the 3-sigma rule for lift-off)",
     )
     p.add_argument(
         "--force-limit",
@@ -105,9 +128,9 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
         "--peak-allowance",
         type=_margin_arg(1.0),
         metavar="F",
-        help="fraction by which peak travel and tyre lift-off may exceed passive's where they "
-        "are referenced to passive (default 0.05: the active hardware with its controller off "
-        "already exceeds passive's peaks, see docs/MODEL.md)",
+        help="--limits passive-relative: fraction by which peak travel and tyre lift-off may "
+        "exceed passive's where they are referenced to passive (default 0.05: the active "
+        "hardware with its controller off already exceeds passive's peaks, docs/MODEL.md)",
     )
     p.add_argument(
         "--disk-margin",
@@ -179,11 +202,18 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
     )
     p.add_argument(
         "--margin-plants",
-        type=positive_int,
+        type=bounded_int(0, 1000),
+        default=DEFAULT_MARGIN_PLANTS,
         metavar="M",
-        help="margin-robust tuning: the disk-margin and damping constraints also hold at M "
-        "plants drawn (Latin hypercube, --seed) from the scatter; cost and peaks at the "
-        "nominal plant (cheap: no simulation at those plants; study run uses it)",
+        help="the disk-margin and damping constraints also hold at M plants drawn (Latin "
+        "hypercube, --seed) from the scatter; cost and peaks at the nominal plant (cheap: no "
+        f"simulation at those plants; default {DEFAULT_MARGIN_PLANTS}, as study run)",
+    )
+    p.add_argument(
+        "--nominal-margins",
+        action="store_true",
+        help="quick tuning: the margins at the nominal plant only (--margin-plants 0); the "
+        "tuned loops may then be fragile on scattered plants",
     )
     p.add_argument(
         "--scatter",
@@ -238,19 +268,12 @@ def _config(args: argparse.Namespace) -> TuningConfig:
     for opt, key in ((args.disk_margin, "disk_margin"), (args.min_damping, "min_damping")):
         if opt is not None:
             lim = replace(lim, **{key: None if opt == 0 else opt})
+    if args.limits is not None:
+        lim = replace(lim, kind=args.limits)
     if args.travel is not None:
-        if args.travel == "passive":
-            travel: str | float = "passive"
-        else:
-            try:
-                travel = float(args.travel)
-            except ValueError:
-                raise UserError(
-                    f"travel: must be 'passive' or a number in m, got {args.travel!r}"
-                ) from None
-            if not travel > 0 or travel == float("inf"):
-                raise UserError(f"travel: must be > 0 m, got {args.travel}")
-        lim = replace(lim, travel=travel)
+        lim = replace(lim, travel=args.travel)
+    if args.road_holding is not None:
+        lim = replace(lim, road_holding=args.road_holding)
     if args.force_limit:
         lim = replace(lim, force=args.force_limit)
     if getattr(args, "peak_allowance", None) is not None:
@@ -310,7 +333,7 @@ def solver_options(args: argparse.Namespace) -> SolverOptions:
         robust=args.robust,
         scatter=args.scatter,
         pareto=args.pareto,
-        margin_plants=args.margin_plants,
+        margin_plants=0 if args.nominal_margins else args.margin_plants,
     )
 
 
@@ -401,7 +424,7 @@ def run(args: argparse.Namespace) -> int:
                     "cost": cfg.cost,
                     "duration": cfg.duration,
                     "scenarios": list(cfg.scenarios),
-                    "limits": cfg.limits.__dict__,
+                    "limits": cfg.limits.describe(),
                 },
                 "controllers": {
                     n: {

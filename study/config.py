@@ -15,6 +15,7 @@ from suspension_study.models.parameters import (
     PARAM_NAMES,
     PARAM_UNITS,
     PARAMETER_SETS,
+    TYRES,
     ParameterError,
     PlantParams,
     get_params,
@@ -41,7 +42,9 @@ def load_params(spec: str) -> PlantParams:
 
     The file may name its base set with ``base = "paper"`` (default ``paper``) and give
     values either at top level or in a ``[params]`` table, SI units, names as in
-    :data:`models.parameters.PARAM_NAMES`. An optional ``[provenance]`` table of
+    :data:`models.parameters.PARAM_NAMES` and ``LIMIT_NAMES`` (``i_max``, ``rattle_space``),
+    and the tyre contact law ``tyre = "unilateral"`` or ``"linear"``. An optional
+    ``[provenance]`` table of
     name = "text" says where values come from (``study identify`` writes one).
 
     Raises
@@ -69,9 +72,12 @@ def load_params(spec: str) -> PlantParams:
     if not isinstance(provenance, dict):
         raise UserError('params.provenance: must be a table of name = "text"')
     for k, v in provenance.items():
-        if k not in PARAM_NAMES or not isinstance(v, str):
+        if k not in (*PARAM_NAMES, *LIMIT_NAMES, "tyre") or not isinstance(v, str):
             raise UserError(f'params.provenance.{k}: must be a plant parameter name = "text"')
     values = {**data, **table}
+    tyre = values.pop("tyre", None)
+    if tyre is not None and tyre not in TYRES:
+        raise UserError(f"params.tyre: must be one of {', '.join(TYRES)}, got {tyre!r}")
     for k, v in values.items():
         if k not in PARAM_NAMES and k not in LIMIT_NAMES:
             allowed = ", ".join((*PARAM_NAMES, *LIMIT_NAMES))
@@ -83,6 +89,8 @@ def load_params(spec: str) -> PlantParams:
         _check_plausible(k, float(v), base)
     try:
         params = base.with_values(name=path.stem, **{k: float(v) for k, v in values.items()})
+        if tyre is not None:
+            params = params.with_values(tyre=tyre)
     except ParameterError as exc:
         raise UserError(f"params.{exc}") from None
     if provenance:

@@ -14,6 +14,7 @@ from suspension_study.models.controllers import ControllerError
 from suspension_study.models.metrics import (
     actuator_metrics,
     hydraulic_power_metrics,
+    mechanical_power_metrics,
     ride_metrics,
 )
 from suspension_study.models.parameters import PlantParams
@@ -63,6 +64,7 @@ class RunSettings:
                 "name": self.params.name,
                 **self.params.as_dict(),
                 **self.params.limits(),
+                "tyre": self.params.tyre,
             },
             "provenance": dict(self.params.provenance),
             "dt": self.dt,
@@ -126,7 +128,41 @@ def run_controller(
         )
     except SimulationError as exc:
         raise RunFailed(f"{name} on {road.name}: {exc}") from None
-    return res, metrics_of(res, settings.params, road_speed(road))
+    metrics = metrics_of(res, settings.params, road_speed(road))
+    if loop.controller.step is not None and name != IDLE_CONTROLLER:
+        idle = idle_hydraulic_power(road, settings)
+        metrics["mean_hydraulic_power_above_idle"] = metrics["mean_hydraulic_power"] - idle
+    return res, metrics
+
+
+#: The zero-command hardware: the designed force loop alone with its force command at zero.
+IDLE_CONTROLLER = "force-tracking"
+_IDLE: dict[tuple, float] = {}
+
+
+def idle_hydraulic_power(road: Road, settings: RunSettings) -> float:
+    """Mean hydraulic power (W) of the zero-command hardware on ``road``: the actuator and
+    its designed force loop with the force command held at zero (cached per road and
+    settings). A controller's ``mean_hydraulic_power_above_idle`` subtracts it: the supply
+    pays P_s |Q_L| for the flow the piston's passive motion forces through the valve too."""
+    key = (
+        road.z_r.tobytes(),
+        road.dt,
+        settings.params,
+        settings.params.tyre,
+        settings.dt,
+        settings.n_sub,
+        settings.smooth,
+        settings.sensors,
+        settings.noise_seed,
+    )
+    if key not in _IDLE:
+        if len(_IDLE) > 64:
+            _IDLE.clear()
+        idle_settings = dataclasses.replace(settings, gains={})
+        _, metrics = run_controller(IDLE_CONTROLLER, road, idle_settings, ref=0.0)
+        _IDLE[key] = metrics["mean_hydraulic_power"]
+    return _IDLE[key]
 
 
 #: The largest number of RK4 sub-steps the command line accepts (cli_common.MAX_SUBSTEPS).
@@ -210,9 +246,10 @@ def metrics_of(
     """Ride metrics (models.metrics.ride_metrics) of a simulation result, plus actuator use.
 
     Adds the actuator use of :func:`models.metrics.actuator_metrics`: ``max_valve_current``
-    (A) and ``max_pressure_ratio`` = max |p_L| / P_s, and the hydraulic power of
+    (A) and ``max_pressure_ratio`` = max |p_L| / P_s, the hydraulic power of
     :func:`models.metrics.hydraulic_power_metrics` (``energy_per_km`` only for a road with a
-    speed: iso8608, bump).
+    speed: iso8608, bump) and the mechanical power of
+    :func:`models.metrics.mechanical_power_metrics`.
     """
     out = ride_metrics(
         res.t,
@@ -224,9 +261,12 @@ def metrics_of(
         params.m_s,
         params.m_u,
         params.k_t,
+        dyn_tyre_load=res["dyn_tyre_load"],
+        rattle_space=params.rattle_space,
     )
     act = actuator_metrics(res["i_v"], res["p_L"], params.P_s)
     power = hydraulic_power_metrics(res["q_valve"], params.P_s, speed)
+    mech = mechanical_power_metrics(res["force"], res["zs_dot"] - res["zu_dot"])
     if not np.isfinite(speed):
         del power["energy_per_km"]  # no speed, no distance (and no NaN in metrics.json)
-    return {**out, **{k: float(v) for k, v in {**act, **power}.items()}}
+    return {**out, **{k: float(v) for k, v in {**act, **power, **mech}.items()}}

@@ -42,6 +42,10 @@ SCENARIOS: dict[str, Scenario] = {}
 #: The scenarios of ``study run``, ``study optimize`` and ``study montecarlo`` by default.
 DEFAULT_SCENARIOS: tuple[str, ...] = ("step", "sine", "iso8608")
 
+#: Scenarios ``study optimize`` checks the limits on without putting them in the cost
+#: (weight 0): the bump is a bump-stop check like the step.
+CHECK_SCENARIOS: tuple[str, ...] = ("bump",)
+
 #: Option of ``study compare`` for each road setting (the start time has one option).
 _COMPARE_OPTIONS: dict[str, str] = {
     "height": "--height",
@@ -53,6 +57,7 @@ _COMPARE_OPTIONS: dict[str, str] = {
     "road_class": "--road-class",
     "speed": "--speed",
     "seed": "--seed",
+    "patch": "--patch",
 }
 
 
@@ -114,15 +119,29 @@ def compare_args(name: str) -> tuple[str, ...]:
     return tuple(out)
 
 
-def tuning_scenarios(names: tuple[str, ...] = DEFAULT_SCENARIOS) -> tuple[dict[str, Any], ...]:
-    """Scenarios ``names`` as ``study optimize`` config entries (equal weights)."""
+def tuning_scenarios(
+    names: tuple[str, ...] = DEFAULT_SCENARIOS, checks: tuple[str, ...] = CHECK_SCENARIOS
+) -> tuple[dict[str, Any], ...]:
+    """Scenarios ``names`` as ``study optimize`` config entries (equal weights), then the
+    check-only scenarios ``checks`` (weight 0: their limits hold, they are not in the cost)."""
     return tuple(
-        {"name": n, "road": scenario(n).road, "weight": 1.0, "settings": dict(scenario(n).settings)}
-        for n in names
+        {
+            "name": n,
+            "road": scenario(n).road,
+            "weight": 0.0 if n in checks and n not in names else 1.0,
+            "settings": dict(scenario(n).settings),
+        }
+        for n in (*names, *(c for c in checks if c not in names))
     )
 
 
-register_scenario("step", "step", {"height": 0.06, "t_step": 0.5}, "6 cm step at 0.5 s")
+register_scenario(
+    "step",
+    "step",
+    {"height": 0.06, "t_step": 0.5, "patch": 0.15, "speed": 10.0},
+    "6 cm step (a kerb) at 0.5 s, driven onto at 10 m/s by a tyre of a 0.15 m contact patch "
+    "(a 15 ms ramp); the paper's bare step is --patch 0",
+)
 register_scenario(
     "sine", "sine", {"amplitude": 0.05, "frequency": 3.0, "t_start": 0.0}, "5 cm, 3 Hz sine"
 )
@@ -132,4 +151,10 @@ register_scenario(
     {"road_class": "C", "speed": 20.0, "seed": 1},
     "ISO 8608 class C road at 20 m/s (road seed 1, as in compare and optimize; class and "
     "speed scatter if configured)",
+)
+register_scenario(
+    "bump",
+    "bump",
+    {"height": 0.05, "length": 2.0, "speed": 10.0, "t_start": 0.5},
+    "1 - cos bump, 5 cm over 2 m at 10 m/s (a bump-stop check of the tuning)",
 )

@@ -5,7 +5,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -20,11 +20,14 @@ from suspension_study.optimizers.ipopt import solve
 from suspension_study.optimizers.margins import margin_verdict, verdict_at_plants
 from suspension_study.optimizers.powell import solve_powell
 from suspension_study.optimizers.problem import (
+    LIMIT_KINDS,
+    Bound,
     Decision,
     Limits,
     Scenario,
     TuningError,
     TuningProblem,
+    check_limits,
 )
 from suspension_study.optimizers.result import TuningResult
 from suspension_study.study import signals
@@ -66,7 +69,22 @@ class TuningConfig:
     limits: Limits = field(default_factory=Limits)
 
 
-_LIMIT_KEYS = ("travel", "force", "tyre_lift_off", "peak_allowance", "disk_margin", "min_damping")
+_LIMIT_KEYS = (
+    "kind",
+    "travel",
+    "road_holding",
+    "lift_off",
+    "force",
+    "pressure",
+    "peak_allowance",
+    "disk_margin",
+    "min_damping",
+    "bounds",
+)
+#: Limit keys of earlier versions: key -> what to write instead (a clear error, no guess).
+_RENAMED_LIMIT_KEYS = {
+    "tyre_lift_off": "lift_off = true|false",
+}
 _CONFIG_KEYS = ("bounds", "start", "tune", "scenarios", "duration", "cost", "limits")
 
 
@@ -84,12 +102,17 @@ def load_tuning_config(path: str | None) -> TuningConfig:
         duration = 5.0
         cost = "rms_body_acc"          # or "iso2631_awk"
         [limits]
-        travel = "passive"             # or a number in m
+        kind = "physical"              # or "passive-relative" (the earlier default)
+        travel = 0.07                  # m; default: the plant's rattle space (physical) or
+                                       # passive's peak + peak_allowance (passive-relative)
+        road_holding = 0.3333          # RMS dyn. tyre load / static on random roads; false
+        lift_off = true                # no lift-off on random roads (passive-relative: all)
         force = 2000.0                 # N, or false for none
-        tyre_lift_off = true
-        peak_allowance = 0.05          # peaks referenced to passive may exceed it by 5 %
+        pressure = true                # peak |p_L| <= P_s
+        peak_allowance = 0.05          # passive-relative: peaks may exceed passive's by 5 %
         disk_margin = 0.3              # force and outer loop, skew 0; false for none
         min_damping = 0.1              # closed-loop poles; false for none
+        bounds = [{quantity = "rattle_space_use", upper = 0.5, scenario = "iso8608"}]
         [tune]
         af-afc = ["K_e", "K_de", "K_o1", "K_o2", "Kp", "Ki"]
         [bounds.af-afc]
@@ -143,27 +166,7 @@ def load_tuning_config(path: str | None) -> TuningConfig:
         s.setdefault("name", s["road"])
         _table(f"config.scenarios[{i}].settings", s.get("settings", {}))
         _num(f"config.scenarios[{i}].weight", s.get("weight", 1.0))
-    lim = data.get("limits", {})
-    for k in lim:
-        if k not in _LIMIT_KEYS:
-            raise UserError(f"config.limits.{k}: unknown limit (allowed: {', '.join(_LIMIT_KEYS)})")
-    travel = lim.get("travel", "passive")
-    if travel != "passive":
-        travel = _num("config.limits.travel", travel)
-    force = lim.get("force", 2000.0)
-    force = None if force is False else _num("config.limits.force", force)
-    tyre = lim.get("tyre_lift_off", True)
-    if not isinstance(tyre, bool):
-        raise UserError(f"config.limits.tyre_lift_off: must be true or false, got {tyre!r}")
-    margins = {}
-    for k in ("disk_margin", "min_damping"):
-        if k in lim:
-            margins[k] = None if lim[k] is False else _num(f"config.limits.{k}", lim[k])
-    if "peak_allowance" in lim:
-        allowance = _num("config.limits.peak_allowance", lim["peak_allowance"])
-        if not 0 <= allowance < 1:
-            raise UserError(f"config.limits.peak_allowance: must be in [0, 1), got {allowance}")
-        margins["peak_allowance"] = allowance
+    limits = parse_limits(data.get("limits", {}), "config.limits")
     duration = _num("config.duration", data.get("duration", 5.0))
     if duration <= 0:
         raise UserError(f"config.duration: must be > 0 s, got {duration}")
@@ -174,8 +177,70 @@ def load_tuning_config(path: str | None) -> TuningConfig:
         scenarios=scenarios,
         duration=duration,
         cost=str(data.get("cost", "rms_body_acc")),
-        limits=Limits(travel=travel, tyre_lift_off=tyre, force=force, **margins),
+        limits=limits,
     )
+
+
+def parse_limits(lim: dict[str, Any], where: str) -> Limits:
+    """:class:`Limits` from a ``[limits]`` table (:func:`load_tuning_config`); errors name
+    ``where.<key>``."""
+    for k in lim:
+        if k in _RENAMED_LIMIT_KEYS:
+            raise UserError(f"{where}.{k}: was renamed; write {_RENAMED_LIMIT_KEYS[k]}")
+        if k not in _LIMIT_KEYS:
+            raise UserError(f"{where}.{k}: unknown limit (allowed: {', '.join(_LIMIT_KEYS)})")
+    out: dict[str, Any] = {}
+    if "kind" in lim:
+        if lim["kind"] not in LIMIT_KINDS:
+            raise UserError(
+                f"{where}.kind: must be one of {', '.join(LIMIT_KINDS)}, got {lim['kind']!r}"
+            )
+        out["kind"] = lim["kind"]
+    if "travel" in lim:
+        if lim["travel"] == "passive":
+            raise UserError(
+                f"{where}.travel: 'passive' is now kind = \"passive-relative\" (travel = a "
+                "number in m fixes the limit)"
+            )
+        out["travel"] = _num(f"{where}.travel", lim["travel"])
+    for k in ("road_holding", "force", "disk_margin", "min_damping"):
+        if k in lim:
+            out[k] = None if lim[k] is False else _num(f"{where}.{k}", lim[k])
+    for k in ("lift_off", "pressure"):
+        if k in lim:
+            if not isinstance(lim[k], bool):
+                raise UserError(f"{where}.{k}: must be true or false, got {lim[k]!r}")
+            out[k] = lim[k]
+    if "peak_allowance" in lim:
+        allowance = _num(f"{where}.peak_allowance", lim["peak_allowance"])
+        if not 0 <= allowance < 1:
+            raise UserError(f"{where}.peak_allowance: must be in [0, 1), got {allowance}")
+        out["peak_allowance"] = allowance
+    if "bounds" in lim:
+        rows = lim["bounds"]
+        if not isinstance(rows, list):
+            raise UserError(f"{where}.bounds: must be a list of tables")
+        bounds = []
+        for i, b in enumerate(rows):
+            if not isinstance(b, dict) or "quantity" not in b or "upper" not in b:
+                raise UserError(f"{where}.bounds[{i}]: needs quantity = '...' and upper = ...")
+            extra = set(b) - {"quantity", "upper", "scenario"}
+            if extra:
+                raise UserError(f"{where}.bounds[{i}].{sorted(extra)[0]}: unknown key")
+            bounds.append(
+                Bound(
+                    str(b["quantity"]),
+                    _num(f"{where}.bounds[{i}].upper", b["upper"]),
+                    b.get("scenario"),
+                )
+            )
+        out["bounds"] = tuple(bounds)
+    try:
+        limits = Limits(**out)
+        check_limits(limits)
+    except TuningError as exc:
+        raise UserError(str(exc).replace("limits.", f"{where}.", 1)) from None
+    return limits
 
 
 def _table(field_name: str, v: Any) -> dict:
@@ -318,6 +383,12 @@ def problem_cost(problem: TuningProblem, loop, passive_loop, gains: dict[str, fl
     return float(ca.Function("cost", [parts.z], [parts.cost])(z))
 
 
+#: Scattered plants at which the margin and damping constraints also hold by default (``study
+#: optimize`` and ``study run``): the loops tuned so stay robust in the Monte Carlo that
+#: follows (another sampler, other samples; docs/MODEL.md sec. 11).
+DEFAULT_MARGIN_PLANTS = 16
+
+
 @dataclass(frozen=True)
 class SolverOptions:
     """How ``study optimize`` solves (plain data; the options of the command).
@@ -345,9 +416,10 @@ class SolverOptions:
     pareto : int or None
         Steps of the travel-limit sweep after tuning.
     margin_plants : int or None
-        Margin-robust tuning: the margin and damping constraints also hold at this many
-        plants drawn (Latin hypercube, ``seed``) from the scatter; cost and peaks stay at the
-        nominal plant. Cheap (no rollouts at those plants), unlike ``robust``.
+        The margin and damping constraints also hold at this many plants drawn (Latin
+        hypercube, ``seed``) from the scatter; cost and peaks stay at the nominal plant.
+        Cheap (no rollouts at those plants), unlike ``robust``. 0 or None: the nominal
+        plant only.
     """
 
     method: str = "ipopt"
@@ -361,7 +433,7 @@ class SolverOptions:
     robust: int | None = None
     scatter: str | None = None
     pareto: int | None = None
-    margin_plants: int | None = None
+    margin_plants: int | None = DEFAULT_MARGIN_PLANTS
 
 
 def tune_one(
@@ -370,11 +442,13 @@ def tune_one(
     cfg: TuningConfig,
     args: SolverOptions,
     log_dir: Path | None = None,
+    extra_starts: dict[str, dict[str, float]] | None = None,
 ) -> tuple[TuningResult, dict[str, Any], dict[str, Any]]:
     """Tune controller ``name``; returns the result, per-scenario metrics and stability.
 
     With ``log_dir`` Ipopt's raw iteration log goes to ``ipopt-<name>.log`` there (and
-    ``ipopt-<name>-robust.log`` for the robust solve).
+    ``ipopt-<name>-robust.log`` for the robust solve). ``extra_starts`` (label -> gains)
+    are further starts after the nominal one (:func:`equivalent_starts`).
 
     Raises
     ------
@@ -400,6 +474,10 @@ def tune_one(
         f"{at})",
         flush=True,
     )
+    named_starts = [
+        (label, np.array([d.to_z(_clip(gains.get(d.name, d.start), d)) for d in problem.decisions]))
+        for label, gains in (extra_starts or {}).items()
+    ]
     solve_kw = dict(
         max_iter=args.max_iter,
         max_time=args.max_time,
@@ -427,6 +505,7 @@ def tune_one(
                     passive,
                     starts=args.starts,
                     log_file=_log(log_dir, name),
+                    extra_starts=named_starts,
                     **solve_kw,
                 )
     except TuningError as exc:
@@ -546,9 +625,44 @@ def _end_workers(procs: list) -> None:
             proc.terminate()
 
 
+def _clip(value: float, d: Decision) -> float:
+    return float(min(max(value, d.lower), d.upper))
+
+
+def _lqr_from_skyhook(g: dict[str, float]) -> dict[str, float]:
+    """LQR gains equal to a skyhook law: force = -K [zs - zu, zs_dot, zu - zr, zu_dot] with
+    K = [0, c_sky, 0, 0] is -c_sky zs_dot; the same force loop."""
+    return {"K_1": 0.0, "K_2": g["c_sky"], "K_3": 0.0, "K_4": 0.0, "Kp": g["Kp"], "Ki": g["Ki"]}
+
+
+#: Further starts from another controller's design, so that where a tuning ends does not
+#: depend on its nominal start alone: controller -> (the other controller, its gains -> this
+#: controller's gains). The tuned design of the other is used when it is tuned in the same
+#: run or found in the gains file, else its nominal design.
+EQUIVALENT_STARTS: dict[str, tuple[str, Callable[[dict[str, float]], dict[str, float]]]] = {
+    "lqr": ("skyhook", _lqr_from_skyhook),
+}
+
+
+def equivalent_starts(
+    name: str, settings: RunSettings, tuned: dict[str, TuningResult] | None = None
+) -> dict[str, dict[str, float]]:
+    """The starts of :data:`EQUIVALENT_STARTS` for ``name`` (label -> gains)."""
+    if name not in EQUIVALENT_STARTS:
+        return {}
+    source, convert = EQUIVALENT_STARTS[name]
+    gains = loops_for(source, settings)[0].controller.default_gains()
+    how = "nominal"
+    if tuned and source in tuned and tuned[source].success:
+        gains, how = {**gains, **tuned[source].gains}, "tuned"
+    elif source in settings.gains:
+        gains, how = {**gains, **settings.gains[source]}, "gains-file"
+    return {f"{source} ({how}) equivalent": convert(gains)}
+
+
 def _tune_in_worker(job: tuple) -> tuple:
-    name, settings, cfg, args, log_dir = job
-    return (name, *tune_one(name, settings, cfg, args, log_dir=log_dir))
+    name, settings, cfg, args, log_dir, extra = job
+    return (name, *tune_one(name, settings, cfg, args, log_dir=log_dir, extra_starts=extra))
 
 
 def tune_many(
@@ -566,13 +680,21 @@ def tune_many(
     result, metrics, stability)`` as each finishes (in process order with one worker). The
     numbers do not depend on ``workers``: each job is the same :func:`tune_one` call.
     """
+    waits = {n: EQUIVALENT_STARTS[n][0] for n in names if n in EQUIVALENT_STARTS}
+    waits = {n: src for n, src in waits.items() if src in names and src != n}
+    tuned: dict[str, TuningResult] = {}
     if workers <= 1 or len(names) <= 1:
-        for name in names:
-            yield (name, *tune_one(name, settings, cfg, args, log_dir=log_dir))
+        # a controller that starts from another's tuned design comes after it
+        order = [n for n in names if n not in waits] + [n for n in names if n in waits]
+        for name in order:
+            extra = equivalent_starts(name, settings, tuned)
+            item = (name, *tune_one(name, settings, cfg, args, log_dir=log_dir, extra_starts=extra))
+            tuned[name] = item[1]
+            yield item
             signals.check()  # an interrupt CasADi swallowed: stop before the next controller
         return
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
     method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
@@ -584,17 +706,24 @@ def tune_many(
     try:
         # the registry lists the simplest controllers first; the ones with most gains take
         # longest, so they start first and the short ones fill the other worker
-        futures = [
-            ex.submit(_tune_in_worker, (n, settings, cfg, args, log_dir)) for n in names[::-1]
-        ]
-        for fut in as_completed(futures):
-            try:
-                item = fut.result()
-            except BrokenProcessPool:
-                signals.check()  # a Ctrl-C ended the workers first: report it as such
-                raise RunFailed("optimize: a tuning worker process died") from None
-            yield item
-            signals.check()
+        def submit(n: str):
+            extra = equivalent_starts(n, settings, tuned)
+            return ex.submit(_tune_in_worker, (n, settings, cfg, args, log_dir, extra))
+
+        pending = {submit(n) for n in names[::-1] if n not in waits}
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                try:
+                    item = fut.result()
+                except BrokenProcessPool:
+                    signals.check()  # a Ctrl-C ended the workers first: report it as such
+                    raise RunFailed("optimize: a tuning worker process died") from None
+                tuned[item[0]] = item[1]
+                # the controllers that start from this one's tuned design can go now
+                pending |= {submit(n) for n, src in waits.items() if src == item[0]}
+                yield item
+                signals.check()
     except BaseException:
         # a tuning in flight would otherwise run to its end (shutdown forgets the processes)
         procs = list((getattr(ex, "_processes", None) or {}).values())

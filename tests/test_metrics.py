@@ -19,6 +19,7 @@ from suspension_study.models.metrics import (
     METRIC_UNITS,
     G,
     MetricError,
+    check_metric_name,
     comfort_band,
     iso2631_awk,
     ride_metrics,
@@ -182,9 +183,14 @@ def _hand_case() -> dict:
 def test_ride_metrics_hand_computed() -> None:
     """Four-sample record computed by hand; tolerance 1e-12 relative (float rounding only).
 
-    susp = zs - zu = [0, 0.005, -0.01, 0.01]; tyre = zu - zr = [0, 0.005, -0.02, 0.01].
+    susp = zs - zu = [0, 0.005, -0.01, 0.01]; tyre = zu - zr = [0, 0.005, -0.02, 0.01], so
+    k_t (zu - zr) = [0, 1000, -4000, 2000] N against the static load 350 G = 3432.3 N: the
+    largest unloading is 2000 N (lift-off ratio 0.583), the largest compression 4000 N
+    (1.165), and the tyre never leaves the road. Rattle space 0.1 m; the last 10 % of four
+    samples is the last one, zs - zr = 0.02 m.
     """
-    m = ride_metrics(**_hand_case())
+    static = 350.0 * 9.80665
+    m = ride_metrics(**_hand_case(), rattle_space=0.1)
     expected = {
         "rms_body_acc": math.sqrt((1 + 4 + 1) / 4),
         "peak_body_acc": 2.0,
@@ -193,7 +199,12 @@ def test_ride_metrics_hand_computed() -> None:
         "peak_susp_defl": 0.01,
         "rms_tyre_defl": math.sqrt((0.005**2 + 0.02**2 + 0.01**2) / 4),
         "peak_tyre_defl": 0.02,
-        "max_dyn_tyre_load_ratio": 200000.0 * 0.02 / (350.0 * 9.80665),
+        "lift_off_ratio": 2000.0 / static,
+        "lift_off_time": 0.0,
+        "peak_tyre_compression_ratio": 4000.0 / static,
+        "rms_dyn_tyre_load_ratio": math.sqrt((1000.0**2 + 4000.0**2 + 2000.0**2) / 4) / static,
+        "rattle_space_use": 0.01 / 0.1,
+        "final_body_offset": 0.02,
         "rms_force": math.sqrt((100.0**2 + 300.0**2 + 200.0**2) / 4),
         "peak_force": 300.0,
     }
@@ -207,20 +218,55 @@ def test_ride_metrics_hand_computed() -> None:
 
 
 def test_ride_metrics_zero_response() -> None:
-    """All-zero response: every metric exactly 0."""
+    """All-zero response: every metric exactly 0 (and the rattle-space use NaN without a
+    rattle space)."""
     z = np.zeros(200)
     t = np.arange(200) * 1e-3
-    m = ride_metrics(t, z, z, z, z, z, 290.0, 59.0, 190000.0)
+    m = ride_metrics(t, z, z, z, z, z, 290.0, 59.0, 190000.0, rattle_space=0.1)
     assert all(v == 0.0 for v in m.values())
+    assert math.isnan(ride_metrics(t, z, z, z, z, z, 290.0, 59.0, 190000.0)["rattle_space_use"])
 
 
 def test_ride_metrics_tyre_lift_off_ratio() -> None:
-    """Static load (m_s + m_u) G equals k_t times the tyre deflection at ratio 1 exactly."""
+    """Static load (m_s + m_u) G equals k_t times the tyre deflection at ratio 1 exactly, and
+    the sample at ratio 1 counts as off the road (0.5 s of the record); a compression of the
+    same size is compression, not lift-off."""
     case = _hand_case()
     deflection = (case["m_s"] + case["m_u"]) * G / case["k_t"]
-    case["zu"] = np.array([0.0, deflection, 0.0, 0.0])
+    case["zu"] = np.array([0.0, deflection, -deflection, 0.0])
     case["zr"] = np.zeros(4)
-    assert ride_metrics(**case)["max_dyn_tyre_load_ratio"] == pytest.approx(1.0, rel=1e-12)
+    m = ride_metrics(**case)
+    assert m["lift_off_ratio"] == pytest.approx(1.0, rel=1e-12)
+    assert m["lift_off_time"] == 0.5
+    assert m["peak_tyre_compression_ratio"] == pytest.approx(1.0, rel=1e-12)
+    case["zu"] = np.array([0.0, 0.0, -2 * deflection, 0.0])
+    m = ride_metrics(**case)
+    assert m["lift_off_ratio"] == 0.0 and m["lift_off_time"] == 0.0
+    assert m["peak_tyre_compression_ratio"] == pytest.approx(2.0, rel=1e-12)
+
+
+def test_dynamic_tyre_load_uses_the_contact_force_given() -> None:
+    """With the contact force of a unilateral tyre, an airborne sample (F_c = 0) is a dynamic
+    load of -1 static, not the linear spring's -k_t (zu - zr) beyond it."""
+    case = _hand_case()
+    static = (case["m_s"] + case["m_u"]) * G
+    case["zu"] = np.array([0.0, 0.0, 3 * static / case["k_t"], 0.0])
+    case["zr"] = np.zeros(4)
+    linear = ride_metrics(**case)
+    contact = ride_metrics(**case, dyn_tyre_load=np.array([0.0, 0.0, -static, 0.0]))
+    assert linear["rms_dyn_tyre_load_ratio"] == pytest.approx(math.sqrt(9 / 4), rel=1e-12)
+    assert contact["rms_dyn_tyre_load_ratio"] == pytest.approx(math.sqrt(1 / 4), rel=1e-12)
+    assert contact["lift_off_ratio"] == pytest.approx(3.0, rel=1e-12)
+
+
+def test_renamed_metric_names_its_replacement() -> None:
+    """The old 'max_dyn_tyre_load_ratio' (compression counted as lift-off) is refused with the
+    names of what replaced it, never answered with another meaning."""
+    with pytest.raises(MetricError, match=r"lift_off_ratio.*peak_tyre_compression_ratio"):
+        check_metric_name("metric", "max_dyn_tyre_load_ratio")
+    assert check_metric_name("metric", "lift_off_ratio") == "lift_off_ratio"
+    with pytest.raises(MetricError, match="metric: unknown metric 'nope'"):
+        check_metric_name("metric", "nope")
 
 
 def test_metric_tables_cover_ride_metrics_keys() -> None:

@@ -21,8 +21,20 @@ from suspension_study.optimizers.costs import COSTS
 from suspension_study.study.montecarlo import batch_metrics
 
 DT = 1e-3
-NAMES = ("zs", "zu", "zr", "zs_ddot", "force", "i_v", "p_L", "q_valve")
-SCALES = np.array([0.05, 0.04, 0.03, 3.0, 800.0, 0.05, 2e6, 1e-4])
+NAMES = (
+    "zs",
+    "zu",
+    "zr",
+    "zs_ddot",
+    "force",
+    "i_v",
+    "p_L",
+    "q_valve",
+    "dyn_tyre_load",
+    "zs_dot",
+    "zu_dot",
+)
+SCALES = np.array([0.05, 0.04, 0.03, 3.0, 800.0, 0.05, 2e6, 1e-4, 900.0, 0.3, 0.5])
 
 
 @pytest.fixture
@@ -37,7 +49,7 @@ def batch():
 def test_batch_rows_equal_single_runs_exactly(batch):
     Y, P = batch
     col = {n: i for i, n in enumerate(PARAM_NAMES)}
-    values = batch_metrics(Y, NAMES, DT, P)
+    values = batch_metrics(Y, NAMES, DT, P, rattle_space=0.1)
     t = np.arange(Y.shape[2]) * DT
     for b in range(Y.shape[1]):
         sig = dict(zip(NAMES, Y[:, b], strict=True))
@@ -51,9 +63,12 @@ def test_batch_rows_equal_single_runs_exactly(batch):
             P[b, col["m_s"]],
             P[b, col["m_u"]],
             P[b, col["k_t"]],
+            dyn_tyre_load=sig["dyn_tyre_load"],
+            rattle_space=0.1,
         )
         one.update(metrics.actuator_metrics(sig["i_v"], sig["p_L"], P[b, col["P_s"]]))
         one.update(metrics.hydraulic_power_metrics(sig["q_valve"], P[b, col["P_s"]]))
+        one.update(metrics.mechanical_power_metrics(sig["force"], sig["zs_dot"] - sig["zu_dot"]))
         assert set(one) == set(values)
         for k, v in one.items():
             if k == "energy_per_km":  # no speed: NaN in both

@@ -91,8 +91,12 @@ def test_passive_matches_python_control_forced_response(road_name: str) -> None:
     Tolerance: relative RMS error < 1e-5 for zs, zu, zs_ddot (the requirement). What is left
     is the RK4 error at h = 0.25 ms, |h*lambda| <= 0.015 for the 9.4 Hz wheel hop, i.e. a
     local error ~ (h lambda)^5/120 ~ 1e-11; measured 1e-11 .. 1.5e-9.
+
+    The reference is eq. (1), the linear tyre: the plant is built with ``tyre = 'linear'``
+    (the 6 cm step unloads the wheel beyond its static load, where the default unilateral
+    tyre leaves the road; tests/test_tyre.py checks that one).
     """
-    params = get_params("paper")
+    params = get_params("paper").with_values(tyre="linear")
     road = make_road(road_name, 5.0, DT)
     a, b = hand_state_space(params)
     c = np.vstack([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], a[1]])  # zs, zu, zs_ddot
@@ -366,8 +370,11 @@ def test_smooth_and_exact_valve_terms_agree(set_name: str, controller: str, road
       ~EPS_P/(2 sqrt|d|), a small flow the 1/s leakage does not wash out. Measured up to
       2.4e-2 (skyhook sine force; 4.4e-3 with the paper's uncompensated loop, which locks
       less often); the designed loop for this set is flagged fragile (docs/MODEL.md).
+
+    The tyre is the linear one, so that only the valve terms differ (the smooth corner of the
+    unilateral tyre is checked in tests/test_tyre.py).
     """
-    params = get_params(set_name)
+    params = get_params(set_name).with_values(tyre="linear")
     road = make_road(road_name, 5.0, DT)
     smooth = simulate(make_loop(controller, params, smooth=True), road, params)
     exact = simulate(make_loop(controller, params, smooth=False), road, params)

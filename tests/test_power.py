@@ -109,8 +109,8 @@ def test_run_metrics_have_power_and_energy_only_with_a_speed():
     power = PARAMS.P_s * np.abs(res["q_valve"])
     assert m["mean_hydraulic_power"] == pytest.approx(power.mean(), rel=1e-12)
     assert m["energy_per_km"] == pytest.approx(power.mean() * 1000.0 / 25.0, rel=1e-12)
-    _, m_step = run_controller("skyhook", build_road("step", 1.0, 1e-3, {}), settings)
-    assert "energy_per_km" not in m_step and m_step["mean_hydraulic_power"] > 0
+    _, m_sine = run_controller("skyhook", build_road("sine", 1.0, 1e-3, {}), settings)
+    assert "energy_per_km" not in m_sine and m_sine["mean_hydraulic_power"] > 0
 
 
 def test_tuning_under_sensor_noise_uses_the_same_rollout():

@@ -154,10 +154,32 @@ def test_step_closed_form() -> None:
     assert road.z_r[69] == 0.0  # t = 0.69 s
     assert road.z_r[70] == 0.08  # t = 0.70 s (70 * 0.01 may round below 0.7: still reached)
     assert road.z_r[-1] == 0.08
-    assert road.settings == {"height": 0.08, "t_step": 0.7}
+    bare = {"patch": 0.0, "speed": 10.0, "rise_time": 0.0}
+    assert road.settings == {"height": 0.08, "t_step": 0.7, **bare}
     default = make_road("step", 1.0, 0.01)
-    assert default.settings == {"height": 0.06, "t_step": 0.5}
+    assert default.settings == {"height": 0.06, "t_step": 0.5, **bare}
     assert default.z_r[50] == 0.06 and default.z_r[49] == 0.0
+
+
+def test_step_over_a_contact_patch_is_the_step_averaged_over_it() -> None:
+    """A 0.15 m patch at 10 m/s: the mean of the bare step over a window of 15 ms moving with
+    the tyre, i.e. a linear ramp from t_step to t_step + 15 ms (tolerance 1e-15 m: one
+    multiplication and division each)."""
+    road = make_road("step", 1.0, 0.001, height=0.06, t_step=0.5, patch=0.15, speed=10.0)
+    t = road.t
+    window = 0.015
+    expected = np.array([0.06 * np.clip((x - 0.5) / window, 0.0, 1.0) for x in t])
+    np.testing.assert_allclose(road.z_r, expected, rtol=0, atol=1e-15)
+    assert road.settings["rise_time"] == pytest.approx(0.015, rel=1e-15)
+    # the same ramp as a moving average of the bare step over the patch (numerically)
+    fine = np.arange(0, 1.0, 1e-6)
+    bare = np.where(fine >= 0.5, 0.06, 0.0)
+    k = round(window / 1e-6)
+    avg = np.convolve(bare, np.ones(k) / k)[: fine.size]  # trailing window: [t - 15 ms, t]
+    idx = np.searchsorted(fine, t[:-1])
+    np.testing.assert_allclose(road.z_r[:-1], avg[idx], rtol=0, atol=0.06 / k * 2)
+    with pytest.raises(RoadError, match="patch"):
+        make_road("step", 1.0, 0.001, patch=-0.1)
 
 
 def test_sine_closed_form() -> None:

@@ -106,6 +106,7 @@ class WorkerPayload:
     duration: float
     n_steps: int
     noise: np.ndarray | None = None  # sensor noise rows (one realisation for every sample)
+    rattle_space: float = math.nan  # m, the nominal plant's (metric rattle_space_use)
 
 
 @dataclass(frozen=True, eq=False)
@@ -219,6 +220,7 @@ def batch_metrics(
     dt: float,
     P: np.ndarray,
     speed: float | np.ndarray = math.nan,
+    rattle_space: float = math.nan,
 ) -> dict[str, np.ndarray]:
     """Every metric of ``study simulate`` for a batch of runs.
 
@@ -236,6 +238,10 @@ def batch_metrics(
         Sample spacing, s.
     P : numpy.ndarray
         ``B x 12`` plant parameter vectors.
+    speed : float or numpy.ndarray
+        Vehicle speed, m/s (energy per km).
+    rattle_space : float
+        Suspension working space, m (``rattle_space_use``).
 
     Returns
     -------
@@ -261,10 +267,13 @@ def batch_metrics(
             par("m_s"),
             par("m_u"),
             par("k_t"),
+            sig("dyn_tyre_load") if "dyn_tyre_load" in idx else None,
+            rattle_space,
         )
         act = model_metrics.actuator_metrics(sig("i_v"), sig("p_L"), par("P_s"))
         power = model_metrics.hydraulic_power_metrics(sig("q_valve"), par("P_s"), speed)
-        return {**ride, **act, **power}
+        mech = model_metrics.mechanical_power_metrics(sig("force"), sig("zs_dot") - sig("zu_dot"))
+        return {**ride, **act, **power, **mech}
 
 
 _MAPPED: dict[tuple[str, str, int, bool, bool], ca.Function] = {}
@@ -445,7 +454,9 @@ def evaluate_chunk(payload: WorkerPayload, task: ChunkTask) -> pd.DataFrame:
             speed = scen.speed
             if task.road_speed is not None and scen.W is None:
                 speed = np.asarray(task.road_speed, dtype=float)
-            values = batch_metrics(Y, job.output_names, payload.dt, task.P, speed)
+            values = batch_metrics(
+                Y, job.output_names, payload.dt, task.P, speed, payload.rattle_space
+            )
             bad = np.zeros(B, dtype=bool)
             for i in range(B):
                 if errors[i] is not None:
@@ -621,7 +632,14 @@ def build_payload(
         noise = noise_rows(n_steps, s.noise_seed)
         noise.setflags(write=False)
     return WorkerPayload(
-        key, tuple(controllers), tuple(scenarios), s.dt, spec.duration, n_steps, noise
+        key,
+        tuple(controllers),
+        tuple(scenarios),
+        s.dt,
+        spec.duration,
+        n_steps,
+        noise,
+        s.params.rattle_space,
     )
 
 

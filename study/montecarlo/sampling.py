@@ -57,8 +57,10 @@ Scatter file (TOML)::
     upper = 0.3
 
     [limits]
-    travel = 0.08               # m, peak suspension deflection limit
-    tyre_load_ratio = 1.0       # max dynamic/static tyre load; >= 1 means lift-off
+    travel = 0.1                # m, peak suspension deflection limit (default: the
+                                # parameter set's rattle_space)
+    tyre_load_ratio = 1.0       # lift_off_ratio (one-sided unloading / static); >= 1: lift-off
+    road_holding = 0.3333       # RMS dynamic tyre load / static (the 3-sigma rule)
     force = 2000.0              # N, peak actuator force limit
 """
 
@@ -112,7 +114,7 @@ DEFAULT_SCATTER: dict[str, dict[str, Any]] = {
 _ENTRY_KEYS = ("dist", "lower", "upper", "rel", "mean", "median", "std", "rel_std", "sigma")
 _TOP_KEYS = ("base", "params", "road", "limits", "sensors")
 _ROAD_KEYS = ("classes", "weights", "speed")
-_LIMIT_KEYS = ("travel", "tyre_load_ratio", "force")
+_LIMIT_KEYS = ("travel", "tyre_load_ratio", "road_holding", "force")
 
 
 @dataclass(frozen=True)
@@ -122,23 +124,33 @@ class Limits:
     Attributes
     ----------
     travel : float
-        Peak suspension deflection ``peak_susp_defl`` limit, m (default 0.08 m, a typical
-        passenger-car rattle space).
+        Peak suspension deflection ``peak_susp_defl`` limit, m (default: the nominal
+        parameter set's ``rattle_space``).
     tyre_load_ratio : float
-        Limit on ``max_dyn_tyre_load_ratio`` (dynamic over static tyre load); a sample
-        exceeds it when the ratio is >= the limit (default 1: the tyre lifts off).
+        Limit on ``lift_off_ratio`` (the tyre's one-sided unloading over the static load); a
+        sample exceeds it when the ratio is >= the limit (default 1: the tyre leaves the
+        road).
+    road_holding : float
+        Limit on ``rms_dyn_tyre_load_ratio`` (default 1/3, the 3-sigma rule of the tuning;
+        meaningful on random roads).
     force : float
         Peak actuator force ``peak_force`` limit, N (default 2000 N, the force scale of the
         PI loop).
     """
 
-    travel: float = 0.08
+    travel: float = 0.1
     tyre_load_ratio: float = 1.0
+    road_holding: float = 1.0 / 3.0
     force: float = 2000.0
 
     def describe(self) -> dict[str, float]:
         """JSON-able values."""
-        return {"travel": self.travel, "tyre_load_ratio": self.tyre_load_ratio, "force": self.force}
+        return {
+            "travel": self.travel,
+            "tyre_load_ratio": self.tyre_load_ratio,
+            "road_holding": self.road_holding,
+            "force": self.force,
+        }
 
 
 @dataclass(frozen=True)
@@ -525,12 +537,14 @@ def _resolve_road(data: Any) -> RoadScatter:
     return RoadScatter(classes, weights, speed)
 
 
-def _resolve_limits(data: Any) -> Limits:
+def _resolve_limits(data: Any, nominal: PlantParams) -> Limits:
     if data is None:
-        return Limits()
+        return Limits(travel=nominal.rattle_space)
     if not isinstance(data, dict):
-        raise UserError("scatter.limits: must be a table (travel, tyre_load_ratio, force)")
-    vals = {}
+        raise UserError(
+            f"scatter.limits: must be a table ({', '.join(_LIMIT_KEYS)})"
+        )
+    vals = {"travel": nominal.rattle_space}
     for key, v in data.items():
         if key not in _LIMIT_KEYS:
             raise UserError(
@@ -642,7 +656,7 @@ def scatter_from_dict(
     scatter = Scatter(
         params=tuple(resolved),
         road=_resolve_road(data.get("road")),
-        limits=_resolve_limits(data.get("limits")),
+        limits=_resolve_limits(data.get("limits"), nominal),
         nominal=nominal,
         source=source,
         sensors=_resolve_sensors(data.get("sensors"), sensors),

@@ -11,6 +11,7 @@ from typing import Any
 from suspension_study.models import registry
 from suspension_study.models.metrics import (
     ACTUATOR_METRIC_UNITS,
+    MECH_POWER_METRIC_UNITS,
     METRIC_UNITS,
     POWER_METRIC_UNITS,
 )
@@ -23,10 +24,20 @@ from suspension_study.study.runs import RunSettings
 from suspension_study.study.scenarios import DEFAULT_SCENARIOS, SCENARIOS
 
 #: Every metric of ``study simulate`` plus the actuator-use metrics of :mod:`study.runs`.
-METRIC_NAMES: tuple[str, ...] = (*METRIC_UNITS, *ACTUATOR_METRIC_UNITS, *POWER_METRIC_UNITS)
+METRIC_NAMES: tuple[str, ...] = (
+    *METRIC_UNITS,
+    *ACTUATOR_METRIC_UNITS,
+    *POWER_METRIC_UNITS,
+    *MECH_POWER_METRIC_UNITS,
+)
 
 
-UNITS: dict[str, str] = {**METRIC_UNITS, **ACTUATOR_METRIC_UNITS, **POWER_METRIC_UNITS}
+UNITS: dict[str, str] = {
+    **METRIC_UNITS,
+    **ACTUATOR_METRIC_UNITS,
+    **POWER_METRIC_UNITS,
+    **MECH_POWER_METRIC_UNITS,
+}
 
 
 STATUSES: tuple[str, ...] = ("ok", "unstable", "diverged", "failed")

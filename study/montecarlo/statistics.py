@@ -106,7 +106,8 @@ def _exceedances(g: pd.DataFrame, limits: Limits) -> dict[str, dict[str, Any]]:
     out = {}
     for name, metric, limit, op in (
         ("travel", "peak_susp_defl", limits.travel, ">"),
-        ("tyre_lift_off", "max_dyn_tyre_load_ratio", limits.tyre_load_ratio, ">="),
+        ("tyre_lift_off", "lift_off_ratio", limits.tyre_load_ratio, ">="),
+        ("road_holding", "rms_dyn_tyre_load_ratio", limits.road_holding, ">"),
         ("force", "peak_force", limits.force, ">"),
     ):
         v = g[metric].to_numpy(dtype=float)
