@@ -157,7 +157,8 @@ POWER_METRIC_DESCRIPTIONS: dict[str, str] = {
     ),
     "mean_hydraulic_power_above_idle": (
         "mean hydraulic power minus that of the same hardware with the force command at zero "
-        "on the same road and plant: the supply power the control itself costs"
+        "on the same road and plant: the supply power the control itself costs (< 0: less "
+        "than the idle hardware's; 0 for the passive suspension, which has no supply)"
     ),
 }
 
@@ -190,9 +191,12 @@ RENAMED_METRICS: dict[str, str] = {
 
 
 def check_metric_name(field_name: str, name: str, allowed: Any = None) -> str:
-    """``name`` if it is a metric of ``allowed`` (default :data:`METRIC_UNITS`), else
-    :class:`MetricError` starting with ``field_name`` (and naming the replacement of a
-    renamed metric)."""
+    """Check a metric name a user gave.
+
+    Returns ``name`` if it is a metric of ``allowed`` (default :data:`METRIC_UNITS`), else
+    raises :class:`MetricError` starting with ``field_name`` (naming the replacement of a
+    renamed metric, :data:`RENAMED_METRICS`).
+    """
     names = tuple(METRIC_UNITS) if allowed is None else tuple(allowed)
     if name in names:
         return name

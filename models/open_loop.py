@@ -22,8 +22,13 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 from suspension_study.models.closed_loop import DEFAULT_SUBSTEPS, OUTPUT_NAMES, _rk4
-from suspension_study.models.parameters import PARAM_NAMES, PlantParams
-from suspension_study.models.plant import Plant, hydraulic_quarter_car
+from suspension_study.models.parameters import PARAM_NAMES, G, PlantParams
+from suspension_study.models.plant import (
+    Plant,
+    hydraulic_quarter_car,
+    tyre_contact_force,
+    unpack_params,
+)
 
 #: Signals of the open-loop step at each sample (names and units as the closed loop's).
 OPEN_LOOP_OUTPUTS: tuple[str, ...] = tuple(
@@ -107,8 +112,23 @@ def build_open_loop(
     yp = plant.outputs(x, i_v, zr0, p)
     x_next = _rk4(plant, x, i_v, zr0, zr1, p, ts, n_sub)
     zs, zs_dot, zu, zu_dot, zs_ddot, zu_ddot, force, p_l, x_v = (yp[i] for i in range(9))
+    q = unpack_params(p)
+    dyn = tyre_contact_force(zu, zr0, q, plant.tyre, plant.smooth) - (q["m_s"] + q["m_u"]) * G
     y = ca.vertcat(
-        zs, zu, zr0, zs_dot, zu_dot, zs_ddot, zu_ddot, zs - zu, zu - zr0, force, p_l, x_v, i_v
+        zs,
+        zu,
+        zr0,
+        zs_dot,
+        zu_dot,
+        zs_ddot,
+        zu_ddot,
+        zs - zu,
+        zu - zr0,
+        force,
+        p_l,
+        x_v,
+        i_v,
+        dyn,
     )
     x_next, y = ca.cse([x_next, y])
     step = ca.Function("open_loop_step", [x, w, p], [x_next, y], ["x", "w", "p"], ["x_next", "y"])

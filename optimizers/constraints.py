@@ -32,8 +32,10 @@ from suspension_study.models.parameters import G, PlantParams
 
 
 def ks_peak(v: ca.MX) -> ca.MX:
-    """Kreisselmeier-Steinhauser smooth upper bound of max(v) (v normalised; ``rho`` =
-    :data:`models.margins_symbolic.KS_RHO`, the margins' aggregate)."""
+    """Kreisselmeier-Steinhauser smooth upper bound of max(v), v normalised.
+
+    ``rho`` = :data:`models.margins_symbolic.KS_RHO`, the margins' aggregate.
+    """
     return ks_max(v, KS_RHO)
 
 

@@ -6,7 +6,9 @@ turns it into CasADi expressions by calling the *same* rollout Function the simu
 with the gains as symbols.
 
 Cost: the weighted mean over scenarios of RMS body acceleration (or ISO 2631 Wk-weighted
-RMS, ``cost="iso2631_awk"``) *relative to the passive suspension on the same scenario*, so
+RMS, ``cost="iso2631_awk"``, or the smooth form of a quantity of
+:mod:`optimizers.constraints`, the tight end of a trade-off front) *relative to the passive
+suspension on the same scenario*, so
 1.0 means "as good as passive" and each scenario counts by its weight whatever its level. A
 scenario of weight 0 is a check only: its constraints hold, it does not enter the cost.
 
@@ -283,9 +285,12 @@ class TuningProblem:
                 raise TuningError(
                     f"{d.name}: start {d.start} outside its bounds [{d.lower}, {d.upper}]"
                 )
-        if self.cost not in COSTS:
+        if self.cost not in COSTS and self.cost not in QUANTITIES:
             allowed = " or ".join(repr(c) for c in COSTS)
-            raise TuningError(f"cost: must be {allowed}, got {self.cost!r}")
+            raise TuningError(
+                f"cost: must be {allowed} (or a quantity of optimizers.constraints), "
+                f"got {self.cost!r}"
+            )
         if not self.scenarios:
             raise TuningError("scenarios: at least one scenario is needed")
         for s in self.scenarios:
@@ -453,7 +458,13 @@ def passive_reference(
     y = np.array(y)
     names = passive_loop.output_names
     acc = y[names.index("zs_ddot")]
-    value = COSTS[cost].numeric(acc, scenario.road.dt)
+    if cost in COSTS:
+        value = COSTS[cost].numeric(acc, scenario.road.dt)
+    else:  # a quantity as the cost: its smooth form, evaluated on passive's outputs
+        q = QUANTITIES[cost]
+        syms = {s: ca.MX.sym(s, 1, y.shape[1]) for s in q.signals}
+        fn = ca.Function("passive_quantity", list(syms.values()), [q.normalised(syms, params, 1.0)])
+        value = float(fn(*[y[names.index(s)] for s in q.signals]))
     lift = params.k_t * y[names.index("tyre_defl")] / params.static_tyre_load
     return {
         "cost": value,
@@ -536,6 +547,8 @@ def _post_function(
     """``post(Y) -> (raw costs, constraints, values)`` of one block and the rows it reads."""
     names = loop.output_names
     signals = {"zs_ddot"}
+    if problem.cost in QUANTITIES:
+        signals.update(QUANTITIES[problem.cost].signals)
     for plant in posed:
         for b in plant:
             signals.update(QUANTITIES[b.quantity].signals)
@@ -546,7 +559,10 @@ def _post_function(
     raw, cons, vals = [], [], []
     for k, params in enumerate(problem.params):
         r = {names[i]: y[j, k * n : (k + 1) * n] for j, i in enumerate(rows)}
-        raw.append(COSTS[problem.cost].symbolic(r["zs_ddot"], scenario.road.dt))
+        if problem.cost in COSTS:
+            raw.append(COSTS[problem.cost].symbolic(r["zs_ddot"], scenario.road.dt))
+        else:  # minimise a quantity itself (the tight end of a trade-off front)
+            raw.append(QUANTITIES[problem.cost].normalised(r, params, 1.0))
         for b in posed[k]:
             q = QUANTITIES[b.quantity]
             cons.append(q.normalised(r, params, b.limit))

@@ -40,7 +40,7 @@ BEST_METRICS: tuple[str, ...] = (
     "rms_body_acc",
     "iso2631_awk",
     "peak_susp_defl",
-    "max_dyn_tyre_load_ratio",
+    "rms_dyn_tyre_load_ratio",
 )
 #: Ipopt statuses that count as converged.
 CONVERGED: frozenset[str] = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level"})
@@ -767,3 +767,155 @@ def sensor_finding(study: Study) -> str:
     if any(e.full_state for e in effects):
         text += " (* full-state: reads a signal no sensor gives, taken exact)"
     return text + "."
+
+
+# ------------------------------------------------------------------ trade-off fronts
+
+#: Relative comfort difference below which two designs tie (:data:`study.tradeoff.TIE`: the
+#: same value, read from the run where it is stored).
+TRADEOFF_TIE: float = 0.005
+
+
+def _names_text(names: list[str]) -> str:
+    labels = [registry.label_of(n) for n in names]
+    if len(labels) <= 1:
+        return "".join(labels)
+    return ", ".join(labels[:-1]) + " and " + labels[-1]
+
+
+def tradeoff_default_finding(study: Study) -> str:
+    """One sentence: the best comfort at the default limits, from the fronts' anchors."""
+    tr = study.tradeoff
+    if tr is None:
+        return ""
+    head = (tr.meta.get("headline") or {}).get("default") or {}
+    comfort = head.get("comfort") or {}
+    best = head.get("best") or []
+    if not best or not comfort:
+        return "No controller met the default limits on the fronts' random road."
+    passive = tr.table[tr.table["front"] == "passive"]["comfort"]
+    ref = float(passive.iloc[0]) if len(passive) else math.nan
+    low = min(comfort.values())
+    what = (
+        f"{_names_text(best)} tie for the best comfort"
+        if len(best) > 1
+        else f"{registry.label_of(best[0])} gives the best comfort"
+    )
+    parts = [
+        f"At the default limits (vehicle data: rattle space, road holding, force, pressure, "
+        f"margins), {what}, a_w = {low:.3g} m/s²"
+        + (
+            f" against passive's {ref:.3g} m/s² ({100 * (low / ref - 1):+.0f} %)"
+            if finite(ref)
+            else ""
+        )
+        + "."
+    ]
+    others = sorted((v, k) for k, v in comfort.items() if k not in best)
+    if others:
+        parts.append(
+            "Then " + "; ".join(f"{registry.label_of(k)} {v:.3g} m/s²" for v, k in others) + "."
+        )
+    tie = tr.meta.get("tie", TRADEOFF_TIE)
+    if len(best) > 1:
+        parts.append(f"(A tie: within {100 * tie:g} % of each other.)")
+    return " ".join(parts)
+
+
+def tradeoff_front_finding(study: Study, front: str) -> str:
+    """One sentence per front: who is best at equal rattle-space use (or tyre load)."""
+    tr = study.tradeoff
+    if tr is None:
+        return ""
+    rows = (tr.meta.get("headline") or {}).get(front)
+    if rows is None:
+        return ""
+    what = {"rattle": "rattle-space use", "road_holding": "RMS dynamic tyre load"}[front]
+    wins: dict[str, int] = {}
+    shared = 0
+    for r in rows:
+        comfort = r.get("comfort") or {}
+        if len(comfort) < 2:
+            continue
+        shared += 1
+        for n in r.get("best", []):
+            wins[n] = wins.get(n, 0) + 1
+    if not shared:
+        return (
+            f"On the {what} front no grid point has two controllers that meet it: no "
+            "comparison at equal "
+            f"{what} is possible."
+        )
+    order = sorted(wins.items(), key=lambda kv: -kv[1])
+    lead = [n for n, k in order if k == order[0][1]]
+    text = (
+        f"At equal {what} ({shared} grid points where two or more controllers meet the bound), "
+        + (
+            f"{_names_text(lead)} give the best comfort at {order[0][1]} of them"
+            if len(lead) > 1
+            else f"{registry.label_of(lead[0])} gives the best comfort at {order[0][1]} of them"
+        )
+    )
+    rest = [f"{registry.label_of(n)} at {k}" for n, k in order if n not in lead]
+    if rest:
+        text += " (" + ", ".join(rest) + ")"
+    return text + "; ties within 0.5 % count for each."
+
+
+def afc_finding(study: Study) -> str:
+    """What the AFC loop adds, from the AFC-weight ablation: comfort, robustness or nothing."""
+    tr = study.tradeoff
+    if tr is None or tr.ablation is None or tr.ablation.empty:
+        return ""
+    ab = tr.ablation
+    nom = ab[ab["plant"] == "nominal"]
+    base = nom[nom["H"] == 0]
+    if base.empty or not bool(base["feasible"].iloc[0]):
+        return "The AFC ablation has no feasible design with the AFC loop off (H = 0)."
+    c0 = float(base["cost"].iloc[0])
+    on = nom[(nom["H"] > 0) & nom["feasible"].astype(bool)]
+    if on.empty:
+        return (
+            "With the AFC loop on (H > 0), no ablation design met the default limits at the "
+            "nominal plant: under these limits AFC adds nothing."
+        )
+    best = on.loc[on["cost"].idxmin()]
+    gain = 1 - float(best["cost"]) / c0
+    comfort = gain > TRADEOFF_TIE
+    parts = [
+        f"With H fixed and the other gains tuned at the default limits, AF-AFC's comfort cost "
+        f"is {c0:.3f} at H = 0 (AFC off) and {float(best['cost']):.3f} at its best H = "
+        f"{float(best['H']):g}"
+        + (
+            f", {100 * gain:.1f} % lower: AFC adds comfort"
+            if comfort
+            else ": a tie, AFC adds no comfort under these limits"
+        )
+        + "."
+    ]
+    off = ab[ab["plant"] != "nominal"]
+    robust_notes = []
+    for plant, g in off.groupby("plant", sort=False):
+        g0 = g[g["H"] == 0]
+        gb = g[g["H"] == best["H"]]
+        if g0.empty or gb.empty:
+            continue
+        f0, fb = bool(g0["feasible"].iloc[0]), bool(gb["feasible"].iloc[0])
+        k0, kb = float(g0["cost"].iloc[0]), float(gb["cost"].iloc[0])
+        if fb and not f0:
+            robust_notes.append(f"on {plant} only the AFC design meets the limits")
+        elif f0 and not fb:
+            robust_notes.append(f"on {plant} only the design without AFC meets the limits")
+        elif kb < k0 * (1 - TRADEOFF_TIE):
+            robust_notes.append(f"on {plant} AFC lowers the cost from {k0:.3f} to {kb:.3f}")
+        elif k0 < kb * (1 - TRADEOFF_TIE):
+            robust_notes.append(f"on {plant} AFC raises the cost from {k0:.3f} to {kb:.3f}")
+        else:
+            robust_notes.append(f"on {plant} the two tie ({k0:.3f} and {kb:.3f})")
+    if robust_notes:
+        parts.append(
+            "Judged, with the gains tuned at the nominal plant, on other payloads: "
+            + "; ".join(robust_notes)
+            + "."
+        )
+    return " ".join(parts)

@@ -24,6 +24,7 @@ KNOWN_COMMANDS: tuple[str, ...] = (
     "compare",
     "linear",
     "montecarlo",
+    "tradeoff",
     "simulate",
 )
 
@@ -204,6 +205,17 @@ class MonteCarlo:
 
 
 @dataclass
+class Tradeoff:
+    """A ``study tradeoff`` folder: the fronts, the AFC ablation, the Monte Carlo intervals."""
+
+    folder: StepFolder
+    table: pd.DataFrame
+    meta: dict[str, Any]
+    ablation: pd.DataFrame | None = None
+    intervals: pd.DataFrame | None = None
+
+
+@dataclass
 class Study:
     """Everything found in a study folder.
 
@@ -238,6 +250,7 @@ class Study:
     linear: LinearAnalysis | None = None
     sensor_linear: LinearAnalysis | None = None
     montecarlo: MonteCarlo | None = None
+    tradeoff: Tradeoff | None = None
     run_record: dict[str, Any] | None = None
     notes: list[str] = field(default_factory=list)
     views: dict[str, pd.DataFrame] = field(default_factory=dict)
@@ -450,6 +463,8 @@ def load_study(root: str | Path, exclude: tuple[Path, ...] = ()) -> Study:
             _load_linear(study, folder)
         elif cmd == "montecarlo":
             _load_montecarlo(study, folder)
+        elif cmd == "tradeoff":
+            _load_tradeoff(study, folder)
     study.comparisons.sort(key=lambda c: (c.tuned, _ROAD_ORDER.get(c.road_name, 9)))
     study.folders.sort(key=_folder_order)
     return study
@@ -571,6 +586,24 @@ def _load_montecarlo(study: Study, folder: StepFolder) -> None:
         read_table(folder.path / "sensitivity.csv", study.notes),
         read_table(folder.path / "convergence.csv", study.notes),
         read_json(folder.path / "columns.json", study.notes) or {},
+    )
+
+
+def _load_tradeoff(study: Study, folder: StepFolder) -> None:
+    if study.tradeoff is not None:
+        _duplicate(study, study.tradeoff.folder, folder)
+        return
+    table = read_table(folder.path / "fronts.parquet", study.notes)
+    meta = read_json(folder.path / "fronts.json", study.notes)
+    if table is None or meta is None:
+        study.notes.append(f"{folder.name}: fronts.parquet or fronts.json missing or unreadable")
+        return
+    study.tradeoff = Tradeoff(
+        folder,
+        table,
+        meta,
+        read_table(folder.path / "ablation.csv", study.notes),
+        read_table(folder.path / "intervals.csv", study.notes),
     )
 
 

@@ -35,6 +35,7 @@ COMMANDS: dict[str, str] = {
     "export": "cmd_export",
     "linear": "cmd_linear",
     "montecarlo": "cmd_montecarlo",
+    "tradeoff": "cmd_tradeoff",
     "run": "cmd_run",
     "report": "cmd_report",
     "sweep": "cmd_sweep",

@@ -27,9 +27,9 @@ SHOWN = (
     "rms_body_acc",
     "iso2631_awk",
     "peak_body_disp",
-    "peak_susp_defl",
-    "rms_tyre_defl",
-    "max_dyn_tyre_load_ratio",
+    "rattle_space_use",
+    "rms_dyn_tyre_load_ratio",
+    "lift_off_ratio",
     "peak_force",
     "mean_hydraulic_power",
 )

@@ -420,6 +420,12 @@ def run(args: argparse.Namespace) -> int:
             out.path("result.json"),
             {
                 "params": settings.params.name,
+                "params_values": {
+                    **settings.params.as_dict(),
+                    **settings.params.limits(),
+                    "tyre": settings.params.tyre,
+                },
+                "rattle_space_source": settings.params.provenance.get("rattle_space", ""),
                 "config": {
                     "cost": cfg.cost,
                     "duration": cfg.duration,

@@ -21,7 +21,9 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
         "controller; comparisons with nominal and tuned gains on the paper's step and sine "
         "and an ISO 8608 class C road at 20 m/s (seed 1), and the tuned gains on a bump road "
         "(not in the tuning set); linear analysis; Monte Carlo; the ISO-road comparison and "
-        "the margins again with default sensors; then "
+        "the margins again with default sensors; coarse trade-off fronts (comfort against "
+        "rattle space and road holding, every tunable controller) and the AFC-weight "
+        "ablation; then "
         "build report.html and report.pdf in OUT/report. Each step writes into its own "
         "subfolder of OUT and is reused when its inputs have not changed (keyed by a hash "
         "of its inputs in OUT/<step>/.step.json). Exit code 1 if any step failed.",
@@ -63,7 +65,15 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
         metavar="STEP[,STEP]",
         help="steps not to run: force, optimize, compare, compare-nominal, compare-tuned, "
         "a single compare-<kind>-<road>, linear, montecarlo, sensors (sensors-compare and "
-        "sensors-linear), report",
+        "sensors-linear), tradeoff, report",
+    )
+    p.add_argument(
+        "--front-points",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="points per trade-off front (default 6, the coarse fronts; study tradeoff alone "
+        "defaults to 8)",
     )
     p.add_argument(
         "--rerun",
@@ -100,6 +110,7 @@ def spec_from_args(args: argparse.Namespace) -> StudySpec:
         no_jit=args.no_jit,
         no_pdf=args.no_pdf,
         quick=args.quick,
+        front_points=args.front_points,
     )
 
 

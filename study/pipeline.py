@@ -15,6 +15,8 @@ Steps and their folders under ``--out``:
                             and seed)
 ``sensors-linear``          the margins of the tuned loops with ``--sensors default`` (the
                             filters and delays of the sensors in the loop)
+``tradeoff``                ``study tradeoff --points 6`` from the tuned gains: coarse comfort
+                            fronts of every tunable controller and the AFC-weight ablation
 ``report``                  ``study report``: report.html and report.pdf
 ==========================  ==============================================================
 
@@ -74,6 +76,7 @@ OUTPUTS: dict[str, tuple[str, ...]] = {
     "compare": ("metrics.json", "manifest.json"),
     "linear": ("poles.csv", "margins.json", "bode.csv", "manifest.json"),
     "montecarlo": ("summary.json", "samples.parquet", "manifest.json"),
+    "tradeoff": ("fronts.parquet", "fronts.json", "manifest.json"),
 }
 
 #: Names accepted by ``--skip`` besides the step names themselves.
@@ -86,6 +89,10 @@ SKIP_GROUPS: dict[str, str] = {
 
 #: Settings of ``--quick`` (for tests): short runs, few iterations, few samples.
 QUICK = {"duration": 1.0, "max_iter": 2, "n": 8, "force_duration": 1.0, "points": 60}
+
+#: Points per front of ``study run``'s coarse trade-off fronts (``study tradeoff`` alone
+#: defaults to 8; ``--front-points`` changes it).
+COARSE_FRONT_POINTS = 6
 
 #: Options that change what a step prints, never its results (left out of the cache key).
 OUTPUT_ONLY = frozenset({"--no-progress", "--quiet"})
@@ -165,6 +172,7 @@ def plan_steps(
     n: int,
     quick: bool,
     no_jit: bool,
+    front_points: int | None = None,
 ) -> list[Step]:
     """The steps of a study, in order (without the report).
 
@@ -181,6 +189,8 @@ def plan_steps(
         Short settings for tests.
     no_jit : bool
         Pass ``--no-jit`` to every step.
+    front_points : int or None
+        Points per trade-off front (None: :data:`COARSE_FRONT_POINTS`).
     """
     if quick:
         duration = duration or QUICK["duration"]
@@ -196,6 +206,7 @@ def plan_steps(
     if max_iter:
         opt += ("--max-iter", str(max_iter))
     if quick:
+        opt = ("--controller", "all", "--nominal-margins", *dur, "--max-iter", str(max_iter))
         opt += ("--quiet",)
     steps.append(Step("optimize", "optimize", (*opt, *common)))
     for kind in ("nominal", "tuned"):
@@ -233,7 +244,26 @@ def plan_steps(
         mc += ("--no-progress",)
     steps.append(Step("montecarlo", "montecarlo", (*mc, *common), tuned=True))
     steps.extend(sensor_steps(dur, common))
+    steps.append(tradeoff_step(dur, max_iter, quick, front_points, common))
     return steps
+
+
+def tradeoff_step(
+    dur: tuple[str, ...],
+    max_iter: int | None,
+    quick: bool,
+    front_points: int | None,
+    common: tuple[str, ...],
+) -> Step:
+    """The coarse trade-off fronts and the AFC-weight ablation (``study tradeoff``), started
+    from the tuned gains."""
+    points = front_points or COARSE_FRONT_POINTS
+    argv: tuple[str, ...] = ("--points", str(2 if quick else points), *dur)
+    if max_iter:
+        argv += ("--max-iter", str(max_iter))
+    if quick:
+        argv += ("--mc-samples", "4", "--afc-weights", "0,1", "--margin-plants", "0")
+    return Step("tradeoff", "tradeoff", (*argv, *common), tuned=True)
 
 
 #: Measurement model of the sensor steps (the ideal one is every other step's).
@@ -684,6 +714,8 @@ class StudySpec:
     skip : str
         Comma-separated steps not to run.
     rerun, no_jit, no_pdf, quick : bool
+    front_points : int or None
+        Points per trade-off front (None: :data:`COARSE_FRONT_POINTS`).
     """
 
     out: Path
@@ -696,6 +728,7 @@ class StudySpec:
     no_jit: bool = False
     no_pdf: bool = False
     quick: bool = False
+    front_points: int | None = None
 
 
 def run_study(args: StudySpec, execute: Executor) -> int:
@@ -725,7 +758,7 @@ def run_study(args: StudySpec, execute: Executor) -> int:
         raise UserError(f"out: {out} exists and is not a folder")
     n = args.n or (QUICK["n"] if args.quick else 500)
     no_jit = args.no_jit or args.quick
-    steps = plan_steps(args.duration, args.max_iter, n, args.quick, no_jit)
+    steps = plan_steps(args.duration, args.max_iter, n, args.quick, no_jit, args.front_points)
     skip = parse_skip(args.skip, [s.name for s in steps])
     try:
         out.mkdir(parents=True, exist_ok=True)

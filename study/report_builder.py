@@ -205,6 +205,15 @@ def missing_parts(study: Study, root: Path) -> list[Missing]:
                 cmd("montecarlo", "--n", "500", *pa, *extra, "--out", str(root / "montecarlo")),
             )
         )
+    if study.tradeoff is None:
+        extra = ga if gains.is_file() else []
+        out.append(
+            Missing(
+                "tradeoff",
+                "trade-off fronts",
+                cmd("tradeoff", *pa, *extra, "--out", str(root / "tradeoff")),
+            )
+        )
     return out
 
 

@@ -129,8 +129,9 @@ def run_controller(
     except SimulationError as exc:
         raise RunFailed(f"{name} on {road.name}: {exc}") from None
     metrics = metrics_of(res, settings.params, road_speed(road))
-    if loop.controller.step is not None and name != IDLE_CONTROLLER:
-        idle = idle_hydraulic_power(road, settings)
+    if name != IDLE_CONTROLLER:
+        # the supply power the control itself costs; the passive suspension has no supply
+        idle = 0.0 if loop.controller.step is None else idle_hydraulic_power(road, settings)
         metrics["mean_hydraulic_power_above_idle"] = metrics["mean_hydraulic_power"] - idle
     return res, metrics
 

@@ -122,8 +122,11 @@ def compare_args(name: str) -> tuple[str, ...]:
 def tuning_scenarios(
     names: tuple[str, ...] = DEFAULT_SCENARIOS, checks: tuple[str, ...] = CHECK_SCENARIOS
 ) -> tuple[dict[str, Any], ...]:
-    """Scenarios ``names`` as ``study optimize`` config entries (equal weights), then the
-    check-only scenarios ``checks`` (weight 0: their limits hold, they are not in the cost)."""
+    """Scenarios as ``study optimize`` config entries.
+
+    ``names`` get equal weights; the check-only scenarios ``checks`` follow with weight 0
+    (their limits hold, they are not in the cost).
+    """
     return tuple(
         {
             "name": n,

@@ -151,7 +151,8 @@ def run_sweep(spec: SweepSpec, settings: RunSettings) -> SweepResult:
             for k in keys:
                 val = float("nan") if m is None else float(m[k])
                 pct = float("nan")
-                if m is not None and ref is not None and name != "passive" and ref[k] != 0:
-                    pct = 100.0 * (val - ref[k]) / ref[k]
+                r = (ref or {}).get(k)
+                if m is not None and r is not None and name != "passive" and r != 0:
+                    pct = 100.0 * (val - r) / r
                 rows.append((spec.param, v, name, status[name], k, val, pct))
     return SweepResult(spec, pd.DataFrame(rows, columns=list(COLUMNS)), road)

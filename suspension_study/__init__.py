@@ -43,6 +43,8 @@ if TYPE_CHECKING:
         SolverOptions,
         SweepResult,
         SweepSpec,
+        TradeoffResult,
+        TradeoffSpec,
         TuneResult,
         compare,
         export,
@@ -56,7 +58,9 @@ if TYPE_CHECKING:
         settings,
         simulate,
         sweep,
+        tradeoff,
         tune,
+        write_tradeoff,
     )
     from suspension_study.models.registry import (
         ControllerEntry,
@@ -86,6 +90,8 @@ API_NAMES: tuple[str, ...] = (
     "SolverOptions",
     "SweepResult",
     "SweepSpec",
+    "TradeoffResult",
+    "TradeoffSpec",
     "TuneResult",
     "compare",
     "export",
@@ -99,7 +105,9 @@ API_NAMES: tuple[str, ...] = (
     "settings",
     "simulate",
     "sweep",
+    "tradeoff",
     "tune",
+    "write_tradeoff",
 )
 
 _SUBPACKAGES = ("models", "optimizers", "reports", "study")
@@ -147,6 +155,8 @@ __all__ = [
     "SolverOptions",
     "SweepResult",
     "SweepSpec",
+    "TradeoffResult",
+    "TradeoffSpec",
     "TuneResult",
     "__version__",
     "compare",
@@ -169,6 +179,8 @@ __all__ = [
     "simulate",
     "study",
     "sweep",
+    "tradeoff",
     "tune",
     "unregister_controller",
+    "write_tradeoff",
 ]

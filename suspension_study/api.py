@@ -52,6 +52,8 @@ from suspension_study.study.report_builder import build_report
 from suspension_study.study.runs import RunSettings, build_road, run_controller
 from suspension_study.study.scenarios import DEFAULT_SCENARIOS, tuning_scenarios
 from suspension_study.study.sweep import SweepResult, SweepSpec, run_sweep
+from suspension_study.study.tradeoff import TradeoffResult, TradeoffSpec, run_tradeoff
+from suspension_study.study.tradeoff import write_results as _write_tradeoff
 from suspension_study.study.tuning import SolverOptions, TuningConfig, tune_one
 
 __all__ = list(API_NAMES)
@@ -684,3 +686,56 @@ def report(source: str | Path, out: str | Path | None = None, pdf: bool = False)
         ``pdf`` without WeasyPrint/Pango.
     """
     return build_report(source, out, pdf=pdf)
+
+
+def tradeoff(
+    spec: TradeoffSpec,
+    out: str | Path,
+    *,
+    workers: int = 1,
+    scheduler: str | None = None,
+    resume: bool = False,
+    log: Any = None,
+) -> TradeoffResult:
+    """Trace the comfort fronts of ``spec`` (:mod:`study.tradeoff`) in the folder ``out``.
+
+    Parameters
+    ----------
+    spec : TradeoffSpec
+        Controllers, fronts, points per front, cost, limits, settings.
+    out : path
+        Working folder (``run.json``, ``points/``); :func:`write_tradeoff` adds the results.
+    workers : int
+        Local worker processes (1: this process).
+    scheduler : str, optional
+        Dask scheduler address to run the points on.
+    resume : bool
+        Finish the run stored in ``out``.
+    log : callable, optional
+        Receives one line per finished point.
+
+    Returns
+    -------
+    TradeoffResult
+        Every point; ``.to_pandas()`` is the table of ``fronts.parquet``.
+    """
+    return run_tradeoff(spec, out, workers=workers, scheduler=scheduler, resume=resume, log=log)
+
+
+def write_tradeoff(result: TradeoffResult, out: str | Path) -> pd.DataFrame:
+    """Write the files of a trade-off run into ``out``.
+
+    Parameters
+    ----------
+    result : TradeoffResult
+        From :func:`tradeoff`.
+    out : path
+        The run's folder.
+
+    Returns
+    -------
+    pandas.DataFrame
+        The table of ``fronts.parquet`` (:data:`study.tradeoff.COLUMNS`); ``ablation.csv``,
+        ``intervals.csv`` and ``fronts.json`` are written beside it.
+    """
+    return _write_tradeoff(result, out)

@@ -39,6 +39,8 @@ API_FILES = (
     "study/sweep.py",
     "study/force_tracking.py",
     "study/identification.py",
+    "study/tradeoff.py",
+    "optimizers/constraints.py",
 )
 
 

@@ -49,7 +49,12 @@ METRIC_KEYS = (
     "peak_susp_defl",
     "rms_tyre_defl",
     "peak_tyre_defl",
-    "max_dyn_tyre_load_ratio",
+    "lift_off_ratio",
+    "lift_off_time",
+    "peak_tyre_compression_ratio",
+    "rms_dyn_tyre_load_ratio",
+    "rattle_space_use",
+    "final_body_offset",
     "rms_force",
     "peak_force",
     "iso2631_awk",
@@ -323,7 +328,7 @@ def test_diverged_tuning_exits_1_and_writes_no_gains(tmp_path: Path) -> None:
     params = _write(tmp_path / "lowps.toml", LOW_SUPPLY)
     out = tmp_path / "out"
     argv = ["optimize", "--controller", "skyhook", "--tune", "c_sky", "--duration", "1",
-            "--max-iter", "1", "--quiet", "--params", params, "--no-jit",
+            "--max-iter", "1", "--quiet", "--params", params, "--no-jit", "--nominal-margins",
             "--out", str(out)]  # fmt: skip
     code, _, err = run_main(argv)
     assert code == 1, err

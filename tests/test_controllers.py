@@ -548,9 +548,12 @@ def test_every_controller_obeys_newton_and_kinematics_on_every_road(controller, 
     """2 s run through study.runs.run_controller: physical invariants of the outputs.
 
     - Newton on the whole car (suspension and actuator forces are internal):
-      m_s zs'' + m_u zu'' = -k_t (zu - z_r) at every sample, relative to k_t max|zu - z_r|.
-      Measured <= 3.1e-16 in all 40 cases; bound 1e-12. Catches an actuator force applied
-      with the wrong sign (or not at all) to one of the two masses (an O(1) residual).
+      m_s zs'' + m_u zu'' = the dynamic tyre load (output ``dyn_tyre_load``) at every
+      sample, relative to its peak. Measured <= 3.1e-16; bound 1e-12. Catches an actuator
+      force applied with the wrong sign (or not at all) to one of the two masses (an O(1)
+      residual). Where the tyre is in firm contact (contact force above 5 % of the static
+      load, where the unilateral tyre is exactly linear) the dynamic load is -k_t (zu - z_r)
+      (same bound); off the road it is -static load.
     - Kinematics: zs is the integral of zs_dot and zs_dot that of zs'' (trapezoid rule,
       h = 1 ms, on the 1 kHz outputs). Measured: displacement <= 5.8e-5, velocity <= 6.9e-4
       of the signal's peak (trapezoid error on the step road's jump); bounds 2e-4 and 2e-3.
@@ -567,8 +570,14 @@ def test_every_controller_obeys_newton_and_kinematics_on_every_road(controller, 
     assert all(math.isfinite(v) for v in metrics.values())
 
     tyre = res["zu"] - res["zr"]
-    newton = params.m_s * res["zs_ddot"] + params.m_u * res["zu_ddot"] + params.k_t * tyre
-    assert np.max(np.abs(newton)) <= 1e-12 * params.k_t * np.max(np.abs(tyre))
+    dyn = res["dyn_tyre_load"]
+    scale = np.max(np.abs(dyn))
+    newton = params.m_s * res["zs_ddot"] + params.m_u * res["zu_ddot"] - dyn
+    assert np.max(np.abs(newton)) <= 1e-12 * scale
+    static = params.static_tyre_load
+    firm = dyn > -0.95 * static
+    assert np.max(np.abs(dyn + params.k_t * tyre)[firm]) <= 1e-12 * scale
+    assert np.all(dyn >= -static * (1 + 1e-12))
 
     for sig, der, tol in (("zs", "zs_dot", 2e-4), ("zs_dot", "zs_ddot", 2e-3)):
         integral = res[sig][0] + cumulative_trapezoid(res[der], res.t, initial=0.0)

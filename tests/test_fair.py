@@ -34,19 +34,23 @@ def rms(x: np.ndarray) -> float:
 
 @pytest.mark.parametrize("road", list(ROADS))
 def test_zero_force_command_is_transparent(road: str) -> None:
-    """Skyhook with c_sky = 1e-6 N s/m (zero command) within 3 % of passive on RMS body acc.
+    """Skyhook with c_sky = 1e-6 N s/m (zero command) within 3 % of passive on RMS body acc
+    (paper set with its linear tyre).
 
     Measured (paper set): -0.3 % step, 0.0 % sine, -0.4 % ISO C; the paper's loop gives
     +5.9 / +19.5 / +7.2 % (the parasitic damper of the closed valve), checked here too so that
     a compensation that stops working is seen.
     """
     r = ROADS[road]
-    passive = rms(simulate(make_loop("passive", PAPER), r, PAPER, jit=True)["zs_ddot"])
-    loop = make_loop("skyhook", PAPER)
-    zero = rms(simulate(loop, r, PAPER, {"c_sky": 1e-6}, jit=True)["zs_ddot"])
+    # the paper's linear tyre: the actuator's own effect, not a contact change (on the bare
+    # step the unilateral tyre leaves the road, which shifts both runs)
+    par = PAPER.with_values(tyre="linear")
+    passive = rms(simulate(make_loop("passive", par), r, par, jit=True)["zs_ddot"])
+    loop = make_loop("skyhook", par)
+    zero = rms(simulate(loop, r, par, {"c_sky": 1e-6}, jit=True)["zs_ddot"])
     assert abs(zero / passive - 1) <= 0.03, zero / passive - 1
     paper_loop = {"c_sky": 1e-6, "K_ff": 0.0, "Kp": 1.0, "Ki": 0.5}
-    worse = rms(simulate(loop, r, PAPER, paper_loop, jit=True)["zs_ddot"])
+    worse = rms(simulate(loop, r, par, paper_loop, jit=True)["zs_ddot"])
     assert worse / passive - 1 > 0.05
 
 

@@ -206,10 +206,11 @@ def test_batched_metrics_equal_study_simulate(controller: str) -> None:
     P = np.vstack([NOMINAL.to_vector(), NOMINAL.to_vector()])
     df = mc.evaluate_chunk(payload, mc.ChunkTask(0, 0, 2, P))
     loop = make_loop(controller, NOMINAL)
-    res = simulate(loop, make_road("step", 1.0, 1e-3, height=0.06, t_step=0.5), NOMINAL)
+    res = simulate(loop, make_road("step", 1.0, 1e-3, **SCENARIOS["step"].settings), NOMINAL)
     ref = ride_metrics(
         res.t, res["zs"], res["zu"], res["zr"], res["zs_ddot"], res["force"],
-        NOMINAL.m_s, NOMINAL.m_u, NOMINAL.k_t,
+        NOMINAL.m_s, NOMINAL.m_u, NOMINAL.k_t, dyn_tyre_load=res["dyn_tyre_load"],
+        rattle_space=NOMINAL.rattle_space,
     )  # fmt: skip
     for i in range(2):
         for k, v in ref.items():
@@ -225,7 +226,7 @@ def test_payload_pickles_and_gives_the_same_numbers() -> None:
     payload = mc.build_payload(spec, mc.build_jobs(spec), "a")
     copy = pickle.loads(pickle.dumps(payload))
     copy = mc.WorkerPayload("b", copy.controllers, copy.scenarios, copy.dt, copy.duration,
-                            copy.n_steps)  # fmt: skip
+                            copy.n_steps, copy.noise, copy.rattle_space)  # fmt: skip
     smp = draw_samples(spec.scatter, 3, "random", 0)
     task = mc.make_tasks(smp, 3)[0]
     pd.testing.assert_frame_equal(
@@ -339,7 +340,7 @@ def test_reference_run_outputs(reference: mc.MonteCarloResult) -> None:
     np.testing.assert_array_equal(got, smp.P[:, 0])
     summ = reference.summary
     g = summ["groups"]["af-afc"]["step"]
-    assert set(g["exceedance"]) == {"travel", "tyre_lift_off", "force"}
+    assert set(g["exceedance"]) == {"travel", "tyre_lift_off", "road_holding", "force"}
     m = g["metrics"]["rms_body_acc"]
     assert m["mean_ci_low"] <= m["mean"] <= m["mean_ci_high"]
     assert m["p5"] <= m["p50"] <= m["p95"] <= m["max"]
@@ -693,7 +694,7 @@ def test_kill_mid_way_then_resume_gives_the_uninterrupted_run(tmp_path: Path, ca
         (["--n", "-3"], "n: must be an integer >= 1"),
         (["--n", "6", "--sampler", "sobol"], "power of two"),
         (["--n", "4", "--controllers", "passive,foo"], "controllers: unknown controller 'foo'"),
-        (["--n", "4", "--scenarios", "bump"], "scenarios: unknown scenario 'bump'"),
+        (["--n", "4", "--scenarios", "kerb"], "scenarios: unknown scenario 'kerb'"),
         (["--n", "4", "--scheduler", "tcp://127.0.0.1:1"], "scheduler: cannot reach tcp://127"),
         (["--n", "4", "--scheduler", "nohost.invalid:8786"], "scheduler: cannot reach tcp://"),
         (["--n", "4", "--scatter", "missing.toml"], "scatter: file not found"),

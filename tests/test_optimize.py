@@ -193,6 +193,7 @@ def test_cli_bad_config(tmp_path, capsys, config, field):
     code, err = _run_cli(
         [
             "optimize",
+            "--nominal-margins",
             "--controller",
             "skyhook",
             "--config",
@@ -211,12 +212,13 @@ def test_cli_bad_config(tmp_path, capsys, config, field):
 
 def test_cli_optimize_writes_outputs_and_never_overwrites_good_gains(tmp_path, capsys):
     out = tmp_path / "opt"
-    # the nominal skyhook exceeds passive's travel and lift-off on the 6 cm step by 1-2 %
-    # (measured 0.0823 vs 0.0820 m, 1.80 vs 1.78): looser limits make its start feasible
+    # a config's limits: a fixed 12 cm travel limit and no lift-off constraint (the nominal
+    # skyhook meets them: a feasible start)
     cfg = tmp_path / "limits.toml"
-    cfg.write_text("[limits]\ntravel = 0.1\ntyre_lift_off = false\n")
+    cfg.write_text("[limits]\ntravel = 0.12\nlift_off = false\n")
     args = [
         "optimize",
+        "--nominal-margins",
         "--controller",
         "skyhook",
         "--config",
@@ -255,6 +257,7 @@ def test_cli_optimize_writes_outputs_and_never_overwrites_good_gains(tmp_path, c
     code = main(
         [
             "optimize",
+            "--nominal-margins",
             "--controller",
             "skyhook",
             "--duration",
@@ -300,10 +303,11 @@ def test_cli_robust_and_pareto(tmp_path, capsys):
     """--robust K reports nominal and robust designs side by side; --pareto writes the front."""
     out = tmp_path / "rob"
     cfg = tmp_path / "limits.toml"  # a feasible nominal start, as in the test above
-    cfg.write_text("[limits]\ntravel = 0.1\ntyre_lift_off = false\n")
+    cfg.write_text("[limits]\ntravel = 0.12\nlift_off = false\n")
     code = main(
         [
             "optimize",
+            "--nominal-margins",
             "--controller",
             "skyhook",
             "--config",
@@ -384,6 +388,7 @@ def test_failed_run_leaves_existing_gains_file_untouched(tmp_path, capsys):
     code = main(
         [
             "optimize",
+            "--nominal-margins",
             "--controller",
             "skyhook",
             "--tune",

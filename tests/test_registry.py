@@ -133,6 +133,7 @@ def test_outside_controller_through_every_command_and_the_report(outside, tmp_pa
     code, out = run_main(
         [
             "optimize",
+            "--nominal-margins",
             "--controller",
             NAME,
             *dur,

@@ -454,7 +454,8 @@ def test_failed_optimize_leaves_the_folders_files_untouched(tmp_path) -> None:
     before = snapshot(out)
     code, stdout, err = run_main(
         ["optimize", "--controller", "skyhook", "--tune", "c_sky", "--travel", "1e-6",
-         "--max-iter", "2", "--duration", "0.6", "--no-jit", "--quiet", "--out", str(out)]
+         "--max-iter", "2", "--duration", "0.6", "--no-jit", "--quiet", "--nominal-margins",
+         "--out", str(out)]
     )  # fmt: skip
     assert code == 1, err
     now = snapshot(out)

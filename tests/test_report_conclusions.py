@@ -48,7 +48,7 @@ def _metrics(rms: float, awk: float | None = None, pressure: float = 0.5) -> dic
         "rms_body_acc": rms,
         "iso2631_awk": awk if awk is not None else rms,
         "peak_susp_defl": 0.05,
-        "max_dyn_tyre_load_ratio": 0.8,
+        "rms_dyn_tyre_load_ratio": 0.25,
         "max_pressure_ratio": pressure,
     }
 

@@ -245,7 +245,10 @@ def test_monte_carlo_with_sensors_equals_simulate(controller):
     payload = mc.build_payload(spec, mc.build_jobs(spec), "t")
     df = mc.evaluate_chunk(payload, mc.ChunkTask(0, 0, 1, PARAMS.to_vector()[None, :]))
     loop = make_loop(controller, PARAMS, sensors=DEFAULT)
-    res = simulate(loop, make_road("step", 1.0, TS, height=0.06, t_step=0.5), PARAMS, noise_seed=4)
+    from suspension_study.study.scenarios import SCENARIOS
+
+    road = make_road("step", 1.0, TS, **SCENARIOS["step"].settings)
+    res = simulate(loop, road, PARAMS, noise_seed=4)
     ref = metrics_of(res, PARAMS)
     for k in ("rms_body_acc", "iso2631_awk", "mean_hydraulic_power", "peak_hydraulic_power"):
         assert df[k].iloc[0] == pytest.approx(ref[k], rel=1e-12, abs=1e-12), k

@@ -103,7 +103,18 @@ def test_ctrl_c_during_ipopt_stops_controller_all(tmp_path) -> None:
     controllers, wrote gains.toml and exited 1. Now the first controller's Ipopt is stopped
     through its iteration callback and nothing is written."""
     out = tmp_path / "o"
-    proc = start(["optimize", "--controller", "all", "--duration", "0.6", "--out", str(out)])
+    proc = start(
+        [
+            "optimize",
+            "--controller",
+            "all",
+            "--duration",
+            "0.6",
+            "--nominal-margins",
+            "--out",
+            str(out),
+        ]
+    )
     lines: list[str] = []
     assert proc.stdout is not None
     for line in proc.stdout:

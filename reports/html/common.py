@@ -28,10 +28,11 @@ SECTIONS: tuple[tuple[str, int, str], ...] = (
     ("force-tracking", 3, "Force tracking"),
     ("time-responses", 4, "Time responses"),
     ("optimisation", 5, "Optimisation"),
-    ("linear", 6, "Linear analysis"),
-    ("monte-carlo", 7, "Monte Carlo"),
-    ("sensors-power", 8, "Sensors and power"),
-    ("reproducibility", 9, "Reproducibility"),
+    ("tradeoff", 6, "Trade-off fronts"),
+    ("linear", 7, "Linear analysis"),
+    ("monte-carlo", 8, "Monte Carlo"),
+    ("sensors-power", 9, "Sensors and power"),
+    ("reproducibility", 10, "Reproducibility"),
 )
 
 
@@ -41,8 +42,9 @@ COMPARE_METRICS: tuple[str, ...] = (
     "iso2631_awk",
     "peak_body_disp",
     "peak_susp_defl",
-    "rms_tyre_defl",
-    "max_dyn_tyre_load_ratio",
+    "rattle_space_use",
+    "rms_dyn_tyre_load_ratio",
+    "lift_off_ratio",
     "peak_force",
 )
 
@@ -54,7 +56,10 @@ SHORT_LABELS: dict[str, str] = {
     "peak_body_disp": "peak body disp.",
     "peak_susp_defl": "peak susp. defl.",
     "rms_tyre_defl": "RMS tyre defl.",
-    "max_dyn_tyre_load_ratio": "max tyre load / static",
+    "rattle_space_use": "rattle-space use",
+    "rms_dyn_tyre_load_ratio": "RMS dyn. tyre load / static",
+    "lift_off_ratio": "tyre unloading / static",
+    "peak_tyre_compression_ratio": "tyre compression / static",
     "peak_force": "peak force",
     "peak_body_acc": "peak body acc.",
     "rms_susp_defl": "RMS susp. defl.",
@@ -69,7 +74,7 @@ MC_METRICS: tuple[str, ...] = (
     "rms_body_acc",
     "iso2631_awk",
     "peak_susp_defl",
-    "max_dyn_tyre_load_ratio",
+    "rms_dyn_tyre_load_ratio",
 )
 
 
@@ -77,6 +82,7 @@ MC_METRICS: tuple[str, ...] = (
 STEP_SECTIONS: dict[str, str] = {
     "force": "force-tracking",
     "optimize": "optimisation",
+    "tradeoff": "tradeoff",
     "linear": "linear",
     "montecarlo": "monte-carlo",
     "sensors-compare": "sensors-power",

@@ -1,4 +1,4 @@
-"""The whole report document: the nine sections in order, with the page frame and CSS."""
+"""The whole report document: the sections in order, with the page frame and CSS."""
 
 from __future__ import annotations
 
@@ -25,6 +25,7 @@ from suspension_study.reports.html.responses import _responses
 from suspension_study.reports.html.sensors_power import _sensors_power
 from suspension_study.reports.html.setup_section import _setup
 from suspension_study.reports.html.summary import _summary
+from suspension_study.reports.html.tradeoff import _tradeoff
 from suspension_study.reports.loader import Study
 
 
@@ -96,6 +97,7 @@ def build_documents(
         "force-tracking": _force,
         "time-responses": _responses,
         "optimisation": _optimisation,
+        "tradeoff": _tradeoff,
         "linear": _linear,
         "monte-carlo": _montecarlo,
         "sensors-power": _sensors_power,

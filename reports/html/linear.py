@@ -1,4 +1,4 @@
-"""Report section 6: linear analysis (poles, margins, Bode magnitudes)."""
+"""Report section 7: linear analysis (poles, margins, Bode magnitudes)."""
 
 from __future__ import annotations
 

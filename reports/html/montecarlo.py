@@ -1,4 +1,4 @@
-"""Report section 7: Monte Carlo robustness (statistics, pairs, exceedances, sensitivity)."""
+"""Report section 8: Monte Carlo robustness (statistics, pairs, exceedances, sensitivity)."""
 
 from __future__ import annotations
 

@@ -97,7 +97,7 @@ def _optimisation(study: Study, ctx: ReportContext, figs: Figures) -> str:
                 mrows,
                 caption="The tuned loops at the scattered plants where the tuning held the margin "
                 "and damping constraints (python-control margins on a fine grid; fragile: below "
-                "the limits). The Monte Carlo (section 7) checks other samples.",
+                "the limits). The Monte Carlo (section 8) checks other samples.",
                 cls="small",
             )
         )

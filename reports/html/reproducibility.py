@@ -1,4 +1,4 @@
-"""Report section 9: reproducibility (commands, parameters, seeds, versions)."""
+"""Report section 10: reproducibility (commands, parameters, seeds, versions)."""
 
 from __future__ import annotations
 

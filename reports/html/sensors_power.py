@@ -1,4 +1,4 @@
-"""Report section 8: sensors and power (ideal against default sensors; hydraulic power).
+"""Report section 9: sensors and power (ideal against default sensors; hydraulic power).
 
 Reads the records of :mod:`reports.conclusions` (:func:`power_rows`, :func:`sensor_effects`);
 every number is from the comparison and linear-analysis files of the run.

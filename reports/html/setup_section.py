@@ -184,33 +184,73 @@ def _cost_text(study: Study) -> str:
         return "<p>No optimisation result found (see section 5).</p>"
     cfg = opt.result.get("config", {})
     lim = cfg.get("limits", {})
-    travel = lim.get("travel")
+    kind = lim.get("kind", "passive-relative" if lim.get("travel") == "passive" else "physical")
+    travel = lim.get("travel_m", lim.get("travel"))
     allow = lim.get("peak_allowance") or 0.0
-    more = f" by more than {100 * allow:g} %" if allow else ""
-    travel_txt = (
-        f"no larger than passive's on each scenario{more}"
-        if travel == "passive"
-        else f"at most {fmt(travel)} m"
-    )
-    force = lim.get("force")
+    force = lim.get("force_N", lim.get("force"))
+    params = (opt.result.get("params_values") or {}) if isinstance(opt.result, dict) else {}
+    rattle = params.get("rattle_space")
     items = [
         f"<li>Cost: <code>{esc(cfg.get('cost'))}</code>, the weighted mean over the scenarios "
-        "relative to passive (1 = passive).</li>",
-        f"<li>Peak suspension travel {travel_txt}.</li>",
+        "relative to passive (1 = passive); a scenario of weight 0 is a check only.</li>",
+        f"<li>Limits: <b>{esc(kind)}</b>"
+        + (
+            " (vehicle data, not another controller's result).</li>"
+            if kind == "physical"
+            else " (the passive suspension's own peaks: kept to reproduce earlier results; "
+            "not vehicle data).</li>"
+        ),
     ]
-    if lim.get("tyre_lift_off"):
-        items.append(
-            "<li>No tyre lift-off (dynamic tyre load below the static load, or no worse than "
-            f"passive{more} where passive lifts off).</li>"
+    if kind == "physical":
+        space = (
+            f"at most {fmt(travel)} m"
+            if travel is not None
+            else "within the parameter set's rattle space"
+            + (
+                f" ({fmt(rattle)} m, {esc(opt.result.get('rattle_space_source', ''))})"
+                if rattle is not None
+                else ""
+            )
         )
-    if allow:
         items.append(
-            f"<li>The {100 * allow:g} % allowance on the peaks referenced to passive is this "
-            "toolkit's assumption: the active hardware with its controller switched off already "
-            "exceeds passive's peaks slightly, so without it no skyhook design is feasible "
-            "(docs/MODEL.md sec. 11). Tuned results may use that much more travel and tyre "
-            "load than passive on the 6 cm step.</li>"
+            f"<li>Peak suspension travel |z_s - z_u| {space} on every scenario: on the kerb and "
+            "the bump a bump-stop check.</li>"
         )
+        rh = lim.get("road_holding")
+        if rh:
+            items.append(
+                f"<li>Road holding on the random road: RMS dynamic tyre load &le; {fmt(rh, 3)} of "
+                "the static load (the 3-sigma rule: the dynamic load is nearly Gaussian there, "
+                "so lift-off is a 3-sigma event)"
+                + (
+                    ", and no lift-off (peak k_t (z_u - z_r) &le; static load)"
+                    if lim.get("lift_off")
+                    else ""
+                )
+                + ".</li>"
+            )
+        if lim.get("pressure"):
+            items.append("<li>Peak load pressure |p_L| &le; P_s.</li>")
+    else:
+        more = f" by more than {100 * allow:g} %" if allow else ""
+        travel_txt = (
+            f"no larger than passive's on each scenario{more}"
+            if travel in (None, "passive")
+            else f"at most {fmt(travel)} m"
+        )
+        items.append(f"<li>Peak suspension travel {travel_txt}.</li>")
+        if lim.get("lift_off", lim.get("tyre_lift_off")):
+            items.append(
+                "<li>No tyre lift-off (the one-sided unloading k_t (z_u - z_r) below the static "
+                f"load, or no worse than passive{more} where passive lifts off).</li>"
+            )
+        if allow:
+            items.append(
+                f"<li>The {100 * allow:g} % allowance on the peaks referenced to passive: the "
+                "active hardware with its controller switched off already exceeds passive's "
+                "peaks slightly, so without it no skyhook design is feasible (docs/MODEL.md "
+                "sec. 11).</li>"
+            )
     if force is not None:
         items.append(f"<li>Peak actuator force |f_a| &le; {fmt(force)} N.</li>")
     dm, zeta = lim.get("disk_margin"), lim.get("min_damping")

@@ -123,7 +123,14 @@ def _summary(study: Study, ctx: ReportContext, figs: Figures) -> str:
     mc = _mc_html(study)
     if mc:
         findings.append(mc)
-    for text in (cc.sensor_finding(study), cc.power_finding(study)):
+    for text in (
+        cc.tradeoff_default_finding(study),
+        cc.tradeoff_front_finding(study, "rattle") if study.tradeoff is not None else "",
+        cc.tradeoff_front_finding(study, "road_holding") if study.tradeoff is not None else "",
+        cc.afc_finding(study),
+        cc.sensor_finding(study),
+        cc.power_finding(study),
+    ):
         if text:
             findings.append(esc(text))
     out.append(hc.best_table(study))
@@ -200,11 +207,11 @@ def _summary_sentences(study: Study, comps: list[Comparison], tuned_run: bool) -
                 f" AF-AFC's peak suspension deflection is {fmt(1000 * defl['af-afc'], 3)} mm "
                 f"against passive's {fmt(1000 * defl['passive'], 3)} mm"
             )
-            lift = m.get("af-afc", {}).get("max_dyn_tyre_load_ratio")
-            lift_p = m.get("passive", {}).get("max_dyn_tyre_load_ratio")
+            lift = m.get("af-afc", {}).get("lift_off_ratio")
+            lift_p = m.get("passive", {}).get("lift_off_ratio")
             if finite(lift):
-                s += f"; its largest dynamic tyre load is {fmt(100 * lift, 3)} % of the static load"
-                s += " (the tyre lifts off)" if lift >= 1 else ""
+                s += f"; its largest tyre unloading is {fmt(100 * lift, 3)} % of the static load"
+                s += " (the tyre leaves the road)" if lift >= 1 else ""
                 s += f" against passive's {fmt(100 * lift_p, 3)} %" if finite(lift_p) else ""
             s += "."
         out.append(s.strip())

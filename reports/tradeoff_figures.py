@@ -1,0 +1,121 @@
+"""The trade-off fronts (``study tradeoff``): comfort against rattle-space use and road holding.
+
+Drawn from the table of ``fronts.parquet`` (:data:`study.tradeoff.COLUMNS`); no model code.
+"""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+from suspension_study.models.registry import colour_of, label_of
+
+#: The panels: front -> (x column, x label).
+PANELS: dict[str, tuple[str, str]] = {
+    "rattle": ("rattle_space_use", "rattle-space use: peak |zs - zu| / rattle space [1]"),
+    "road_holding": ("rms_dyn_tyre_load_ratio", "RMS dynamic tyre load / static load [1]"),
+}
+
+#: Marker of the reference points (passive and the untuned designs) by their ``front`` value.
+REFERENCE_MARKERS: dict[str, str] = {"passive": "*", "nominal": "D", "paper": "P"}
+
+
+def fronts_figure(df: pd.DataFrame, comfort_label: str, title: str = "") -> plt.Figure:
+    """One panel per front of ``df``, shared comfort axis.
+
+    Each controller's ok, non-dominated points are joined loose to tight; dominated points
+    are hollow, infeasible and failed points are grey crosses at the values their tuning
+    reached, the anchor (default limits alone) is the larger marker, and the reference
+    points (passive, nominal designs) are drawn on every panel.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        Rows of ``fronts.parquet``.
+    comfort_label : str
+        Label of the comfort axis (column ``comfort``), with unit.
+    """
+    fronts = [f for f in PANELS if (df["front"] == f).any()]
+    fig, axes = plt.subplots(
+        1, max(1, len(fronts)), figsize=(5.2 * max(1, len(fronts)), 4.2), sharey=True, squeeze=False
+    )
+    refs = df[df["front"].isin(tuple(REFERENCE_MARKERS))]
+    anchors = df[(df["front"] == "anchor") & (df["status"] == "ok")]
+    for ax, front in zip(axes[0], fronts, strict=False):
+        xcol, xlabel = PANELS[front]
+        d = df[df["front"] == front]
+        for name, g in d.groupby("controller", sort=False):
+            colour = colour_of(name)
+            ok = g[(g["status"] == "ok") & ~g["dominated"].astype(bool)].sort_values(xcol)
+            ax.plot(ok[xcol], ok["comfort"], "o-", color=colour, ms=4, lw=1.2, label=label_of(name))
+            dom = g[(g["status"] == "ok") & g["dominated"].astype(bool)]
+            ax.plot(dom[xcol], dom["comfort"], "o", mfc="none", color=colour, ms=5)
+            bad = g[g["status"].isin(("infeasible", "failed"))]
+            ax.plot(bad[xcol], bad["comfort"], "x", color="0.55", ms=5)
+            a = anchors[anchors["controller"] == name]
+            ax.plot(a[xcol], a["comfort"], "o", color=colour, ms=8, mec="k", mew=0.6)
+        for _, r in refs.iterrows():
+            marker = REFERENCE_MARKERS[r["front"]]
+            colour = "k" if r["front"] == "passive" else colour_of(r["controller"])
+            what = "passive" if r["front"] == "passive" else f"{label_of(r['controller'])}, untuned"
+            ax.plot(
+                r[xcol],
+                r["comfort"],
+                marker,
+                color=colour,
+                ms=10,
+                mec="k",
+                mew=0.6,
+                label=what,
+                ls="none",
+            )
+        ax.set_xlabel(xlabel)
+        ax.grid(True, alpha=0.3)
+        ax.set_title(
+            {
+                "rattle": "comfort against rattle space",
+                "road_holding": "comfort against road holding",
+            }[front],
+            fontsize=10,
+        )
+    axes[0, 0].set_ylabel(comfort_label)
+    handles, labels = [], []
+    for ax in axes[0]:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    fig.legend(
+        handles, labels, fontsize=8, loc="center left", bbox_to_anchor=(1.0, 0.5), frameon=False
+    )
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def ablation_figure(table: pd.DataFrame, comfort_label: str) -> plt.Figure:
+    """The AFC-weight ablation: comfort against the fixed H, one line per plant.
+
+    ``table`` has columns ``H``, ``plant``, ``comfort``, ``feasible``; infeasible designs are
+    grey crosses.
+    """
+    fig, ax = plt.subplots(figsize=(6.0, 3.8))
+    for plant, g in table.groupby("plant", sort=False):
+        g = g.sort_values("H")
+        ok = g[g["feasible"].astype(bool)]
+        ax.plot(ok["H"], ok["comfort"], "o-", label=str(plant))
+        bad = g[~g["feasible"].astype(bool)]
+        ax.plot(bad["H"], bad["comfort"], "x", color="0.55")
+    ax.set_xlabel("AFC weight H (fixed; the other gains tuned) [1]")
+    ax.set_ylabel(comfort_label)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8, title="plant", title_fontsize=8)
+    finite = table["comfort"][np.isfinite(table["comfort"])]
+    if len(finite):
+        ax.set_ylim(0, 1.1 * float(finite.max()))
+    fig.tight_layout()
+    return fig
