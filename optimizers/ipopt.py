@@ -122,6 +122,19 @@ def judged(parts: NlpParts, z: np.ndarray) -> tuple[dict, dict, list[dict]]:
     return values, limits, violations(parts, g, v, FEAS_TOL)
 
 
+#: A constraint whose normalised value is at least this is binding at the result.
+BINDING = 0.99
+
+
+def binding_constraints(parts: NlpParts, g: np.ndarray) -> list[str]:
+    """Names (heads) of the constraints within 1 % of their limits at a point."""
+    return [
+        name.split(" (")[0]
+        for name, gi in zip(parts.constraint_names, np.asarray(g, float).ravel(), strict=True)
+        if np.isfinite(gi) and gi >= BINDING
+    ]
+
+
 #: Gains of the force loop: the margin-feasible start moves them first.
 FORCE_LOOP_GAINS = ("Kp", "Ki")
 
@@ -415,7 +428,7 @@ def solve(
             message="every start ended at a non-finite cost",
         )
     _, run, z, f, g, sc = best
-    feasible0 = is_feasible(g0)
+    _, _, violated0 = judged(parts, z_nominal)
     if feasible0 and (not run["feasible"] or float(f[0]) > float(f0[0])):
         # a tuned result is never worse than a feasible start: no start found a feasible
         # point below the nominal cost, so the nominal start is the result
@@ -474,4 +487,6 @@ def solve(
         values_final=values,
         limits=limits,
         violated=violated,
+        violated_initial=violated0,
+        binding=binding_constraints(parts, g),
     )

@@ -59,6 +59,10 @@ class TuningResult:
     violated : list of dict
         The constraints the result violates, with real value and limit
         (:func:`optimizers.problem.violations`).
+    violated_initial : list of dict
+        The same at the nominal start (empty: the start was feasible).
+    binding : list of str
+        The constraints within 1 % of their limits at the result (what limits it).
     """
 
     controller: str
@@ -85,7 +89,59 @@ class TuningResult:
     values_final: dict[str, float] = field(default_factory=dict)
     limits: dict[str, float] = field(default_factory=dict)
     violated: list[dict] = field(default_factory=list)
+    violated_initial: list[dict] = field(default_factory=list)
+    binding: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         """JSON-able form."""
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+    def outcome(self) -> str:
+        """One line in words (:func:`outcome_text`)."""
+        return outcome_text(self.to_dict())
+
+
+def _violation_text(v: dict) -> str:
+    rel = ">" if v.get("sense", "<=") == "<=" else "<"
+    head = str(v.get("name", "?")).split(" (")[0]
+    return (
+        f"{head} {v.get('value', float('nan')):.4g} {rel} limit {v.get('limit', float('nan')):.4g}"
+    )
+
+
+def outcome_text(r: dict) -> str:
+    """What a tuning did, in words: whether its start was feasible (and which limit it broke,
+    by how much), whether the result is feasible, and how the costs compare.
+
+    "succeeded" is said only of a result that is feasible and, where the start was
+    feasible, no worse than the start. Used by the console of ``study optimize`` and by
+    the report, so that both say the same.
+    """
+    c0, c1 = r.get("cost_initial", float("nan")), r.get("cost_final", float("nan"))
+    start_bad = r.get("violated_initial") or []
+    if r.get("feasible_initial"):
+        start = f"the nominal start (cost {c0:.4f}) meets every limit"
+    elif start_bad:
+        start = (
+            f"the nominal start (cost {c0:.4f}) breaks "
+            + "; ".join(_violation_text(v) for v in start_bad[:3])
+            + (f" and {len(start_bad) - 3} more" if len(start_bad) > 3 else "")
+        )
+    else:
+        start = f"the nominal start (cost {c0:.4f}) breaks a limit"
+    if not r.get("success"):
+        why = r.get("message") or r.get("status", "")
+        return f"failed ({r.get('status')}): {start}; {why}"
+    if r.get("feasible_initial"):
+        if c1 < c0 - 1e-12:
+            tail = f"tuned to {c1:.4f}, {100 * (1 - c1 / c0):.1f} % lower"
+        else:
+            tail = f"no feasible point below it was found: the result is the start ({c1:.4f})"
+    else:
+        tail = f"the best feasible design found costs {c1:.4f}"
+        if c1 > c0:
+            tail += " (above the infeasible start's cost: meeting the limits costs comfort)"
+    conv = "" if r.get("converged") else f" (not converged: {r.get('status')})"
+    binding = r.get("binding") or []
+    limited = f"; limited by {', '.join(binding[:4])}" if binding else ""
+    return f"succeeded{conv}: {start}; {tail}{limited}"

@@ -133,7 +133,8 @@ def _paper_table(study: Study) -> str:
         for c in claims
     ]
     out = md_table(
-        ["road", "metric", "passive", "paper's design", "corrected design", "pair"], rows
+        ["road", "metric", "passive", "paper's design", "toolkit's redesign (untuned)", "pair"],
+        rows,
     )
     out += "\n\nNominal force-loop gains: " + "; ".join(
         f"{registry.label_of(c)}: {_nominal_gains(study, c, ('Kp', 'Ki'))}"
@@ -306,6 +307,82 @@ def _sensor_table(study: Study) -> str:
     return text + (f"\n\n{finding}" if finding else "")
 
 
+def _tradeoff_md(study: Study) -> str:
+    tr = study.tradeoff
+    if tr is None:
+        return "No trade-off fronts (the `tradeoff` step of `study run`, or `study tradeoff`)."
+    df = tr.table
+    ident = tr.meta.get("identity") or {}
+    cost = ident.get("cost", "iso2631_awk")
+    unit = "m/s²"
+    parts = []
+    for text in (
+        cc.tradeoff_default_finding(study),
+        cc.tradeoff_front_finding(study, "rattle"),
+        cc.tradeoff_front_finding(study, "road_holding"),
+        cc.afc_finding(study),
+    ):
+        if text:
+            parts.append(text)
+    rows = []
+    for _, r in df[df["front"].isin(("anchor", "passive", "nominal", "paper"))].iterrows():
+        label = registry.label_of(r["controller"]) if r["controller"] != "passive" else "passive"
+        if r["front"] in ("nominal", "paper"):
+            label += " (untuned)"
+        rows.append(
+            [
+                label,
+                r["status"],
+                _fmt(r["comfort"], 4),
+                _fmt(r["rattle_space_use"], 3),
+                _fmt(r["rms_dyn_tyre_load_ratio"], 3),
+                _fmt(r["lift_off_ratio"], 3),
+                r["verdict"] or "-",
+            ]
+        )
+    table_ = md_table(
+        [
+            "design",
+            "status",
+            f"{cost} [{unit}]",
+            "rattle-space use [1]",
+            "RMS dyn. tyre load / static [1]",
+            "tyre unloading / static [1]",
+            "margins",
+        ],
+        rows,
+    )
+    counts = df[df["front"].isin(("rattle", "road_holding"))].groupby("status").size()
+    tally = ", ".join(f"{int(v)} {k}" for k, v in counts.items())
+    points = ident.get("points", "?")
+    head = (
+        f"{points} points per front on the {ident.get('scenario', '?')} road; every point: "
+        f"{tally}. The designs at the default limits:\n\n"
+    )
+    ab = tr.ablation
+    ab_md = ""
+    if ab is not None and not ab.empty:
+        ab_md = (
+            "\n\nAFC-weight ablation (AF-AFC, H fixed, the other gains tuned at the nominal "
+            "plant):\n\n"
+            + md_table(
+                ["H [1]", "plant", "cost [1]", f"{cost} [{unit}]", "meets the limits", "margins"],
+                [
+                    [
+                        _fmt(r["H"], 3),
+                        r["plant"],
+                        _fmt(r["cost"], 4),
+                        _fmt(r["comfort"], 4),
+                        "yes" if r["feasible"] else "no",
+                        r["verdict"],
+                    ]
+                    for _, r in ab.iterrows()
+                ],
+            )
+        )
+    return head + table_ + ab_md + ("\n\n" + " ".join(parts) if parts else "")
+
+
 def results_markdown(
     study: Study,
     gain_specs: Mapping[str, list],
@@ -347,7 +424,11 @@ def results_markdown(
     sections = [
         ("Best controller per road and metric", _best_table(study)),
         ("Force loop", _force_table(study)),
-        ("The paper's claims: design as printed against the corrected design", _paper_table(study)),
+        (
+            "The paper's claims: design as printed against the toolkit's redesign",
+            _paper_table(study),
+        ),
+        ("Trade-off fronts and the AFC-weight ablation", _tradeoff_md(study)),
         ("Tuned results", _tuned_table(study, gain_specs)),
         ("Monte Carlo stability and limit exceedance", _mc_table(study)),
         ("Hydraulic power", _power_table(study)),

@@ -34,6 +34,7 @@ from suspension_study.study.tuning import (
     DEFAULT_MARGIN_PLANTS,
     SolverOptions,
     TuningConfig,
+    describe_limits,
     load_tuning_config,
     tune_many,
 )
@@ -361,6 +362,7 @@ def run(args: argparse.Namespace) -> int:
         OutputDir(target, command="optimize", force=args.force) as out,
     ):
         workers = args.workers if args.workers is not None else min(2, os.cpu_count() or 1)
+        print(describe_limits(cfg, settings.params, options.margin_plants), flush=True)
         for name, r, m, st in tune_many(names, settings, cfg, options, out.path("."), workers):
             results[name], metrics[name], stability[name] = r, m, st
             verdict = (
@@ -507,6 +509,9 @@ def run(args: argparse.Namespace) -> int:
                 f" m/s^2; peak_susp_defl after {m['after']['peak_susp_defl']:.4f} m; "
                 f"peak_force after {m['after']['peak_force']:.0f} N"
             )
+    print("\noutcome")
+    for n, r in results.items():
+        print(f"   {n}: {r.outcome()}")
     failed = [n for n, r in results.items() if not r.success]
     if failed and not aside:
         print(

@@ -258,6 +258,63 @@ def _check_controller(field_name: str, name: str) -> bool:
     return True
 
 
+def describe_limits(cfg: TuningConfig, params: PlantParams, margin_plants: int | None) -> str:
+    """The limits of a tuning by name, in one paragraph (what ``study optimize`` prints)."""
+    from suspension_study.models.roads import road_kind
+
+    lim = cfg.limits
+    names = [str(s["name"]) for s in cfg.scenarios]
+    random_roads = [str(s["name"]) for s in cfg.scenarios if road_kind(str(s["road"])) == "random"]
+    checks = [str(s["name"]) for s in cfg.scenarios if float(s.get("weight", 1.0)) == 0]
+    parts = [
+        f"limits ({lim.kind}) on {', '.join(names)}"
+        + (f" ({', '.join(checks)}: a check, not in the cost)" if checks else "")
+        + ":"
+    ]
+    if lim.kind == "physical":
+        if lim.travel is None:
+            src = params.provenance.get("rattle_space", "")
+            if "assumption" in src:
+                src = "the parameter set's, this toolkit's assumption"
+            parts.append(
+                f"rattle space: peak |zs-zu| <= {params.rattle_space:g} m"
+                + (f" ({src})" if src else "")
+            )
+        else:
+            parts.append(f"travel: peak |zs-zu| <= {lim.travel:g} m")
+        if random_roads and (lim.road_holding or lim.lift_off):
+            what = []
+            if lim.road_holding:
+                what.append(f"RMS dynamic tyre load <= {lim.road_holding:.3g} of static")
+            if lim.lift_off:
+                what.append("no lift-off")
+            parts.append(f"tyre load on {', '.join(random_roads)}: {' and '.join(what)}")
+        if lim.force is not None:
+            parts.append(f"force: peak |f_a| <= {lim.force:g} N")
+        if lim.pressure:
+            parts.append("pressure: peak |p_L| <= P_s")
+    else:
+        parts.append(
+            f"travel and lift-off within {100 * lim.peak_allowance:g} % of passive's own peaks "
+            "(not vehicle data)"
+        )
+        if lim.force is not None:
+            parts.append(f"force: peak |f_a| <= {lim.force:g} N")
+    for b in lim.bounds:
+        parts.append(
+            f"bound: {b.quantity} <= {b.upper:g}" + (f" on {b.scenario}" if b.scenario else "")
+        )
+    if lim.disk_margin or lim.min_damping:
+        where = "the nominal plant" + (
+            f" and {margin_plants} scattered plants" if margin_plants else " only"
+        )
+        parts.append(
+            f"margins: disk margin >= {lim.disk_margin:g}, pole damping >= {lim.min_damping:g} "
+            f"at {where}"
+        )
+    return parts[0] + " " + "; ".join(parts[1:])
+
+
 def make_scenarios(config: TuningConfig, dt: float) -> tuple[Scenario, ...]:
     """Roads of the configured scenarios."""
     return tuple(

@@ -290,7 +290,7 @@ def _assumptions(study: Study, ctx: ReportContext) -> list[str]:
 
 
 def paper_claims_table(study: Study) -> str:
-    """The paper's designs as printed against the corrected designs (nominal gains)."""
+    """The paper's designs as printed against this toolkit's redesigns (nominal gains)."""
     claims = cc.paper_claims(study)
     if not claims:
         return ""
@@ -313,11 +313,13 @@ def paper_claims_table(study: Study) -> str:
             ]
         )
     return table(
-        ["road", "metric", "passive", "paper's design", "corrected design", "pair"],
+        ["road", "metric", "passive", "paper's design", "toolkit's redesign (untuned)", "pair"],
         rows,
         caption="The paper's claims: its designs as printed (paper force loop, AF2 range "
-        "5-105 kg) against the corrected designs of this toolkit, nominal gains, % against "
-        "passive.",
+        "5-105 kg) against this toolkit's redesign of them (a compensated force loop, AF2 as "
+        "a mass estimator), both with nominal gains, % against passive. The redesign is "
+        "compared with tuned rivals only after its own tuning (section 5 and the fronts of "
+        "section 6), where it meets the same limits.",
         cls="small wrap",
     )
 
