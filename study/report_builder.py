@@ -503,6 +503,7 @@ def _print_sections(study: Study, missing: list[Missing]) -> None:
         "force-tracking": study.force is not None,
         "time-responses": bool(study.comparisons),
         "optimisation": study.optimize is not None,
+        "tradeoff": study.tradeoff is not None,
         "linear": study.linear is not None,
         "monte-carlo": study.montecarlo is not None,
         "sensors-power": bool(study.sensor_comparisons),

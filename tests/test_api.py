@@ -64,7 +64,7 @@ def test_tune_and_montecarlo_tiny(tmp_path):
         "skyhook",
         scenarios=("step",),
         duration=1.0,
-        options=ss.SolverOptions(max_iter=2, quiet=True),
+        options=ss.SolverOptions(max_iter=2, quiet=True, margin_plants=0),
     )
     assert set(tuned.gains) >= {"c_sky", "Kp", "Ki"}
     assert len(tuned.to_pandas()) >= 1

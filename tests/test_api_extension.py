@@ -37,7 +37,7 @@ def test_outside_controller_through_the_public_api(outside, tmp_path):  # noqa: 
     assert mine.metrics.keys() == ref.metrics.keys()
     assert _close(list(mine.metrics.values()), list(ref.metrics.values()))
 
-    opts = ss.SolverOptions(max_iter=3, quiet=True)
+    opts = ss.SolverOptions(max_iter=3, quiet=True, margin_plants=0)
     t_mine = ss.tune(NAME, scenarios=("step",), duration=1.0, options=opts)
     t_ref = ss.tune("skyhook", scenarios=("step",), duration=1.0, options=opts)
     assert t_mine.gains.keys() == t_ref.gains.keys()

@@ -20,6 +20,7 @@ from suspension_study.optimizers.problem import (
     TuningProblem,
     build_nlp,
 )
+from suspension_study.optimizers.result import FEAS_TOL
 from suspension_study.study.cli import main
 
 PARAMS = get_params("paper")
@@ -99,11 +100,13 @@ def test_ipopt_reaches_the_optimum_of_a_one_gain_problem_found_by_grid_scan():
 
     The reference is computed here on the same cost and constraint Function, without Ipopt:
     a 41-point scan of the scaled variable over its bounds locates the best feasible grid
-    point; the optimum is then refined by scipy (brentq on the active constraint max g = 1
-    when the next grid point is infeasible, else a bounded scalar minimisation of the cost).
-    Measured when written: the travel constraint is active, z* = 8.68650 (c_sky = 5922
-    N s/m), cost 0.86183; Ipopt at the same point to 1e-6. Bounds: |z - z*| < 1e-4 and the
-    cost within 1e-6 relative. Catches Ipopt stopping at a non-optimal point (a wrong
+    point; the optimum is then refined by scipy (brentq on the active constraint when the
+    next grid point is infeasible, else a bounded scalar minimisation of the cost). Ipopt
+    may end with the active constraint up to FEAS_TOL (1e-4) beyond 1, where the cost is
+    lower by its slope times that width (measured 3e-5 relative with the force limit
+    active under the physical limits), so the reference solves the constraint at the level
+    Ipopt reached, after checking that level is within FEAS_TOL. Bounds: |z - z*| < 1e-4 and
+    the cost within 1e-6 relative. Catches Ipopt stopping at a non-optimal point (a wrong
     gradient, a constraint scaled wrongly) or a result decoded from the wrong variable.
     """
     from scipy.optimize import brentq, minimize_scalar
@@ -126,13 +129,18 @@ def test_ipopt_reaches_the_optimum_of_a_one_gain_problem_found_by_grid_scan():
     k = int(np.flatnonzero(feasible)[np.argmin(costs[feasible])])
     neighbours = [j for j in (k - 1, k + 1) if 0 <= j < grid.size]
     infeasible = [j for j in neighbours if not feasible[j]]
+    res = solve(prob, loop, passive, max_iter=50, print_level=0)
+    assert res.success and res.feasible_final, res.status
+    level = gmax(float(res.z[0]))
+    assert level <= 1.0 + FEAS_TOL  # Ipopt may use the feasibility tolerance, no more
     if infeasible:  # the optimum sits on the constraint between k and that neighbour
-        z_ref = brentq(lambda z: gmax(z) - 1.0, grid[k], grid[infeasible[0]], xtol=1e-10)
+        # the reference solves the constraint at the level Ipopt reached (<= 1 + FEAS_TOL):
+        # at exactly 1 the cost differs by its slope times the tolerance's width in z
+        target = max(level, 1.0)
+        z_ref = brentq(lambda z: gmax(z) - target, grid[k], grid[infeasible[0]], xtol=1e-10)
     else:
         lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
         z_ref = minimize_scalar(cost, bounds=(lo, hi), method="bounded").x
-    res = solve(prob, loop, passive, max_iter=50, print_level=0)
-    assert res.success and res.feasible_final, res.status
     assert abs(float(res.z[0]) - z_ref) < 1e-4, (res.z, z_ref)
     assert res.cost_final == pytest.approx(cost(z_ref), rel=1e-6)
     assert res.cost_final <= costs[feasible].min() + 1e-9  # no feasible grid point is better
@@ -581,7 +589,7 @@ def test_tuning_side_by_side_in_processes_gives_the_same_results():
 
     settings = RunSettings(params=PARAMS)
     cfg = TuningConfig(duration=0.8)
-    opts = SolverOptions(max_iter=3, quiet=True)
+    opts = SolverOptions(max_iter=3, quiet=True, margin_plants=0)
     names = ["skyhook", "lqr"]
     serial = {n: r for n, r, _, _ in tune_many(names, settings, cfg, opts, workers=1)}
     parallel = {n: r for n, r, _, _ in tune_many(names, settings, cfg, opts, workers=2)}

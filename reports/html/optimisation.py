@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from suspension_study.optimizers.result import outcome_text
 from suspension_study.reports import conclusions as cc
 from suspension_study.reports.figures import (
     convergence_figure,
@@ -65,6 +66,12 @@ def _optimisation(study: Study, ctx: ReportContext, figs: Figures) -> str:
             cls="wrap small",
         )
     )
+    words = [
+        f"<li><b>{esc(name_of(c))}</b>: {esc(outcome_text(r))}.</li>"
+        for c, r in opt.controllers.items()
+    ]
+    if words:
+        out.append('<ul class="findings">' + "".join(words) + "</ul>")
     mrows = []
     for c, r in opt.controllers.items():
         mp = (r.get("stability") or {}).get("margin_plants")
