@@ -20,12 +20,15 @@ without an edit of the package.
 
 from __future__ import annotations
 
+import inspect
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 from suspension_study.models import controllers as c
 from suspension_study.models.force_loop import design_force_loop
 from suspension_study.models.lqr import lqr_design
+from suspension_study.models.names import name_problem
 from suspension_study.models.parameters import PlantParams
 from suspension_study.models.sensors import check_signals, full_state
 
@@ -148,15 +151,34 @@ def register_controller(
     Raises
     ------
     ControllerError
-        For an empty or already registered name, a factory that is not callable or an
-        unknown Monte Carlo reference.
+        For a name that cannot work (:func:`models.names.name_problem`: already taken, or
+        not usable on the command line, as a folder or a gains-file table) or is ``all``; a
+        factory that is not callable as ``factory(params, ts, **options)``; an empty label;
+        a colour Matplotlib does not know; an export stem that is not a C identifier or is
+        taken; a headline rank that is not an integer; an unknown Monte Carlo reference.
+        A refused registration leaves the registry as it was.
     """
-    if not isinstance(name, str) or not name:
-        raise c.ControllerError(f"name: must be a non-empty string, got {name!r}")
-    if name in _REGISTRY:
-        raise c.ControllerError(f"name: controller {name!r} is already registered")
-    if not callable(factory):
-        raise c.ControllerError(f"factory: must be callable, got {type(factory).__name__}")
+    problem = name_problem(name, _REGISTRY, "controller", reserved=("all",))
+    if problem:
+        raise c.ControllerError(problem)
+    _check_factory(factory, options)
+    if not isinstance(label, str) or not label.strip():
+        raise c.ControllerError(f"label: must be a non-empty string, got {label!r}")
+    if not _is_colour(colour):
+        raise c.ControllerError(
+            f"colour: {colour!r} is not a Matplotlib colour (e.g. '#8c564b', 'C3', 'tab:red')"
+        )
+    if export_stem is not None:
+        if not isinstance(export_stem, str) or not _C_NAME.fullmatch(export_stem):
+            raise c.ControllerError(
+                f"export_stem: must be a C identifier (letters, digits, '_'), got {export_stem!r}"
+            )
+        if export_stem in {e.export_stem for e in _REGISTRY.values()}:
+            raise c.ControllerError(f"export_stem: {export_stem!r} is another controller's")
+    if isinstance(headline_rank, bool) or not isinstance(headline_rank, int):
+        raise c.ControllerError(f"headline_rank: must be an integer, got {headline_rank!r}")
+    if summary is not None and not isinstance(summary, str):
+        raise c.ControllerError(f"summary: must be a string, got {type(summary).__name__}")
     for ref in mc_references:
         if ref not in _REGISTRY:
             raise c.ControllerError(
@@ -182,6 +204,43 @@ def register_controller(
     )
     _REGISTRY[name] = entry
     return entry
+
+
+_C_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+def _check_factory(factory: object, options: tuple[str, ...]) -> None:
+    """Refuse a factory that cannot be called as ``factory(params, ts, **options)``."""
+    if not callable(factory):
+        raise c.ControllerError(f"factory: must be callable, got {type(factory).__name__}")
+    if isinstance(options, str) or not all(
+        isinstance(o, str) and o.isidentifier() for o in options
+    ):
+        raise c.ControllerError(f"options: must be a tuple of keyword names, got {options!r}")
+    try:
+        sig = inspect.signature(factory)
+    except (TypeError, ValueError):  # a builtin without a signature: it is called as is
+        return
+    try:
+        sig.bind(None, 1e-3, **dict.fromkeys(options))
+    except TypeError as exc:
+        raise c.ControllerError(
+            f"factory: cannot be called as factory(params, ts{', **options' if options else ''})"
+            f" ({exc})"
+        ) from None
+
+
+_HEX_COLOUR = re.compile(r"#(?:[0-9a-fA-F]{3,4}|[0-9a-fA-F]{6}|[0-9a-fA-F]{8})")
+
+
+def _is_colour(colour: object) -> bool:
+    if not isinstance(colour, str) or not colour:
+        return False
+    if _HEX_COLOUR.fullmatch(colour):
+        return True
+    from matplotlib.colors import is_color_like  # named colours: Matplotlib's own table
+
+    return bool(is_color_like(colour))
 
 
 def unregister_controller(name: str) -> None:

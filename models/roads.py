@@ -24,6 +24,7 @@ message is one line that starts with the name of the offending field.
 
 from __future__ import annotations
 
+import inspect
 import math
 import numbers
 from collections.abc import Callable
@@ -31,6 +32,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from suspension_study.models.names import name_problem
 
 __all__ = [
     "ISO8608_CLASSES",
@@ -448,14 +450,37 @@ def register_road(
     Raises
     ------
     RoadError
-        For an empty or already registered name or a generator that is not callable.
+        For a name that cannot work (:func:`models.names.name_problem`), a generator that
+        cannot be called as ``generate(t, dt, settings)``, defaults that are not a table of
+        setting name -> number, string or boolean, a description that is not a string. A
+        refused registration leaves :data:`ROADS` as it was.
     """
-    if not isinstance(name, str) or not name:
-        raise RoadError(f"name: must be a non-empty string, got {_fmt(name)}")
-    if name in ROADS:
-        raise RoadError(f"name: road {name!r} is already registered")
+    problem = name_problem(name, ROADS, "road")
+    if problem:
+        raise RoadError(problem)
     if not callable(generate):
         raise RoadError(f"generate: must be callable, got {type(generate).__name__}")
+    try:
+        inspect.signature(generate).bind(np.zeros(2), 1e-3, {})
+    except TypeError as exc:
+        raise RoadError(
+            f"generate: cannot be called as generate(t, dt, settings) ({exc})"
+        ) from None
+    except ValueError:  # a builtin without a signature: called as is
+        pass
+    if not isinstance(defaults, dict):
+        raise RoadError(f"defaults: must be a table of settings, got {type(defaults).__name__}")
+    for key, value in defaults.items():
+        if not isinstance(key, str) or not key.isidentifier():
+            raise RoadError(f"defaults: setting names must be identifiers, got {_fmt(key)}")
+        if not isinstance(value, (bool, str)) and not (
+            isinstance(value, numbers.Real) and math.isfinite(value)
+        ):
+            raise RoadError(
+                f"defaults.{key}: must be a finite number, a string or a boolean, got {_fmt(value)}"
+            )
+    if not isinstance(description, str):
+        raise RoadError(f"description: must be a string, got {type(description).__name__}")
     road = RoadType(name, generate, dict(defaults), description)
     ROADS[name] = road
     return road

@@ -8,9 +8,12 @@ one.
 
 from __future__ import annotations
 
+import math
+import numbers
 from dataclasses import dataclass
 from typing import Any
 
+from suspension_study.models.names import name_problem
 from suspension_study.models.roads import ROADS
 from suspension_study.study.errors import UserError
 
@@ -64,24 +67,50 @@ def register_scenario(
     Raises
     ------
     UserError
-        For an empty or registered name, an unknown road or a setting the road does not have.
+        For a name that cannot work (:func:`models.names.name_problem`), an unknown road, a
+        setting the road does not have or of another type than its default (a number for a
+        number, a string for a string; numbers finite). A refused registration leaves
+        :data:`SCENARIOS` as it was.
     """
-    if not isinstance(name, str) or not name:
-        raise UserError(f"name: must be a non-empty string, got {name!r}")
-    if name in SCENARIOS:
-        raise UserError(f"name: scenario {name!r} is already registered")
-    if road not in ROADS:
+    problem = name_problem(name, SCENARIOS, "scenario")
+    if problem:
+        raise UserError(problem)
+    if not isinstance(road, str) or road not in ROADS:
         raise UserError(f"road: unknown road {road!r} (allowed: {', '.join(ROADS)})")
+    if settings is not None and not isinstance(settings, dict):
+        raise UserError(f"settings: must be a table of road settings, got {settings!r}")
     settings = dict(settings or {})
-    for key in settings:
+    for key, value in settings.items():
         if key not in ROADS[road].defaults:
             allowed = ", ".join(ROADS[road].defaults)
             raise UserError(
                 f"settings.{key}: unknown setting of road {road!r} (allowed: {allowed})"
             )
+        default = ROADS[road].defaults[key]
+        if not _same_kind(value, default):
+            raise UserError(
+                f"settings.{key}: must be {_kind(default)} like the road's default "
+                f"{default!r}, got {value!r}"
+            )
+    if not isinstance(description, str):
+        raise UserError(f"description: must be a string, got {type(description).__name__}")
     scenario = Scenario(name, road, settings, description)
     SCENARIOS[name] = scenario
     return scenario
+
+
+def _kind(value: Any) -> str:
+    if isinstance(value, bool):
+        return "a boolean"
+    return "a string" if isinstance(value, str) else "a finite number"
+
+
+def _same_kind(value: Any, default: Any) -> bool:
+    if isinstance(default, bool) or isinstance(value, bool):
+        return isinstance(value, bool) and isinstance(default, bool)
+    if isinstance(default, str):
+        return isinstance(value, str)
+    return isinstance(value, numbers.Real) and math.isfinite(value)
 
 
 def scenario(name: str) -> Scenario:
