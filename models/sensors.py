@@ -74,6 +74,11 @@ SIGNAL_UNITS: dict[str, str] = {
 #: Signals no sensor of a car measures (need an inertial reference or the road height).
 UNMEASURABLE: frozenset[str] = frozenset({"body_disp", "tyre_defl"})
 
+#: Longest sensor delay, control periods: every period of delay is one state of the compiled
+#: closed loop (a register), so the step's size, its compile time and the memory of a run's
+#: state history grow with it.
+MAX_DELAY = 1000
+
 #: Fields of one sensor (TOML keys), with their units relative to the signal's unit.
 FIELDS: tuple[str, ...] = ("gain_error", "bias", "noise_rms", "cutoff_hz", "delay")
 
@@ -158,6 +163,11 @@ class SensorSpec:
         if isinstance(d, bool) or not isinstance(d, numbers.Integral) or d < 0:
             raise SensorError(
                 f"{where}.delay: must be a whole number of control periods >= 0, got {d!r}"
+            )
+        if d > MAX_DELAY:
+            raise SensorError(
+                f"{where}.delay: at most {MAX_DELAY} control periods (each period of delay is "
+                f"a state of the compiled loop), got {d}"
             )
 
     @property
@@ -253,6 +263,22 @@ class SensorSet:
                 names.append(f"sensor.{s.signal}.lowpass")
             names += [f"sensor.{s.signal}.delay_{j + 1}" for j in range(s.delay)]
         return tuple(names)
+
+    def check_run(self, n_periods: int, ts: float) -> None:
+        """Refuse a delay the run cannot use: one of at least ``n_periods`` control periods
+        (``ts`` s each) means the controller never sees that signal.
+
+        Raises
+        ------
+        SensorError
+        """
+        for s in self.specs:
+            if s.delay >= n_periods:
+                raise SensorError(
+                    f"sensors.{s.signal}.delay: {s.delay} control periods ({s.delay * ts:g} s) "
+                    f"is not shorter than the run ({n_periods} periods, {n_periods * ts:g} s): "
+                    "the controller would never see that signal"
+                )
 
     def initial_state(self) -> np.ndarray:
         """Sensor states of a plant at rest.

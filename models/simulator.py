@@ -67,9 +67,16 @@ def rollout_function(loop: ClosedLoop, n_steps: int, jit: bool = False) -> ca.Fu
         Number of control periods N.
     jit : bool
         Compile with the system C compiler (falls back to the virtual machine).
+
+    Raises
+    ------
+    SensorError
+        A sensor delay of at least ``n_steps`` periods (the controller would never see
+        that signal).
     """
     if not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
         raise ValueError(f"n_steps: must be an integer >= 1, got {n_steps!r}")
+    loop.sensors.check_run(int(n_steps), loop.sample_time)
     key = (loop, int(n_steps), bool(jit and compiler_available()))  # loops hash by identity
     if key in _CACHE:
         return _CACHE[key]

@@ -70,6 +70,10 @@ NRMSE_EXACT = 1e-6
 #: A fitted record must cover at least this many periods of the plant's slowest oscillatory
 #: mode (at the start parameters).
 MIN_PERIODS = 5.0
+#: Longest record fitted (samples; 100 s at 1 kHz): the multiple-shooting problem and its
+#: derivatives grow linearly with the samples (benchmarks/bench_identify.py times it), and
+#: far longer records end in an out-of-memory error after minutes.
+MAX_RECORD_SAMPLES = 100_000
 
 
 class IdentifyError(ValueError):
@@ -157,6 +161,11 @@ class IdentifyProblem:
         """Raise :class:`IdentifyError` naming the field if the problem cannot be posed."""
         if not self.fit:
             raise IdentifyError("fit: name at least one plant parameter")
+        if self.record.t.size > MAX_RECORD_SAMPLES:
+            raise IdentifyError(
+                f"data: the record has {self.record.t.size} samples; identify fits at most "
+                f"{MAX_RECORD_SAMPLES} (memory and time grow with the record)"
+            )
         for name in self.fit:
             if name not in PARAM_NAMES:
                 raise IdentifyError(
@@ -228,15 +237,22 @@ class ParameterEstimate:
     name, unit : str
     estimate, start : float
     ci95_low, ci95_high : float
-        95 % confidence interval (inf when the parameter is not identifiable).
+        95 % confidence interval, never past the search bounds: an end that would reach
+        past a bound is cut there (``ci95_truncated``); 0 and inf (cut to the bounds) when
+        the parameter is not identifiable.
     std_log : float
         Standard deviation of log(estimate) (relative standard error for small values).
     lower, upper : float
         Search bounds.
     at_bound : bool
-        The estimate is within 0.1 % (in log) of a bound.
+        The estimate is within 0.1 % (in log) of a bound: it is that bound, not an estimate
+        (the record asks for a value the search did not allow), and its interval only says
+        on which side of the bound the value lies.
     identifiable : bool
         ``std_log <= IDENTIFIABLE_STD_LOG``.
+    ci95_truncated : str
+        ``''``, or the ends of the interval cut at a search bound: ``low``, ``high``,
+        ``both``.
     """
 
     name: str
@@ -250,6 +266,28 @@ class ParameterEstimate:
     upper: float
     at_bound: bool
     identifiable: bool
+    ci95_truncated: str = ""
+
+    @property
+    def reported_as(self) -> str:
+        """``estimate``, or ``bound`` when the value is a search bound (:attr:`at_bound`)."""
+        return "bound" if self.at_bound else "estimate"
+
+
+def interval_within(
+    value: float, std_log: float, lower: float, upper: float
+) -> tuple[float, float, str]:
+    """The 95 % interval ``value * exp(+-1.96 std_log)`` cut to ``[lower, upper]``.
+
+    Returns ``(low, high, truncated)`` with ``truncated`` naming the ends cut (``''``,
+    ``low``, ``high``, ``both``); an unknown ``std_log`` (not finite) gives the bounds.
+    """
+    if math.isfinite(std_log):
+        lo, hi = value * math.exp(-Z95 * std_log), value * math.exp(Z95 * std_log)
+    else:
+        lo, hi = 0.0, math.inf
+    cut = [end for end, past in (("low", lo < lower), ("high", hi > upper)) if past]
+    return max(lo, lower), min(hi, upper), "both" if len(cut) == 2 else "".join(cut)
 
 
 @dataclass(frozen=True)
@@ -691,19 +729,21 @@ def identify(
         sd = float(std[j])
         at_bound = bool(min(abs(math.log(v / lo)), abs(math.log(hi / v))) < 1e-3)
         ok = bool(math.isfinite(sd) and sd <= IDENTIFIABLE_STD_LOG)
+        ci_lo, ci_hi, cut = interval_within(v, sd, lo, hi)
         estimates.append(
             ParameterEstimate(
                 name=name,
                 unit=PARAM_UNITS[name],
                 estimate=v,
                 start=float(getattr(prob.start, name)),
-                ci95_low=v * math.exp(-Z95 * sd) if math.isfinite(sd) else 0.0,
-                ci95_high=v * math.exp(Z95 * sd) if math.isfinite(sd) else math.inf,
+                ci95_low=ci_lo,
+                ci95_high=ci_hi,
                 std_log=sd,
                 lower=lo,
                 upper=hi,
                 at_bound=at_bound,
                 identifiable=ok,
+                ci95_truncated=cut,
             )
         )
         if not ok:
@@ -716,8 +756,18 @@ def identify(
                 f"{name} is not identifiable from {', '.join(prob.signals)}: std(log {name}) = "
                 f"{sd:.3g}, 95 % interval wider than a factor 2 either side{partner}"
             )
+        unit = PARAM_UNITS[name]
         if at_bound:
-            warnings.append(f"{name} ended at a search bound ({v:g} {PARAM_UNITS[name]})")
+            warnings.append(
+                f"{name} ended at a search bound ({v:g} {unit}): that is the bound, not an "
+                "estimate; the record asks for a value the search did not allow"
+            )
+        elif cut and ok:
+            warnings.append(
+                f"{name}: the 95 % interval reaches past the search bound"
+                f"{'s' if cut == 'both' else ''} [{lo:g}, {hi:g}] {unit}; it is cut there "
+                f"([{ci_lo:.6g}, {ci_hi:.6g}] {unit})"
+            )
     for d in dirs:
         warnings.append(
             f"flat direction: the fitted signals do not change along {_direction_text(d)}"

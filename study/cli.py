@@ -19,6 +19,7 @@ from types import ModuleType
 from suspension_study.models.controllers import ControllerError
 from suspension_study.models.parameters import ParameterError
 from suspension_study.models.roads import RoadError
+from suspension_study.models.sensors import SensorError
 from suspension_study.study import signals
 from suspension_study.study.cli_common import common_options
 from suspension_study.study.errors import RunFailed, UserError, describe_os_error
@@ -95,7 +96,7 @@ def _dispatch(args: argparse.Namespace, argv: list[str]) -> tuple[int, str]:
     args._argv = ["study", *argv]  # the manifest records the command that produced it
     try:
         return int(args.func(args) or 0), ""
-    except (UserError, ParameterError, RoadError, ControllerError) as exc:
+    except (UserError, ParameterError, RoadError, ControllerError, SensorError) as exc:
         sys.stderr.write(f"study {args.command}: error: {exc}\n")
         return 2, str(exc)
     except RunFailed as exc:

@@ -13,10 +13,20 @@ import time
 import numpy as np
 import tomli_w
 from suspension_study.models.parameters import PARAM_NAMES, PARAM_UNITS
-from suspension_study.optimizers.identify import FIT_SIGNALS, IdentifyProblem, IdentifyResult
+from suspension_study.optimizers.identify import (
+    FIT_SIGNALS,
+    IdentifyProblem,
+    IdentifyResult,
+    ParameterEstimate,
+)
 from suspension_study.reports.figures import save
 from suspension_study.reports.identify_figures import fit_figure, residual_figure
-from suspension_study.study.cli_common import positive_float, positive_int, settings_from_args
+from suspension_study.study.cli_common import (
+    out_options,
+    positive_float,
+    positive_int,
+    settings_from_args,
+)
 from suspension_study.study.errors import UserError
 from suspension_study.study.identification import IdentifySpec, check_fit
 from suspension_study.study.output import OutputDir, write_json
@@ -98,7 +108,7 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
         "--max-iter", type=positive_int, default=100, metavar="N", help="Ipopt iterations (100)"
     )
     p.add_argument("--max-time", type=positive_float, metavar="S", help="Ipopt wall-time limit, s")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    out_options(p)
     p.set_defaults(func=run)
 
 
@@ -126,6 +136,7 @@ def _weights(items: list[str]) -> dict[str, float]:
 def run(args: argparse.Namespace) -> int:
     fit = _names(args.fit, "fit")
     check_fit(fit)
+    out_dir = OutputDir(args.out, command="identify", force=args.force)
     spec = IdentifySpec(
         data=args.data,
         fit=fit,
@@ -141,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
     problem, record = posed.problem, posed.problem.record
     for w in posed.flat:
         print(f"study identify: warning: {w}", file=sys.stderr, flush=True)
-    with OutputDir(args.out) as out:
+    with out_dir as out:
         print(
             f"identify {', '.join(fit)} from {args.data} ({record.t.size} samples, "
             f"{record.duration:g} s; signals {', '.join(problem.signals)})",
@@ -179,12 +190,21 @@ def _table(res: IdentifyResult) -> str:
             f"{e.start:.5g}",
             f"{e.estimate:.5g}",
             f"[{e.ci95_low:.5g}, {e.ci95_high:.5g}]",
-            "yes" if e.at_bound else "",
+            _bound_note(e),
         ]
         for e in res.estimates
     ]
-    header = ["parameter", "unit", "start", "estimate", "95 % interval", "at bound"]
+    header = ["parameter", "unit", "start", "estimate", "95 % interval", "search bound"]
     return format_table(header, rows)
+
+
+def _bound_note(e: ParameterEstimate) -> str:
+    """What a search bound does to a parameter's result, in a few words ('' when nothing)."""
+    if e.at_bound:
+        return "value is the bound"
+    if e.ci95_truncated:
+        return f"interval cut ({e.ci95_truncated})"
+    return ""
 
 
 def _finite(v: float) -> float | None:
@@ -209,6 +229,8 @@ def _summary(res: IdentifyResult, prob: IdentifyProblem, args: argparse.Namespac
                 "lower": e.lower,
                 "upper": e.upper,
                 "at_bound": e.at_bound,
+                "reported_as": e.reported_as,
+                "ci95_truncated": e.ci95_truncated or None,
                 "identifiable": e.identifiable,
             }
             for e in res.estimates
@@ -255,11 +277,18 @@ def _params_toml(res: IdentifyResult, args: argparse.Namespace) -> str:
     values = res.params.as_dict()
     provenance = {k: str(v) for k, v in res.params.provenance.items() if k in PARAM_NAMES}
     for e in res.estimates:
-        hi = f"{e.ci95_high:.6g}" if math.isfinite(e.ci95_high) else "inf"
-        provenance[e.name] = (
-            f"study identify from {args.data}: 95 % interval [{e.ci95_low:.6g}, {hi}] "
-            f"{PARAM_UNITS[e.name]}"
-        )
+        interval = f"[{e.ci95_low:.6g}, {e.ci95_high:.6g}] {PARAM_UNITS[e.name]}"
+        if e.at_bound:
+            what = (
+                f"at the search bound {e.estimate:.6g} {PARAM_UNITS[e.name]}, a bound and not "
+                f"an estimate (the record asks for a value past it); 95 % interval {interval} "
+                "cut at the search bounds"
+            )
+        elif e.ci95_truncated:
+            what = f"95 % interval {interval}, cut at the search bound ({e.ci95_truncated})"
+        else:
+            what = f"95 % interval {interval}"
+        provenance[e.name] = f"study identify from {args.data}: {what}"
     head = (
         f"# Plant parameters identified by 'study identify' on "
         f"{time.strftime('%Y-%m-%d %H:%M:%S')} from {args.data}\n"

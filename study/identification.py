@@ -116,6 +116,7 @@ class Identification:
                     "ci95_low": e.ci95_low,
                     "ci95_high": e.ci95_high,
                     "at_bound": e.at_bound,
+                    "ci95_truncated": e.ci95_truncated,
                 }
                 for e in self.fitted.estimates
             ]

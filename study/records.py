@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from suspension_study.optimizers.identify import FIT_SIGNALS, Record
+from suspension_study.optimizers.identify import FIT_SIGNALS, MAX_RECORD_SAMPLES, Record
 from suspension_study.study.errors import UserError
 
 #: Columns every record needs: time (s), road displacement (m), valve current (A).
@@ -22,10 +22,24 @@ def _read(path: Path) -> pd.DataFrame:
     if not path.is_file():
         raise UserError(f"data: file not found: {path}")
     try:
-        return pd.read_csv(path) if suffix == ".csv" else pd.read_parquet(path)
+        if suffix == ".csv":  # read no further than the limit
+            df = pd.read_csv(path, nrows=MAX_RECORD_SAMPLES + 1)
+            size = f"more than {MAX_RECORD_SAMPLES}" if len(df) > MAX_RECORD_SAMPLES else ""
+        else:
+            import pyarrow.parquet as pq
+
+            rows = pq.ParquetFile(path).metadata.num_rows
+            size = str(rows) if rows > MAX_RECORD_SAMPLES else ""
+            df = None if size else pd.read_parquet(path)
     except (OSError, ValueError, pd.errors.ParserError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise UserError(f"data: cannot read {path} ({first})") from None
+    if size or df is None:
+        raise UserError(
+            f"data: {path} has {size} samples; identify fits at most {MAX_RECORD_SAMPLES} "
+            "(memory and time grow with the record): fit a part of it, or resample it"
+        )
+    return df
 
 
 def _column(df: pd.DataFrame, name: str) -> np.ndarray:
