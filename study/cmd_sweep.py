@@ -14,6 +14,7 @@ import argparse
 import os
 import platform
 import subprocess
+import sys
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -22,7 +23,12 @@ import pandas as pd
 from suspension_study.models import registry
 from suspension_study.models.parameters import LIMIT_NAMES, PARAM_NAMES
 from suspension_study.reports.figures import save
-from suspension_study.study.cli_common import road_options, road_settings, settings_from_args
+from suspension_study.study.cli_common import (
+    out_options,
+    road_options,
+    road_settings,
+    settings_from_args,
+)
 from suspension_study.study.errors import UserError
 from suspension_study.study.output import OutputDir, write_json
 from suspension_study.study.sweep import COLUMNS, SweepSpec, check_param
@@ -63,7 +69,7 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
         metavar="NAME",
         help="metric of the terminal table and the figure (default rms_body_acc)",
     )
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    out_options(p)
     p.set_defaults(func=run)
 
 
@@ -84,6 +90,7 @@ def _values(text: str) -> list[float]:
 
 def run(args: argparse.Namespace) -> int:
     check_param(args.param)
+    out_dir = OutputDir(args.out, command="sweep", force=args.force)
     values = _values(args.values)
     names = tuple(n.strip() for n in args.controllers.split(",") if n.strip())
     spec = SweepSpec(
@@ -99,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
     df, road = result.table, result.road
     if args.metric not in set(df["metric"]):
         raise UserError(f"metric: unknown metric {args.metric!r}")
-    with OutputDir(args.out) as out:
+    with out_dir as out:
         df.to_csv(out.path("sweep.csv"), index=False)
         out.path("sweep.md").write_text(_markdown(df, args, base.params.name))
         title = f"{args.road} road, {base.params.name} parameters, nominal gains"
@@ -117,8 +124,26 @@ def run(args: argparse.Namespace) -> int:
         )
     print(f"{args.metric} against {args.param}, {args.road} road, {base.params.name} parameters")
     print(_table(df, args.metric))
+    for line in _failures(df, len(spec.names)):
+        print(f"study sweep: warning: {line}", file=sys.stderr)
     print(f"wrote {args.out}/")
     return 0
+
+
+def _failures(df: pd.DataFrame, n_controllers: int) -> list[str]:
+    """One line per value whose runs did not all give a result (why, from ``detail``)."""
+    bad = df[df["status"] != "ok"].drop_duplicates(["value", "controller"])
+    lines = []
+    for v, g in bad.groupby("value", sort=False):
+        p = g["param"].iloc[0]
+        if len(g) == n_controllers and g[["status", "detail"]].drop_duplicates().shape[0] == 1:
+            lines.append(
+                f"{p} = {v:g}: every controller {g['status'].iloc[0]}: {g['detail'].iloc[0]}"
+            )
+            continue
+        for r in g.itertuples():
+            lines.append(f"{p} = {v:g}: {r.controller} {r.status}: {r.detail}")
+    return lines
 
 
 def _commit() -> str:

@@ -8,6 +8,7 @@ status, never as results.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -27,6 +28,7 @@ COLUMNS = {
     "metric": "metric name (models.metrics)",
     "result": "metric value, SI units (NaN unless status is ok)",
     "pct_vs_passive": "change against passive at the same value, % (NaN for passive)",
+    "detail": "why the run is not ok: the refusal or failure in one line (empty, NaN, when ok)",
 }
 
 
@@ -59,7 +61,7 @@ class SweepSpec:
     Raises
     ------
     UserError
-        Unknown parameter or controller, no value or no controller.
+        Unknown parameter or controller, no value, a value given twice, no controller.
     """
 
     param: str
@@ -73,6 +75,12 @@ class SweepSpec:
         check_param(self.param)
         if not self.values:
             raise UserError("values: give at least one value")
+        twice = sorted({v for v in self.values if list(self.values).count(v) > 1})
+        if twice:
+            raise UserError(
+                f"values: {', '.join(f'{v:g}' for v in twice)} given more than once (each "
+                "value is run once; remove the repeat)"
+            )
         unknown = [n for n in self.controllers if n not in registry.all_names()]
         if unknown or not self.controllers:
             allowed = ", ".join(registry.all_names())
@@ -110,28 +118,36 @@ class SweepResult:
 
 def _runs(names: list[str], road: Road, settings: RunSettings):
     metrics: dict[str, dict[str, float] | None] = {}
-    status: dict[str, str] = {}
+    status: dict[str, tuple[str, str | float]] = {}
     for name in names:
         try:
             metrics[name] = run_controller(name, road, settings)[1]
-            status[name] = "ok"
-        except RunFailed:
-            metrics[name], status[name] = None, "diverged"
-        except UserError:
-            metrics[name], status[name] = None, "refused"
+            status[name] = ("ok", math.nan)
+        except RunFailed as exc:
+            metrics[name], status[name] = None, ("diverged", _line(exc))
+        except UserError as exc:
+            metrics[name], status[name] = None, ("refused", _line(exc))
     return metrics, status
+
+
+def _line(exc: BaseException) -> str:
+    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
 
 
 def run_sweep(spec: SweepSpec, settings: RunSettings) -> SweepResult:
     """Run the controllers of ``spec`` at each value of its parameter.
 
     A run that diverges has status ``diverged``, one the settings refuse ``refused``; both
-    have NaN results.
+    have NaN results and say why in ``detail``, with a row for every metric, so every
+    value appears in the table.
 
     Raises
     ------
     UserError
-        A bad road or a value the parameter cannot take.
+        A bad road, a value the parameter cannot take, or settings that every run refuses
+        (the message is the refusal, e.g. an unstable step size).
+    RunFailed
+        No run gave a result (the first failure is named).
     """
     names = spec.names
     road = build_road(spec.road, spec.duration, settings.dt, dict(spec.road_settings))
@@ -141,17 +157,28 @@ def run_sweep(spec: SweepSpec, settings: RunSettings) -> SweepResult:
             params.append(settings.params.with_values(None, **{spec.param: v}))
         except ParameterError as exc:
             raise UserError(f"values: {exc}") from None
+    runs = [_runs(names, road, dataclasses.replace(settings, params=p)) for p in params]
+    # the metric names of every run that gave a result: a failed run has a row for each
+    keys = list(dict.fromkeys(k for metrics, _ in runs for m in metrics.values() for k in m or {}))
+    if not keys:
+        failures = [
+            (v, n, st) for v, (_, s) in zip(spec.values, runs, strict=True) for n, st in s.items()
+        ]
+        v, name, (status, detail) = next(
+            (f for f in failures if f[2][0] == "diverged"), failures[0]
+        )
+        if status == "refused" and all(st[0] == "refused" for _, _, st in failures):
+            raise UserError(f"{detail} (every run of the sweep was refused)")
+        raise RunFailed(f"no run gave a result; {name} at {spec.param} = {v:g}: {detail}")
     rows = []
-    for v, p in zip(spec.values, params, strict=True):
-        metrics, status = _runs(names, road, dataclasses.replace(settings, params=p))
+    for v, (metrics, status) in zip(spec.values, runs, strict=True):
         ref = metrics.get("passive")
         for name in names:
-            m = metrics[name]
-            keys = (ref or {}).keys() if m is None else m.keys()
+            m, (state, detail) = metrics[name], status[name]
             for k in keys:
-                val = float("nan") if m is None else float(m[k])
+                val = float("nan") if m is None else float(m.get(k, float("nan")))
                 pct = float("nan")
-                if m is not None and ref is not None and name != "passive" and ref[k] != 0:
+                if m is not None and ref is not None and name != "passive" and ref.get(k):
                     pct = 100.0 * (val - ref[k]) / ref[k]
-                rows.append((spec.param, v, name, status[name], k, val, pct))
+                rows.append((spec.param, v, name, state, k, val, pct, detail))
     return SweepResult(spec, pd.DataFrame(rows, columns=list(COLUMNS)), road)
