@@ -379,11 +379,20 @@ def read_toml(path: Path, notes: list[str]) -> dict[str, Any]:
 
 
 def _frames(folder: Path, names: list[str], notes: list[str]) -> dict[str, pd.DataFrame]:
+    """The time series of the controllers ``names`` (metrics.json's); a missing or broken
+    one is a note naming the file and what is left out, never a silent gap."""
     out = {}
     for name in names:
-        df = read_table(folder / name / "timeseries.parquet", notes)
+        path = folder / name / "timeseries.parquet"
+        df = read_table(path, notes)
         if df is not None:
             out[name] = df
+        else:
+            why = "missing" if not path.exists() else "unreadable"
+            notes.append(
+                f"{path} is {why}: {name} is left out of the figures of {folder.name} (its "
+                "metrics are kept)"
+            )
     return out
 
 

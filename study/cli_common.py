@@ -162,11 +162,18 @@ def common_options() -> argparse.ArgumentParser:
 
 def out_options(p: argparse.ArgumentParser) -> None:
     """``--out DIR`` and ``--force``."""
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument(
+        "--out",
+        required=True,
+        metavar="DIR",
+        help="output folder: a new one, an empty one, or one this tool made (a run of the "
+        "same command there replaces the files the earlier one wrote)",
+    )
     p.add_argument(
         "--force",
         action="store_true",
-        help="--out may hold another command's run: replace the whole folder with this run",
+        help="--out may hold another command's run (the files that run wrote are replaced) or "
+        "files this tool did not write (never deleted nor replaced)",
     )
 
 

@@ -10,6 +10,7 @@ from suspension_study.study.cli_common import (
     MAX_RUN_SAMPLES,
     bounded_int,
     nonneg_float,
+    out_options,
     settings_from_args,
 )
 from suspension_study.study.export_run import DEFAULT_STEPS, ExportSpec
@@ -35,10 +36,7 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
         metavar="NAME",
         help=f"controller to export: {', '.join(registry.export_stems())}",
     )
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder (new or empty)")
-    p.add_argument(
-        "--force", action="store_true", help="write into --out even if it holds other files"
-    )
+    out_options(p)
     p.add_argument(
         "--steps",
         type=bounded_int(1, MAX_RUN_SAMPLES, "samples of one run"),

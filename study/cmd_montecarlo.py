@@ -19,6 +19,7 @@ from suspension_study.study.cli_common import (
 )
 from suspension_study.study.errors import UserError
 from suspension_study.study.montecarlo import summary_text
+from suspension_study.study.montecarlo.backends import SCHEDULER_TIMEOUT
 from suspension_study.study.montecarlo.sampling import SAMPLERS
 from suspension_study.study.scenarios import DEFAULT_SCENARIOS, SCENARIOS
 
@@ -133,6 +134,14 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
         help="Dask scheduler address (tcp://host:8786) to run the chunks on",
     )
     x.add_argument(
+        "--scheduler-timeout",
+        type=positive_float,
+        default=SCHEDULER_TIMEOUT,
+        metavar="S",
+        help="longest wait on the Dask scheduler: connecting, its handshake, a worker to join, "
+        f"shutting the client down (default {SCHEDULER_TIMEOUT:g} s)",
+    )
+    x.add_argument(
         "--resume",
         action="store_true",
         help="finish the interrupted run in --out (the arguments must be the same)",
@@ -193,6 +202,7 @@ def run(args: argparse.Namespace) -> int:
         chunk_size=args.chunk_size,
         workers=args.workers,
         scheduler=args.scheduler,
+        scheduler_timeout=args.scheduler_timeout,
         resume=args.resume,
         progress=not args.no_progress,
         force=args.force,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shlex
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -283,6 +284,34 @@ def _gains_sections(results: dict[str, TuningResult], extra: dict) -> dict[str, 
     return out
 
 
+def _section_records(
+    new_sections: dict[str, dict[str, Any]],
+    meta: dict[str, Any],
+    cfg: TuningConfig,
+    args: argparse.Namespace,
+) -> dict[str, dict[str, Any]]:
+    """sections.json entries of the sections this run writes: the run and its result."""
+    argv = getattr(args, "_argv", None)
+    run = {
+        "command": shlex.join(argv) if argv else None,
+        "written": meta["written"],
+        "params": meta["params"],
+        "dt": meta["dt"],
+        "cost": cfg.cost,
+        "scenarios": meta["scenarios"],
+        "duration_s": cfg.duration,
+        "limits": dict(cfg.limits.__dict__),
+        "method": args.method,
+        "max_iter": args.max_iter,
+        "versions": meta["versions"],
+    }
+    keys = ("status", "success", "converged", "cost_initial", "cost_final", "iterations")
+    return {
+        name: {"run": run, "result": {k: sec.get(k) for k in keys}}
+        for name, sec in new_sections.items()
+    }
+
+
 def _gains_meta(settings: RunSettings, cfg: TuningConfig) -> dict[str, Any]:
     return {
         "params": settings.params.name,
@@ -329,13 +358,14 @@ def run(args: argparse.Namespace) -> int:
     options = solver_options(args)
     target = Path(args.out)
     ident = gainsfile.identity(settings.params.name, settings.params.as_dict(), settings.dt)
+    out_dir = OutputDir(target, command="optimize", force=args.force)
     gainsfile.check_compatible(target / gainsfile.GAINS_NAME, ident, args.force)
     kept: list[str] = []
     dropped: list[str] = []
     aside = False
     with (
         gainsfile.FolderLock(target.parent.resolve()) as lock,
-        OutputDir(target, command="optimize", force=args.force) as out,
+        out_dir as out,
     ):
         workers = args.workers if args.workers is not None else min(2, os.cpu_count() or 1)
         for name, r, m, st in tune_many(names, settings, cfg, options, out.path("."), workers):
@@ -432,11 +462,21 @@ def run(args: argparse.Namespace) -> int:
             out.publish_under(FAILED_FOLDER)
             if new_sections:
                 _dump_toml({"meta": meta, **new_sections}, out.path(gainsfile.GAINS_NAME))
+                write_json(
+                    out.path(gainsfile.SECTIONS_NAME),
+                    _section_records(new_sections, meta, cfg, args),
+                )
         elif new_sections:
             lock.acquire()  # held until the folder is in place (released after the with)
             existing = gainsfile.read_gains_doc(target / gainsfile.GAINS_NAME)
             doc, kept, dropped = gainsfile.merge(existing, new_sections, meta, ident, args.force)
             _dump_toml(doc, out.path(gainsfile.GAINS_NAME))
+            records = gainsfile.merge_records(
+                gainsfile.read_records(target / gainsfile.SECTIONS_NAME),
+                doc,
+                _section_records(new_sections, meta, cfg, args),
+            )
+            write_json(out.path(gainsfile.SECTIONS_NAME), records)
     print("\nsummary (cost = weighted mean RMS body acceleration / passive's)")
     rows = []
     for n, r in results.items():

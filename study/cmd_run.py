@@ -67,8 +67,13 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
     )
     p.add_argument(
         "--rerun",
-        action="store_true",
-        help="run every step again even if its inputs have not changed",
+        nargs="?",
+        const=True,
+        default=False,
+        metavar="STEP[,STEP]",
+        help="run steps again even if their inputs have not changed: every step, or the "
+        "steps named (as for --skip, and report); a step whose result files are missing or "
+        "damaged is run again without it",
     )
     p.add_argument(
         "--no-jit",

@@ -110,14 +110,6 @@ def _check_gains_file(spec: ExportSpec, gains_all: dict, params_name: str) -> No
         )
 
 
-def check_out(out: Path, force: bool) -> None:
-    """Refuse an output path that is a file, or a non-empty folder without ``force``."""
-    if out.exists() and not out.is_dir():
-        raise UserError(f"out: {out} exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()) and not force:
-        raise UserError(f"out: {out} exists and is not empty (use --force to write into it)")
-
-
 def _check(c_out: np.ndarray, rec: ex.Recording, exp, res: dict) -> dict[str, Any]:
     errs = ex.compare(c_out, rec.outputs, exp.output_names)
     worst = max(errs, key=lambda k: errs[k])
@@ -171,7 +163,7 @@ def export_controller(
     params = settings.params
     _check_gains_file(spec, settings.gains, params.name)
     out = Path(out)
-    check_out(out, force)
+    od = OutputDir(out, command="export", force=force)  # checked before anything is built
 
     compared = registry.export_compared_names()
     names = [spec.controller, *(n for n in compared if n != spec.controller)]
@@ -187,7 +179,7 @@ def export_controller(
     gains = settings.gains.get(spec.controller)
     compiler = ex.find_compiler() if spec.compile else None
 
-    with OutputDir(out) as od:
+    with od:
         try:
             rec = ex.record(loops[spec.controller], params, gains, spec.steps, jit=settings.jit)
         except SimulationError as exc:

@@ -21,6 +21,8 @@ from typing import Any
 from suspension_study.study.errors import UserError
 
 GAINS_NAME = "gains.toml"
+#: The record of every section of gains.toml: the run that wrote it (merged the same way).
+SECTIONS_NAME = "sections.json"
 
 
 def read_gains_doc(path: Path) -> dict[str, Any]:
@@ -114,6 +116,36 @@ def merge(
     kept = [s for s in sections(doc) if s not in new_sections]
     doc.update(new_sections)
     return {"meta": meta, **{k: doc[k] for k in doc}}, kept, dropped
+
+
+def read_records(path: Path) -> dict[str, Any]:
+    """The section records of ``sections.json`` ({} when absent or unreadable)."""
+    import json
+
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def merge_records(
+    existing: dict[str, Any], doc: dict[str, Any], new: dict[str, dict[str, Any]]
+) -> dict[str, Any]:
+    """A record for every section of the merged gains document ``doc``.
+
+    The sections written now get ``new``'s records; kept ones keep theirs; a kept section
+    that has none (written by a version that kept no record) is marked so, never left out.
+    """
+    out: dict[str, Any] = {}
+    for s in sections(doc):
+        if s in new:
+            out[s] = new[s]
+        elif isinstance(existing.get(s), dict):
+            out[s] = existing[s]
+        else:
+            out[s] = {"run": None, "note": "no record of the run that wrote this section"}
+    return out
 
 
 class FolderLock:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import fnmatch
 import json
 import os
 import platform
@@ -20,6 +21,7 @@ import sys
 import time
 import uuid
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -188,24 +190,381 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
-def read_manifest(folder: Path) -> dict[str, Any] | None:
-    """``folder/manifest.json`` as a dict, None when absent; a damaged one is a UserError."""
-    path = folder / "manifest.json"
+def _short(exc: BaseException) -> str:
+    return str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__
+
+
+# ------------------------------------------------------------------ whose folder is it
+
+#: The marker this tool writes into every output folder when it creates or first writes
+#: it: the command and every file the tool wrote there. Only the files it lists are ever
+#: replaced or removed; a folder without it is not this tool's (whatever else it holds).
+MARKER = ".suspension-study.json"
+MARKER_FORMAT = "suspension-study output folder 1"
+#: How many names a message lists before "and N more".
+_LIST = 5
+#: Top-level folders of the source tree (besides the packages) that are never an output.
+_TREE_FOLDERS = ("tests", "benchmarks", "docs", "examples", ".git")
+
+
+def _names(items: Sequence[str]) -> str:
+    items = sorted(items)
+    head = ", ".join(items[:_LIST])
+    return head + (f" and {len(items) - _LIST} more" if len(items) > _LIST else "")
+
+
+def _ignorable(name: str) -> bool:
+    """The marker, or what an unfinished run of this tool leaves (staging, temporary files)."""
+    return name == MARKER or bool(_STAGING.match(name) or _TMP.match(name))
+
+
+def source_folders() -> tuple[tuple[Path, ...], tuple[Path, ...]]:
+    """(package folders, other folders of the source tree) of this installation, resolved.
+
+    The package folders (``suspension_study`` and its sub-packages, wherever they are
+    installed) and, in a source checkout, its top-level folder and ``tests``,
+    ``benchmarks``, ``docs``, ``examples``, ``.git``: no run writes its folder there.
+    """
+    import importlib.util
+
+    packages = []
+    for name in ("suspension_study", *(f"suspension_study.{s}" for s in _SUBPACKAGES)):
+        spec = importlib.util.find_spec(name)
+        for loc in (spec.submodule_search_locations or []) if spec else []:
+            packages.append(Path(loc).resolve())
+    tree: list[Path] = []
+    for parent in {p.parent for p in packages}:
+        if (parent / "pyproject.toml").is_file() and (parent / "study").is_dir():
+            tree += [parent, *(parent / f for f in _TREE_FOLDERS)]
+    return tuple(packages), tuple(tree)
+
+
+_SUBPACKAGES = ("models", "optimizers", "study", "reports")
+
+
+def read_marker(folder: Path) -> dict[str, Any] | None:
+    """The marker of ``folder`` (None when it has none); a damaged one is a UserError."""
+    path = folder / MARKER
     if not path.is_file():
         return None
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        data = None
+        why = _short(exc)
+    else:
+        why = "not an output-folder marker"
+    if (
+        not isinstance(data, dict)
+        or data.get("format") != MARKER_FORMAT
+        or not all(isinstance(f, str) for f in data.get("files", ()))
+        or not all(isinstance(f, str) for f in data.get("patterns", ()))
+    ):
         raise UserError(
-            f"out: cannot read {path} ({_short(exc)}); use --force to replace it"
-        ) from None
-    if not isinstance(data, dict):
-        raise UserError(f"out: {path} is not a manifest (a JSON object); use --force to replace it")
+            f"out: {path} is damaged ({why}): this tool cannot tell the files it wrote there "
+            "from yours; choose another folder"
+        )
     return data
 
 
-def _short(exc: BaseException) -> str:
-    return str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__
+@dataclass
+class Claim:
+    """The verdict of :func:`claim_out` on an output folder.
+
+    Attributes
+    ----------
+    path : Path
+    command : str
+        The command about to write there.
+    state : str
+        ``new`` (does not exist), ``empty`` (exists, holds nothing), ``own`` (this tool's
+        marker) or ``foreign`` (holds files this tool did not write; only with ``force``).
+    marker : dict or None
+        The folder's marker (``own``).
+    force : bool
+    """
+
+    path: Path
+    command: str
+    state: str
+    marker: dict[str, Any] | None = None
+    force: bool = False
+
+    @property
+    def previous(self) -> str | None:
+        """The command of the run the folder holds (``own``)."""
+        return self.marker.get("command") if self.marker else None
+
+    def owns(self, rel: str) -> bool:
+        """Whether this tool wrote ``rel`` (a path relative to the folder) there."""
+        if not self.marker:
+            return False
+        if rel in self.marker.get("files", ()):
+            return True
+        return any(fnmatch.fnmatchcase(rel, pat) for pat in self.marker.get("patterns", ()))
+
+    def owned_files(self) -> list[str]:
+        """Files of the folder that this tool wrote (and that still exist)."""
+        if not self.marker or not self.path.is_dir():
+            return []
+        out = [f for f in self.marker.get("files", ()) if (self.path / f).is_file()]
+        for pat in self.marker.get("patterns", ()):
+            out += [
+                str(p.relative_to(self.path))
+                for p in self.path.glob(pat)
+                if p.is_file() and str(p.relative_to(self.path)) not in out
+            ]
+        return sorted(out)
+
+    def adopt(self, files: Sequence[str] = (), patterns: Sequence[str] = ()) -> None:
+        """Create the folder if needed and record ``files`` and ``patterns`` as this tool's.
+
+        For what a command writes into the folder itself rather than through
+        :class:`OutputDir` (Monte Carlo's run.json and chunks, the report, ``.step.json``).
+        """
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UserError(f"out: cannot create {self.path} ({exc.strerror})") from None
+        marker = _updated_marker(self.marker, self.command, files, patterns)
+        write_marker(self.path, marker)
+        self.marker, self.state = marker, "own"
+
+    def check_replaceable(self, rels: Sequence[str]) -> None:
+        """Refuse (UserError) to replace a file there that this tool did not write."""
+        clash = [r for r in rels if (self.path / r).exists() and not self.owns(r)]
+        if clash:
+            raise UserError(
+                f"out: this run would replace {_names(clash)} in {self.path}, which this tool "
+                "did not write; nothing was written (move them away or choose another folder)"
+            )
+
+    def write(self, files: dict[str, bytes]) -> list[Path]:
+        """Write ``files`` (relative path -> bytes) atomically and record them as this tool's."""
+        self.check_replaceable(list(files))
+        self.adopt(files=list(files))
+        paths = {self.path / rel: data for rel, data in files.items()}
+        for p in paths:
+            p.parent.mkdir(parents=True, exist_ok=True)
+        write_atomically(paths)
+        return list(paths)
+
+    def remove_owned(self, keep: Sequence[str] = ()) -> list[str]:
+        """Remove every file this tool wrote there (``keep`` excepted, by top-level name);
+        return their names. Files it did not write stay; emptied sub-folders go."""
+        removed = []
+        for rel in self.owned_files():
+            if Path(rel).parts[0] in keep:
+                continue
+            with contextlib.suppress(OSError):
+                (self.path / rel).unlink()
+                removed.append(rel)
+            _prune(self.path, self.path / rel)
+        if self.marker is not None:
+            gone = set(removed)
+            self.marker = {
+                **self.marker,
+                "files": [f for f in self.marker.get("files", ()) if f not in gone],
+                "patterns": [p for p in self.marker.get("patterns", ()) if p.split("/")[0] in keep],
+            }
+            write_marker(self.path, self.marker)
+        return removed
+
+
+def discard_folder(path: Path) -> list[str]:
+    """Remove a folder this tool made, file by file; return the names of what stayed.
+
+    Only the files its marker names go (then the marker, then the emptied folders); a
+    folder without a readable marker is left as it is. What stays is what the tool did not
+    write (a user's file put there).
+    """
+    try:
+        marker = read_marker(path)
+    except UserError:
+        marker = None
+    if marker is None:
+        return sorted(e.name for e in path.iterdir()) if path.is_dir() else []
+    Claim(path, str(marker.get("command")), "own", marker).remove_owned()
+    clean_leftovers(path)
+    (path / MARKER).unlink(missing_ok=True)
+    stayed = sorted(
+        str(p.relative_to(path)) for p in path.rglob("*") if p.is_symlink() or not p.is_dir()
+    )
+    if not stayed:
+        shutil.rmtree(path, ignore_errors=True)  # empty folders only
+    return stayed
+
+
+def _prune(root: Path, path: Path) -> None:
+    """Remove the empty folders between ``path`` and ``root`` (stops at one still in use)."""
+    for parent in path.parents:
+        if parent == root or root not in parent.parents:
+            break
+        try:
+            parent.rmdir()
+        except OSError:
+            break
+
+
+def _updated_marker(
+    marker: dict[str, Any] | None,
+    command: str,
+    files: Sequence[str] = (),
+    patterns: Sequence[str] = (),
+) -> dict[str, Any]:
+    old = marker or {}
+    return {
+        "format": MARKER_FORMAT,
+        "command": command,
+        "created_at": old.get("created_at") or time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "files": sorted({*old.get("files", ()), *files}),
+        "patterns": sorted({*old.get("patterns", ()), *patterns}),
+    }
+
+
+def write_marker(folder: Path, marker: dict[str, Any]) -> None:
+    """Write ``folder``'s marker atomically."""
+    text = json.dumps(marker, indent=1) + "\n"
+    write_atomically({folder / MARKER: text.encode()})
+
+
+def claim_out(
+    target: str | Path,
+    command: str,
+    force: bool = False,
+    *,
+    notes: bool = True,
+) -> Claim:
+    """Check the ``--out`` folder of ``command``: THE check of every command's output folder.
+
+    A run writes only into a new folder, an empty one, or one this tool made (its marker,
+    :data:`MARKER`, names the files it wrote there); every other folder is refused before
+    anything runs, with one line starting ``out:``. Refused always: an empty path, the
+    current folder (or one holding it), the package's own folders and the source tree's,
+    a file, a dangling symbolic link, a damaged marker. Refused unless ``force``: a folder
+    holding another command's run (``force`` replaces that run's files, named on stderr),
+    and a non-empty folder this tool did not make (``force`` writes into it and deletes or
+    replaces nothing there). Whatever ``force`` says, a file the tool did not write is
+    never removed or replaced (:meth:`Claim.check_replaceable` at commit).
+
+    Parameters
+    ----------
+    target : str or Path
+    command : str
+        The command about to write (``simulate``, ``compare``, ...).
+    force : bool
+    notes : bool
+        Print what ``force`` will remove (stderr).
+
+    Returns
+    -------
+    Claim
+
+    Raises
+    ------
+    UserError
+        For every refusal above.
+    """
+    if not str(target).strip():
+        raise UserError(
+            "out: an empty path is not a folder; give the folder to write into (a new one, "
+            "or one this tool made)"
+        )
+    path = Path(target)
+    resolved = path.resolve()
+    cwd = Path.cwd().resolve()
+    if resolved == cwd or resolved in cwd.parents:
+        what = "is the current folder" if resolved == cwd else "holds the current folder"
+        raise UserError(
+            f"out: {target} {what}, which this tool did not make for this run; give a new "
+            "folder (e.g. --out results)"
+        )
+    packages, tree = source_folders()
+    for root in packages + tree[1:]:
+        if resolved == root or root in resolved.parents:
+            raise UserError(
+                f"out: {target} is inside the project's source folder {root}; choose a folder "
+                "outside it"
+            )
+    if tree and resolved == tree[0]:
+        raise UserError(
+            f"out: {target} is the project's source tree; give a new folder (e.g. --out out/study)"
+        )
+    check_out_folder(path)
+    if not path.exists():
+        return Claim(path, command, "new", force=force)
+    marker = read_marker(path)
+    if marker is not None:
+        claim = Claim(path, command, "own", marker, force)
+        if claim.previous != command:
+            files = claim.owned_files()
+            if not force:
+                raise UserError(
+                    f"out: {path} holds a 'study {claim.previous}' run; choose another folder, "
+                    f"or add --force to replace that run ({len(files)} files it wrote; files "
+                    "this tool did not write are kept)"
+                )
+            if notes:
+                sys.stderr.write(
+                    f"note: --force: the 'study {claim.previous}' run in {path} is replaced; "
+                    f"removing the {len(files)} files it wrote"
+                    + (f" ({_names(files)})" if files else "")
+                    + "; files this tool did not write are kept\n"
+                )
+        return claim
+    try:
+        held = [e.name for e in path.iterdir() if not _ignorable(e.name)]
+    except OSError as exc:
+        raise UserError(f"out: cannot read {path} ({exc.strerror})") from None
+    if not held:
+        return Claim(path, command, "empty", force=force)
+    if not force:
+        raise UserError(
+            f"out: {path} is not empty and was not made by this tool (it holds "
+            f"{_names(held)}); choose a new or empty folder, or add --force to write into it "
+            "(nothing in it is then deleted or replaced)"
+        )
+    if notes:
+        sys.stderr.write(
+            f"note: --force: writing into {path}, which this tool did not make; nothing in it "
+            "is deleted or replaced\n"
+        )
+    return Claim(path, command, "foreign", force=force)
+
+
+def claim_out_file(target: str | Path, generated_by: str) -> Path:
+    """Check an output *file* (``study results --out FILE``): new, or one this tool wrote.
+
+    A file is this tool's when its first 1000 characters hold ``generated_by`` (the line
+    the command writes at its top); any other file is refused, as is a path in the
+    package's folders, a folder, or a file in a missing folder.
+
+    Raises
+    ------
+    UserError
+    """
+    if not str(target).strip():
+        raise UserError("out: an empty path is not a file name; give one such as RESULTS.md")
+    path = Path(target)
+    if path.is_dir():
+        raise UserError(f"out: {path} is a folder; give a file name such as RESULTS.md")
+    if not path.parent.is_dir():
+        raise UserError(f"out: folder {path.parent} does not exist")
+    resolved = path.resolve()
+    for root in source_folders()[0]:
+        if root in resolved.parents:
+            raise UserError(f"out: {target} is inside the package folder {root}")
+    if path.exists():
+        try:
+            head = path.read_text(encoding="utf-8", errors="replace")[:1000]
+        except OSError as exc:
+            raise UserError(f"out: cannot read {path} ({exc.strerror})") from None
+        if generated_by not in head:
+            raise UserError(
+                f"out: {path} exists and was not written by this tool (no '{generated_by}' at "
+                "its top); choose another file name"
+            )
+    return path
 
 
 def check_out_folder(target: Path) -> None:
@@ -224,44 +583,39 @@ class OutputDir:
     Use as a context manager; :meth:`path` gives where to write a file. Sub-folders are
     allowed (``path("lqr/timeseries.parquet")``).
 
-    Staging happens on the target's file system: in a hidden folder inside ``target`` when it
-    exists (it may be a mount point or a symbolic link to another disk), else beside it
-    (where it will be created); a new target is created by renaming the staging folder.
+    The folder is checked by :func:`claim_out` when the object is made (before the run) and
+    again at commit (another run may have written there meanwhile). Staging happens on the
+    target's file system: in a hidden folder inside ``target`` when it exists (it may be a
+    mount point or a symbolic link to another disk), else beside it (where it will be
+    created); a new target is created by renaming the staging folder, with its marker in it.
     Leftovers of killed runs are cleaned on entry (:func:`clean_leftovers`).
 
     Parameters
     ----------
     target : path
-    command : str, optional
-        The command writing the run. A folder whose ``manifest.json`` names another command
-        is refused, unless ``force``: then the whole folder is replaced. A folder holding an
-        earlier run of the same command has that run's files replaced by the new run's
-        (hidden files and ``keep`` excepted), so a folder never mixes two runs.
+    command : str
+        The command writing the run. A run of the same command replaces the files the
+        earlier one wrote there (``keep`` excepted), so a folder never mixes two runs;
+        another command's run is refused unless ``force`` (then its files are removed).
+        Files this tool did not write are never removed or replaced.
     force : bool
     keep : tuple of str
-        Names in ``target`` that belong to the run being written and are never removed
-        (Monte Carlo's ``run.json`` and ``chunks``).
+        Top-level names in ``target`` that belong to the run being written and are never
+        removed (Monte Carlo's ``run.json`` and ``chunks``).
     """
 
     def __init__(
         self,
         target: str | Path,
-        command: str | None = None,
+        command: str,
         force: bool = False,
         keep: tuple[str, ...] = (),
     ):
-        self.target = Path(target)
-        check_out_folder(self.target)
+        self.claim = claim_out(target, command, force)
+        self.target = self.claim.path
         self.command = command
         self.keep = set(keep)
         self.subfolder: str | None = None
-        manifest = read_manifest(self.target) if not force else None
-        previous = manifest.get("command") if manifest else None
-        if command is not None and previous is not None and previous != command:
-            raise UserError(
-                f"out: {self.target} holds a 'study {previous}' run (manifest.json); choose "
-                f"another folder, or add --force to replace the whole folder"
-            )
         self.force = force
         self.started = time.time()
         self.staging = Path()
@@ -288,7 +642,8 @@ class OutputDir:
         return p
 
     def publish_under(self, subfolder: str) -> None:
-        """Move this run into ``target/subfolder`` (replacing it), leaving the rest alone.
+        """Move this run into ``target/subfolder`` (replacing the files an earlier run of
+        this tool wrote there), leaving the rest alone.
 
         For a run that must not replace an earlier good one (a failed optimisation).
         """
@@ -306,56 +661,54 @@ class OutputDir:
             signals.unregister_staging(self.staging)
 
     def _commit(self) -> None:
-        if self.subfolder is not None:
-            dest = self.target / self.subfolder
-            self.target.mkdir(parents=True, exist_ok=True)
-            if dest.is_dir():
-                shutil.rmtree(dest)  # the record of an earlier failed run
-            src_root = self.staging
+        # checked again: a run may have created or written the folder meanwhile
+        claim = claim_out(self.target, self.command, self.force, notes=False)
+        prefix = f"{self.subfolder}/" if self.subfolder else ""
+        staged = {
+            prefix + str(p.relative_to(self.staging)): p
+            for p in sorted(self.staging.rglob("*"))
+            if p.is_file()
+        }
+        if claim.state == "new" and not self.subfolder:
+            write_marker(self.staging, _updated_marker(None, self.command, list(staged)))
+            try:
+                os.replace(self.staging, self.target)  # same folder: one atomic rename
+                return
+            except OSError as exc:  # created meanwhile by a concurrent run
+                if exc.errno not in (errno.ENOTEMPTY, errno.EEXIST):
+                    raise
+            (self.staging / MARKER).unlink(missing_ok=True)
+            claim = claim_out(self.target, self.command, self.force, notes=False)
+        claim.check_replaceable(list(staged))
+        if self.subfolder is not None:  # the earlier record of this tool there
+            previous = {f for f in claim.owned_files() if f.startswith(prefix)}
+        elif claim.state == "own":  # the earlier run's files (another command's: --force)
+            previous = {f for f in claim.owned_files() if Path(f).parts[0] not in self.keep}
         else:
-            if not self.target.exists():
-                try:
-                    os.replace(self.staging, self.target)  # same folder: one atomic rename
-                    return
-                except OSError as exc:  # created meanwhile by a concurrent run
-                    if exc.errno not in (errno.ENOTEMPTY, errno.EEXIST):
-                        raise
-            dest, src_root = self.target, self.staging
-        previous = self._previous_files() if self.subfolder is None else set()
-        staged = [p for p in sorted(src_root.rglob("*")) if p.is_file()]
-        for src in staged:
-            dst = dest / src.relative_to(src_root)
+            previous = set()
+        # recorded before anything moves: a process killed half-way leaves no file of its
+        # own that the marker does not name
+        earlier = claim.previous
+        claim.adopt(files=list(staged))
+        for rel, src in staged.items():
+            dst = self.target / rel
             dst.parent.mkdir(parents=True, exist_ok=True)
             move_into_place(src, dst)
         # the earlier run's files that this run did not rewrite: removed, so that the
         # folder holds one run (moved in first, so a failure here loses nothing new)
-        for rel in sorted(previous - {p.relative_to(src_root) for p in staged}, reverse=True):
+        gone = set()
+        for rel in sorted(previous - set(staged), reverse=True):
             with contextlib.suppress(OSError):
-                (dest / rel).unlink()
-                for parent in (dest / rel).parents:
-                    if parent == dest:
-                        break
-                    parent.rmdir()  # stops (OSError) at the first folder still in use
-
-    def _previous_files(self) -> set[Path]:
-        """Files of the earlier run in ``target`` (not hidden ones, not ``keep``).
-
-        Read at commit time (a run of the same command may have finished meanwhile).
-        """
-        if self.command is None or not self.target.is_dir():
-            return set()
-        if not self.force:
-            manifest = read_manifest(self.target)
-            if manifest is None or manifest.get("command") != self.command:
-                return set()
-        out = set()
-        for p in self.target.rglob("*"):
-            rel = p.relative_to(self.target)
-            if rel.parts[0] in self.keep or any(part.startswith(".") for part in rel.parts):
-                continue
-            if p.is_file() or p.is_symlink():
-                out.add(rel)
-        return out
+                (self.target / rel).unlink()
+                gone.add(rel)
+            _prune(self.target, self.target / rel)
+        replaced = earlier is not None and earlier != self.command
+        if gone or replaced:
+            marker = dict(claim.marker or {})
+            marker["files"] = [f for f in marker.get("files", ()) if f not in gone]
+            if replaced:  # another command's run (--force): its patterns went with it
+                marker["patterns"] = []
+            write_marker(self.target, marker)
 
     def manifest(self, command: str, args: dict[str, Any], **extra: Any) -> dict[str, Any]:
         """A manifest dict: command, arguments, versions, wall time so far, extras.

@@ -38,7 +38,6 @@ import importlib
 import json
 import re
 import shlex
-import shutil
 import sys
 import time
 import uuid
@@ -51,7 +50,7 @@ from typing import Any
 from suspension_study.models.parameters import PARAMETER_SETS
 from suspension_study.study.config import load_gains_file, load_params
 from suspension_study.study.errors import RunFailed, UserError
-from suspension_study.study.output import versions, write_json
+from suspension_study.study.output import claim_out, discard_folder, versions, write_json
 from suspension_study.study.report_builder import (
     build_report,
     git_commit,
@@ -89,11 +88,6 @@ QUICK = {"duration": 1.0, "max_iter": 2, "n": 8, "force_duration": 1.0, "points"
 
 #: Options that change what a step prints, never its results (left out of the cache key).
 OUTPUT_ONLY = frozenset({"--no-progress", "--quiet"})
-
-STEP_RECORD = ".step.json"
-RUN_RECORD = "run.json"
-GAINS_FILE = "gains.toml"
-
 
 # ------------------------------------------------------------------------------ the steps
 
@@ -277,8 +271,9 @@ def sensor_steps(dur: tuple[str, ...], common: tuple[str, ...]) -> list[Step]:
     ]
 
 
-def parse_skip(text: str, names: list[str]) -> set[str]:
-    """Step names selected by ``--skip`` (step names or the groups of :data:`SKIP_GROUPS`).
+def parse_skip(text: str, names: list[str], option: str = "skip") -> set[str]:
+    """Step names selected by ``--skip`` or ``--rerun`` (``option``): step names or the
+    groups of :data:`SKIP_GROUPS`.
 
     Raises
     ------
@@ -295,7 +290,7 @@ def parse_skip(text: str, names: list[str]) -> set[str]:
             out.update(n for n in names if n.startswith(SKIP_GROUPS[item]))
         else:
             allowed = ", ".join([*names, *SKIP_GROUPS, "report"])
-            raise UserError(f"skip: unknown step {item!r} (allowed: {allowed})")
+            raise UserError(f"{option}: unknown step {item!r} (allowed: {allowed})")
     return out
 
 
@@ -387,9 +382,40 @@ def read_record(folder: Path) -> dict[str, Any] | None:
     return data if isinstance(data, dict) else None
 
 
-def outputs_complete(folder: Path, command: str) -> bool:
-    """Whether the files that make a step's results are all there."""
-    return all((folder / f).is_file() for f in OUTPUTS.get(command, ("manifest.json",)))
+def output_problem(folder: Path, command: str) -> str | None:
+    """Why a step's results cannot be used, or None: the first file of :data:`OUTPUTS`
+    (and, for a comparison, of its controllers' time series) missing or unreadable."""
+    names = list(OUTPUTS.get(command, ("manifest.json",)))
+    for k, name in enumerate(names):
+        why = _file_problem(folder / name)
+        if why is not None:
+            return f"{name} {why}"
+        if command == "compare" and name == "metrics.json" and k == 0:
+            metrics = json.loads((folder / name).read_text(encoding="utf-8"))
+            names += [f"{c}/timeseries.parquet" for c in metrics]
+    return None
+
+
+def _file_problem(path: Path) -> str | None:
+    """``is missing`` or ``cannot be read (why)`` for a result file, None when it reads."""
+    if not path.is_file():
+        return "is missing"
+    try:
+        if path.suffix == ".json":
+            if not isinstance(json.loads(path.read_text(encoding="utf-8")), dict):
+                return "is not a JSON object"
+        elif path.suffix == ".parquet":
+            import pyarrow.parquet as pq
+
+            pq.read_table(path)
+        elif path.suffix == ".csv":
+            import pandas as pd
+
+            pd.read_csv(path)
+    except Exception as exc:  # every reader has its own errors; any of them is damage
+        text = str(exc).splitlines()[0][:160] if str(exc) else type(exc).__name__
+        return f"cannot be read ({text})"
+    return None
 
 
 # ------------------------------------------------------------------------------ report reuse
@@ -527,9 +553,20 @@ def recover_previous(out: Path) -> list[str]:
 
 def _restore(folder: Path, prev: Path | None) -> None:
     if folder.exists():
-        shutil.rmtree(folder, ignore_errors=True)
-    if prev is not None:
+        _discard(folder)
+    if prev is not None and not folder.exists():
         prev.rename(folder)
+
+
+def _discard(folder: Path) -> None:
+    """Remove a step folder the tool made; what it did not write stays (with a note)."""
+    stayed = discard_folder(folder)
+    if stayed:
+        print(
+            f"study run: note: kept {folder}: it holds files this tool did not write "
+            f"({', '.join(stayed[:5])}{' ...' if len(stayed) > 5 else ''})",
+            flush=True,
+        )
 
 
 def run_step(
@@ -551,14 +588,19 @@ def run_step(
         ``failed``.
     """
     command = shlex.join(["study", *argv])
+    try:
+        claim_out(folder, step.command)  # a folder holding files this tool did not write
+    except UserError as exc:
+        print(f"{label} {step.name}: FAILED: {exc}", flush=True)
+        return StepOutcome(step.name, "failed", 2, 0.0, command, key, str(exc))
     record = read_record(folder)
-    if (
-        not rerun
-        and record is not None
-        and record.get("hash") == key
-        and record.get("exit_code") in (0, 1)
-        and outputs_complete(folder, step.command)
-    ):
+    problem = output_problem(folder, step.command) if record is not None else None
+    reusable = (
+        record is not None and record.get("hash") == key and record.get("exit_code") in (0, 1)
+    )
+    if reusable and problem is not None and not rerun:
+        print(f"{label} {step.name}: {problem}: running the step again", flush=True)
+    if reusable and problem is None and not rerun:
         code = int(record["exit_code"])
         note = "" if code == 0 else f"; it had exit code {code} then"
         print(f"{label} reuse {step.name} (inputs unchanged{note})", flush=True)
@@ -580,20 +622,21 @@ def run_step(
         _restore(folder, prev)
         raise
     wall = round(time.time() - t0, 3)
-    complete = code in (0, 1) and outputs_complete(folder, step.command)
-    if not complete:
+    problem = output_problem(folder, step.command) if code in (0, 1) else "exit code"
+    if problem is not None:
         _restore(folder, prev)
         if not message:
-            message = f"exit code {code} without complete results"
+            message = f"exit code {code} without complete results ({problem})"
         kept = " (the earlier results are kept)" if prev is not None else ""
         print(f"{label} {step.name}: FAILED (exit code {code}) after {wall:.1f} s{kept}")
         return StepOutcome(
             step.name, "failed", code, wall, command, key, message, kept_previous=prev is not None
         )
     if prev is not None:
-        shutil.rmtree(prev, ignore_errors=True)
+        _discard(prev)
     if code != 0 and not message:
         message = f"the command finished with exit code {code} (see its output)"
+    claim_out(folder, step.command).adopt(files=[STEP_RECORD])
     write_json(
         folder / STEP_RECORD,
         {
@@ -652,10 +695,12 @@ def own_command(args: StudySpec) -> list[str]:
             argv += [opt, f"{value:g}" if isinstance(value, float) else str(value)]
     if args.skip:
         argv += ["--skip", args.skip]
+    if isinstance(args.rerun, str) and args.rerun:
+        argv += ["--rerun", args.rerun]
     argv += [
         f
         for f, on in (
-            ("--rerun", args.rerun),
+            ("--rerun", args.rerun is True),
             ("--no-jit", args.no_jit),
             ("--no-pdf", args.no_pdf),
             ("--quick", args.quick),
@@ -683,7 +728,10 @@ class StudySpec:
         Ipopt iterations (None: the optimize default, 2 with ``quick``).
     skip : str
         Comma-separated steps not to run.
-    rerun, no_jit, no_pdf, quick : bool
+    rerun : bool or str
+        True: run every step again even if its inputs have not changed; a string: the
+        comma-separated steps (names or groups as ``skip``, and ``report``) to run again.
+    no_jit, no_pdf, quick : bool
     """
 
     out: Path
@@ -692,7 +740,7 @@ class StudySpec:
     duration: float | None = None
     max_iter: int | None = None
     skip: str = ""
-    rerun: bool = False
+    rerun: bool | str = False
     no_jit: bool = False
     no_pdf: bool = False
     quick: bool = False
@@ -727,10 +775,12 @@ def run_study(args: StudySpec, execute: Executor) -> int:
     no_jit = args.no_jit or args.quick
     steps = plan_steps(args.duration, args.max_iter, n, args.quick, no_jit)
     skip = parse_skip(args.skip, [s.name for s in steps])
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"out: cannot create {out} ({exc.strerror})") from None
+    again = (
+        {s.name for s in steps} | {"report"}
+        if args.rerun is True
+        else parse_skip(args.rerun or "", [s.name for s in steps], "rerun")
+    )
+    claim_out(out, "run").adopt(files=[RUN_RECORD])  # refused: a folder it did not make
     for note in recover_previous(out):
         print(f"study run: note: {note}", flush=True)
     params_inputs: dict[str, str] = {}
@@ -765,7 +815,7 @@ def run_study(args: StudySpec, execute: Executor) -> int:
         argv += ["--out", str(out / step.name)]
         key = step_hash(argv, out, inputs)
         outcomes.append(
-            run_step(step, argv, out / step.name, key, inputs, args.rerun, label, execute)
+            run_step(step, argv, out / step.name, key, inputs, step.name in again, label, execute)
         )
         _write_run_record(out, started, own_argv, outcomes)
     label = f"[{total}/{total}]"
@@ -779,18 +829,25 @@ def run_study(args: StudySpec, execute: Executor) -> int:
         t0 = time.time()
         report_key = _report_key(out, not args.no_pdf)
         try:
-            if not args.rerun and _report_reusable(out / "report", report_key, not args.no_pdf):
+            if "report" not in again and _report_reusable(
+                out / "report", report_key, not args.no_pdf
+            ):
                 print(f"{label} reuse report (its result files and code are unchanged)")
                 outcomes.append(StepOutcome("report", "reused", 0, 0.0, hash=report_key))
             else:
                 print(f"{label} report: building ...", flush=True)
                 written = build_report(out, out / "report", pdf=not args.no_pdf)
+                claim_out(out / "report", "report").adopt(files=[STEP_RECORD])
                 write_json(out / "report" / STEP_RECORD, {"step": "report", "hash": report_key})
                 wall = round(time.time() - t0, 3)
                 outcomes.append(StepOutcome("report", "ran", 0, wall, hash=report_key))
                 print(f"{label} report: wrote {', '.join(str(p) for p in written)}", flush=True)
         except (UserError, RunFailed) as exc:
-            print(f"{label} report: FAILED: {exc}", flush=True)
+            print(
+                f"{label} report: FAILED: {exc} (a step whose result files are damaged runs "
+                "again with --rerun STEP)",
+                flush=True,
+            )
             outcomes.append(
                 StepOutcome("report", "failed", 1, round(time.time() - t0, 3), message=str(exc))
             )

@@ -25,8 +25,8 @@ from suspension_study.reports.html.document import build_documents
 from suspension_study.reports.loader import Study, load_study
 from suspension_study.study.errors import RunFailed, UserError
 from suspension_study.study.output import (
-    check_out_folder,
-    read_manifest,
+    claim_out,
+    claim_out_file,
     versions,
     write_atomically,
 )
@@ -313,13 +313,7 @@ def build_report(
     if not root.is_dir():
         raise UserError(f"from: {root} is not a folder")
     target = Path(out) if out is not None else root / "report"
-    check_out_folder(target)
-    held = read_manifest(target) if target.is_dir() else None
-    if held is not None:
-        raise UserError(
-            f"out: {target} holds a 'study {held.get('command')}' run (manifest.json); the "
-            "report needs a folder of its own"
-        )
+    claim = claim_out(target, "report")
     from suspension_study.reports.pdf import PdfJob, PdfUnavailable
 
     # the PDF's process starts now: WeasyPrint's import runs while the study is read
@@ -341,24 +335,20 @@ def build_report(
             )
         finally:
             views.close()
-        files = {target / HTML_NAME: docs.html.encode("utf-8")}
+        files = {HTML_NAME: docs.html.encode("utf-8")}
         print(f"report: {docs.figures} figures, {docs.reused} reused from the cache", flush=True)
         if job is not None:
             try:
-                files[target / PDF_NAME] = job.result()
+                files[PDF_NAME] = job.result()
             except PdfUnavailable as exc:
                 raise RunFailed(f"pdf: {exc}; or add --no-pdf for the HTML report only") from None
             except RuntimeError as exc:
                 raise RunFailed(f"pdf: WeasyPrint failed: {exc}; nothing was written") from None
-    try:
-        target.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"out: cannot create {target} ({exc.strerror})") from None
-    write_atomically(files)
+    written = claim.write(files)
     _print_sections(study, ctx.missing)
     if not pdf and (target / PDF_NAME).exists():
         print(f"note: {target / PDF_NAME} is from an earlier build (--no-pdf)")
-    return list(files)
+    return written
 
 
 #: Result folders (by command) whose files each report section reads; None: all of them.
@@ -581,16 +571,12 @@ def build_results(source: str | Path, out: str | Path) -> Path:
         ``source`` has no results, mixes parameter sets, or ``out`` is a folder or in a
         missing folder.
     """
-    from suspension_study.reports.results_md import results_markdown
+    from suspension_study.reports.results_md import GENERATED_BY, results_markdown
 
     root = Path(source)
     if not root.is_dir():
         raise UserError(f"from: {root} is not a folder")
-    target = Path(out)
-    if target.is_dir():
-        raise UserError(f"out: {target} is a folder; give a file name such as RESULTS.md")
-    if not target.parent.is_dir():
-        raise UserError(f"out: folder {target.parent} does not exist")
+    target = claim_out_file(out, GENERATED_BY)
     study = load_study(root)
     _check_not_empty(study, root)
     _check_one_parameter_set(study, root)

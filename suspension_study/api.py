@@ -47,6 +47,7 @@ from suspension_study.study.force_tracking import ForceTracking, ForceTrackingSp
 from suspension_study.study.identification import Identification, IdentifySpec
 from suspension_study.study.linear_analysis import LinearSpec, LinearStudy, run_linear
 from suspension_study.study.montecarlo import MonteCarloResult, MonteCarloSpec, run_montecarlo
+from suspension_study.study.montecarlo.backends import SCHEDULER_TIMEOUT
 from suspension_study.study.montecarlo.sampling import Scatter, check_sample_size, load_scatter
 from suspension_study.study.report_builder import build_report
 from suspension_study.study.runs import RunSettings, build_road, run_controller
@@ -400,6 +401,7 @@ def montecarlo(
     force: bool = False,
     arguments: dict[str, Any] | None = None,
     settings: RunSettings | None = None,
+    scheduler_timeout: float = SCHEDULER_TIMEOUT,
 ) -> MonteCarloResult:
     """A Monte Carlo robustness run into the folder ``out``.
 
@@ -430,10 +432,14 @@ def montecarlo(
     progress : bool
         Show the progress bar on stderr.
     force : bool
-        ``out`` may hold another command's run: it is replaced.
+        ``out`` may hold another command's run (the files that run wrote are replaced) or
+        files this tool did not write (kept).
     arguments : dict, optional
         The command-line arguments recorded in the manifest.
     settings : RunSettings, optional
+    scheduler_timeout : float
+        Longest wait on the scheduler, s: connecting, its handshake, a worker to join, the
+        client's shutdown.
 
     Returns
     -------
@@ -466,6 +472,7 @@ def montecarlo(
         out,
         workers=workers,
         scheduler=scheduler,
+        scheduler_timeout=scheduler_timeout,
         resume=resume,
         progress=progress,
         arguments=arguments,

@@ -129,8 +129,11 @@ def test_export_writes_the_command_lines_files(tmp_path):
         assert (tmp_path / "api" / f).read_bytes() == (tmp_path / "cli" / f).read_bytes(), f
     assert res.check is None and res.stem == "skyhook_controller"
     assert list(res.to_pandas()["controller"]) == ["skyhook", "lqr", "af", "af-afc"]
-    with pytest.raises(UserError, match=r"^out: .* exists and is not empty"):
-        ss.export(spec, tmp_path / "api")
+    mine = tmp_path / "mine"  # one rule for every command's folder (issue 29)
+    mine.mkdir()
+    (mine / "notes.txt").write_text("mine")
+    with pytest.raises(UserError, match=r"^out: .* not empty and was not made by this tool"):
+        ss.export(spec, mine)
 
 
 def test_simulate_refuses_a_road_of_another_spacing():

@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from suspension_study.study.cli import main
+from suspension_study.study.output import MARKER, claim_out
 
 TIMESERIES_COLUMNS = (
     "t",
@@ -116,7 +117,7 @@ def issue_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path
 def test_simulate_writes_the_four_files(issue_runs, road: str) -> None:
     out, code, err = issue_runs[road]
     assert code == 0, err
-    assert sorted(p.name for p in out.iterdir()) == sorted(OUTPUT_FILES)
+    assert sorted(p.name for p in out.iterdir() if p.name != MARKER) == sorted(OUTPUT_FILES)
     assert not list(out.parent.glob(".*staging*")), "staging folder left behind"
     png = (out / "response.png").read_bytes()
     assert png.startswith(b"\x89PNG\r\n\x1a\n") and len(png) > 10_000
@@ -375,14 +376,14 @@ def test_failed_commands_keep_the_users_files(tmp_path: Path) -> None:
     after a run that fails inside the output stage (a 20 ms RK4 step is refused for the
     hydraulic plant), and receives no partial output."""
     out = tmp_path / "out"
-    out.mkdir()
+    claim_out(out, "simulate").adopt()  # an output folder of this tool, still empty
     mine = out / "notes.txt"
     mine.write_text("keep me\n")
 
     bad = _write(tmp_path / "negative.toml", "m_s = -1\n")
     code, _, err = run_main(["simulate", "--params", bad, "--duration", "1", "--out", str(out)])
     assert code == 2, err
-    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+    assert sorted(p.name for p in out.iterdir() if p.name != MARKER) == ["notes.txt"]
     assert mine.read_text() == "keep me\n"
 
     argv = [
@@ -404,7 +405,7 @@ def test_failed_commands_keep_the_users_files(tmp_path: Path) -> None:
     # before simulating); an exit 1 here would report the user's setting as a failed run.
     assert code == 2, err
     _assert_one_line_error(err, r"substeps")
-    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+    assert sorted(p.name for p in out.iterdir() if p.name != MARKER) == ["notes.txt"]
     assert mine.read_text() == "keep me\n"
     assert not list(tmp_path.glob(".out*")), "staging folder left behind"
 

@@ -21,6 +21,7 @@ from suspension_study.optimizers.problem import (
     build_nlp,
 )
 from suspension_study.study.cli import main
+from suspension_study.study.output import claim_out
 
 PARAMS = get_params("paper")
 
@@ -380,6 +381,7 @@ def test_failed_run_leaves_existing_gains_file_untouched(tmp_path, capsys):
         "skyhook": {"success": True, "gains": {"c_sky": 1234.0}},
     }
     (out / "gains.toml").write_bytes(tomli_w.dumps(good).encode())
+    claim_out(out, "optimize", force=True, notes=False).adopt(["gains.toml"])  # an earlier run
     before = (out / "gains.toml").read_bytes()
     code = main(
         [

@@ -55,6 +55,13 @@ def one_error_line(err: str, starts: str) -> str:
     return msg
 
 
+def as_earlier_run(folder: Path, command: str) -> None:
+    """Mark ``folder``'s files as written by an earlier run of ``command`` (the marker a run
+    of this tool leaves), for tests that build that earlier run by hand."""
+    files = [str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file()]
+    output.claim_out(folder, command, force=True, notes=False).adopt(files=files)
+
+
 def snapshot(folder: Path) -> dict[str, bytes]:
     return {
         str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()
@@ -260,7 +267,7 @@ def test_a_folder_holding_another_commands_run_is_refused_or_replaced(tmp_path) 
     assert snapshot(out) == before
     code, _, err = run_main([*SIM, "--out", str(out), "--force"])
     assert code == 0, err
-    names = set(snapshot(out))
+    names = set(snapshot(out)) - {output.MARKER}  # the marker: this tool's folder
     assert names == {"timeseries.parquet", "metrics.json", "manifest.json", "response.png"}
     assert json.loads((out / "manifest.json").read_text())["command"] == "simulate"
 
@@ -316,7 +323,7 @@ def test_cross_device_rename_falls_back_to_copy(tmp_path, monkeypatch) -> None:
     code, _, err = run_main([*SIM, "--out", str(out)])
     assert code == 0, err
     assert {"metrics.json", "manifest.json", "timeseries.parquet"} <= set(snapshot(out))
-    assert not [p for p in out.iterdir() if p.name.startswith(".")]
+    assert not [p for p in out.iterdir() if p.name.startswith(".") and p.name != output.MARKER]
 
 
 @pytest.mark.parametrize("where", ["simulate", "report"])
@@ -396,6 +403,7 @@ def test_gains_of_another_parameter_set_are_refused_before_tuning(tmp_path) -> N
     text = '[meta]\nparams = "paper"\ndt = 0.001\n\n[af.gains]\nK_e = 1.0\n\n[skyhook.gains]\n'
     text += "c_sky = 2000.0\n"
     (out / "gains.toml").write_text(text)
+    as_earlier_run(out, "optimize")
     other = tmp_path / "other.toml"
     other.write_text("m_s = 300.0\n")
     t0 = time.monotonic()
@@ -451,13 +459,14 @@ def test_failed_optimize_leaves_the_folders_files_untouched(tmp_path) -> None:
     }
     for name, text in earlier.items():
         (out / name).write_text(text)
-    before = snapshot(out)
+    as_earlier_run(out, "optimize")
+    before = {k: v for k, v in snapshot(out).items() if k != output.MARKER}
     code, stdout, err = run_main(
         ["optimize", "--controller", "skyhook", "--tune", "c_sky", "--travel", "1e-6",
          "--max-iter", "2", "--duration", "0.6", "--no-jit", "--quiet", "--out", str(out)]
     )  # fmt: skip
     assert code == 1, err
-    now = snapshot(out)
+    now = {k: v for k, v in snapshot(out).items() if k != output.MARKER}
     assert {k: v for k, v in now.items() if not k.startswith("failed/")} == before
     assert {"failed/result.json", "failed/manifest.json", "failed/history.csv"} <= set(now)
     result = json.loads(now["failed/result.json"])

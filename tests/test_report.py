@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 from suspension_study.reports.html import SECTIONS
 from suspension_study.study.cli import main
+from suspension_study.study.output import MARKER
 
 CHROMIUM_FLAGS = (
     "--headless",
@@ -353,7 +354,8 @@ def test_report_never_replaced_by_a_half_written_one(study, tmp_path, monkeypatc
     assert code == 1 and "Pango missing" in err
     assert html.read_bytes() == first
     assert (root / "report" / "report.pdf").read_bytes() == b"%PDF-earlier"
-    assert sorted(p.name for p in (root / "report").iterdir()) == ["report.html", "report.pdf"]
+    names = sorted(p.name for p in (root / "report").iterdir() if p.name != MARKER)
+    assert names == ["report.html", "report.pdf"]
 
 
 def test_run_bad_input_exits_2(tmp_path):

@@ -12,13 +12,15 @@ from typing import Any, TextIO
 import pandas as pd
 from suspension_study.models.metrics import METRIC_DESCRIPTIONS, POWER_METRIC_DESCRIPTIONS
 from suspension_study.models.parameters import PARAM_UNITS
-from suspension_study.models.sensors import param_unit
+from suspension_study.models.sensors import SensorError, param_unit
 from suspension_study.study.errors import UserError
 from suspension_study.study.montecarlo.backends import (
+    SCHEDULER_TIMEOUT,
     Progress,
     _run_dask,
     _run_processes,
     _run_serial,
+    close_client,
     connect_scheduler,
 )
 from suspension_study.study.montecarlo.evaluation import (
@@ -45,9 +47,8 @@ from suspension_study.study.montecarlo.statistics import (
 )
 from suspension_study.study.montecarlo.storage import (
     _check_complete,
-    _chunk_complete,
-    chunk_path,
     combine_chunks,
+    pending_chunks,
     prepare_out,
     write_chunk,
 )
@@ -94,6 +95,7 @@ def run_montecarlo(
     out: str | Path,
     workers: int | None = None,
     scheduler: str | None = None,
+    scheduler_timeout: float = SCHEDULER_TIMEOUT,
     resume: bool = False,
     progress: bool = True,
     log: TextIO | None = None,
@@ -112,6 +114,9 @@ def run_montecarlo(
         Ignored with ``scheduler``.
     scheduler : str or None
         Address of a Dask scheduler (``tcp://host:8786``) to run the chunks on.
+    scheduler_timeout : float
+        Longest wait on the scheduler, s (connecting, its handshake, a worker to join, the
+        client's shutdown); a wait that runs out is one line naming the address.
     resume : bool
         Finish the run stored in ``out`` (same arguments required).
     progress : bool
@@ -135,19 +140,22 @@ def run_montecarlo(
         isinstance(workers, bool) or not isinstance(workers, int) or workers < 1
     ):
         raise UserError(f"workers: must be an integer >= 1, got {workers!r}")
+    try:  # before anything is written (the rollouts check it again when they are built)
+        spec.settings.sensors.check_run(spec.n_steps, spec.settings.dt)
+    except SensorError as exc:
+        raise UserError(str(exc)) from None
     samples = draw_samples(spec.scatter, spec.n, spec.sampler, spec.seed)
     jobs = build_jobs(spec)
     identity = run_identity(spec, samples, jobs)
     key = identity_hash(identity)
     if scheduler is not None:
-        connect_scheduler(scheduler).close()  # fail fast, before anything is written
+        # fail fast, before anything is written
+        close_client(connect_scheduler(scheduler, scheduler_timeout), scheduler_timeout)
     prepare_out(out, identity, resume, force=force)
     chunk_size = identity["chunk_size"]
     tasks = make_tasks(samples, chunk_size)
     n_c, n_s = len(spec.controllers), len(spec.scenarios)
-    pending = [
-        t for t in tasks if not _chunk_complete(chunk_path(out, t.index), t.size * n_c * n_s)
-    ]
+    pending = pending_chunks(out, tasks, n_c * n_s)
     resumed = len(tasks) - len(pending)
     n_workers = workers or os.cpu_count() or 1
     where = (
@@ -182,7 +190,7 @@ def run_montecarlo(
             t_setup = time.monotonic()
             bar.restart()
             if scheduler is not None:
-                _run_dask(payload, pending, scheduler, on_result)
+                _run_dask(payload, pending, scheduler, on_result, scheduler_timeout)
             elif min(n_workers, len(pending)) <= 1:
                 _run_serial(payload, pending, on_result)
             else:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-import shutil
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -17,12 +17,10 @@ from suspension_study.study.montecarlo.spec import (
     identity_differences,
     identity_hash,
 )
-from suspension_study.study.output import (
-    atomic_paths,
-    check_out_folder,
-    read_manifest,
-    write_json,
-)
+from suspension_study.study.output import atomic_paths, claim_out, write_json
+
+#: The chunk files, relative to the run's folder (recorded in its marker as this tool's).
+CHUNK_PATTERN = "chunks/chunk-*.parquet"
 
 
 def chunk_path(out: Path, index: int) -> Path:
@@ -30,15 +28,36 @@ def chunk_path(out: Path, index: int) -> Path:
     return out / "chunks" / f"chunk-{index:06d}.parquet"
 
 
-def _chunk_complete(path: Path, expected_rows: int) -> bool:
-    if not path.is_file():
-        return False
-    try:
-        import pyarrow.parquet as pq
+def chunk_problem(path: Path, task: ChunkTask, per_sample: int) -> str | None:
+    """Why the chunk file of ``task`` cannot be used (None: it holds its samples).
 
-        return pq.ParquetFile(path).metadata.num_rows == expected_rows
-    except Exception:
-        return False
+    The whole file is read (a chunk damaged inside its data pages has a readable footer).
+    """
+    if not path.is_file():
+        return "missing"
+    try:
+        df = pd.read_parquet(path)
+        s = df["sample"].to_numpy()
+    except Exception as exc:  # pyarrow raises many types for damaged files
+        return f"cannot be read ({_one_line(exc)})"
+    if len(df) != task.size * per_sample or s.min() != task.start or s.max() != task.stop - 1:
+        return f"does not hold samples {task.start}-{task.stop - 1}"
+    return None
+
+
+def pending_chunks(out: Path, tasks: list[ChunkTask], per_sample: int) -> list[ChunkTask]:
+    """The chunks still to compute: missing ones, and damaged ones (removed, with a note)."""
+    pending = []
+    for t in tasks:
+        path = chunk_path(out, t.index)
+        why = chunk_problem(path, t, per_sample)
+        if why is None:
+            continue
+        if why != "missing":
+            sys.stderr.write(f"note: chunk {t.index} ({path}) {why}: computing it again\n")
+            path.unlink(missing_ok=True)
+        pending.append(t)
+    return pending
 
 
 def write_chunk(out: Path, index: int, df: pd.DataFrame) -> Path:
@@ -62,15 +81,15 @@ def prepare_out(
         stored run's identity differs (the message lists the fields).
     """
     run_file = out / "run.json"
-    check_out_folder(out)
-    manifest = read_manifest(out) if not force else None
-    if manifest is not None and manifest.get("command") not in (None, "montecarlo"):
+    # on --resume a folder without the marker (an older version's) is this tool's when its
+    # run.json is a Monte Carlo run record of these arguments: checked below
+    claim = claim_out(out, "montecarlo", force or resume, notes=not resume)
+    if resume and claim.state == "own" and claim.previous != "montecarlo":
         raise UserError(
-            f"out: {out} holds a 'study {manifest.get('command')}' run (manifest.json); choose "
-            "another folder, or add --force to replace the whole folder"
+            f"resume: {out} holds a 'study {claim.previous}' run, not a Monte Carlo run"
         )
-    if force and not resume and out.is_dir():
-        _clear(out)
+    if force and not resume and claim.state == "own":
+        claim.remove_owned()  # the earlier run's files; files this tool did not write stay
     if resume:
         if not run_file.is_file():
             raise UserError(f"resume: no run to resume in {out} (run.json not found)")
@@ -89,6 +108,8 @@ def prepare_out(
             )
         for tmp in (out / "chunks").glob(".chunk-*.tmp"):
             tmp.unlink(missing_ok=True)
+        if claim.state != "own":
+            claim.adopt(files=["run.json"], patterns=[CHUNK_PATTERN])
         return stored
     if run_file.exists():
         raise UserError(
@@ -99,10 +120,8 @@ def prepare_out(
         raise UserError(
             f"out: {out}/chunks exists without run.json; remove it or choose another folder"
         )
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"out: cannot create {out} ({exc.strerror})") from None
+    claim.check_replaceable(["run.json"])
+    claim.adopt(files=["run.json"], patterns=[CHUNK_PATTERN])
     record = {
         "format": RUN_FORMAT,
         "hash": identity_hash(identity),
@@ -111,17 +130,6 @@ def prepare_out(
     }
     write_json(run_file, record)
     return record
-
-
-def _clear(out: Path) -> None:
-    """--force: remove the earlier run in ``out`` (hidden staging leftovers are cleaned later)."""
-    for entry in out.iterdir():
-        if entry.name.startswith("."):
-            continue
-        if entry.is_dir() and not entry.is_symlink():
-            shutil.rmtree(entry)
-        else:
-            entry.unlink()
 
 
 def combine_chunks(out: Path, tasks: list[ChunkTask], per_sample: int) -> pd.DataFrame:
@@ -135,14 +143,13 @@ def combine_chunks(out: Path, tasks: list[ChunkTask], per_sample: int) -> pd.Dat
     frames = []
     for t in tasks:
         path = chunk_path(out, t.index)
-        try:
-            df = pd.read_parquet(path)
-        except Exception as exc:
-            raise RunFailed(f"chunk {t.index}: cannot read {path} ({_one_line(exc)})") from None
-        s = df["sample"].to_numpy()
-        if len(df) != t.size * per_sample or s.min() != t.start or s.max() != t.stop - 1:
-            raise RunFailed(f"chunk {t.index}: {path} does not hold samples {t.start}-{t.stop - 1}")
-        frames.append(df)
+        why = chunk_problem(path, t, per_sample)
+        if why is not None:
+            raise RunFailed(
+                f"chunk {t.index}: {path} {why}; run the same command with --resume to compute "
+                "it again"
+            )
+        frames.append(pd.read_parquet(path))
     return pd.concat(frames, ignore_index=True)
 
 
