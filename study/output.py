@@ -257,14 +257,22 @@ def read_marker(folder: Path) -> dict[str, Any] | None:
     if (
         not isinstance(data, dict)
         or data.get("format") != MARKER_FORMAT
-        or not all(isinstance(f, str) for f in data.get("files", ()))
-        or not all(isinstance(f, str) for f in data.get("patterns", ()))
+        or not all(_inside(f) for f in data.get("files", ()))
+        or not all(_inside(f) for f in data.get("patterns", ()))
     ):
         raise UserError(
             f"out: {path} is damaged ({why}): this tool cannot tell the files it wrote there "
             "from yours; choose another folder"
         )
     return data
+
+
+def _inside(entry: object) -> bool:
+    """Whether a marker entry names a path inside its folder (never '..' or absolute)."""
+    if not isinstance(entry, str) or not entry:
+        return False
+    p = Path(entry)
+    return not p.is_absolute() and ".." not in p.parts
 
 
 @dataclass
@@ -472,7 +480,10 @@ def claim_out(
         )
     path = Path(target)
     resolved = path.resolve()
-    cwd = Path.cwd().resolve()
+    try:
+        cwd = Path.cwd().resolve()
+    except OSError:  # the current folder was removed: no folder can hold it
+        cwd = Path("/nonexistent-current-folder")
     if resolved == cwd or resolved in cwd.parents:
         what = "is the current folder" if resolved == cwd else "holds the current folder"
         raise UserError(

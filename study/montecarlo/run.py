@@ -144,13 +144,13 @@ def run_montecarlo(
         spec.settings.sensors.check_run(spec.n_steps, spec.settings.dt)
     except SensorError as exc:
         raise UserError(str(exc)) from None
+    if scheduler is not None:
+        # fail fast, before anything is built or written
+        close_client(connect_scheduler(scheduler, scheduler_timeout), scheduler_timeout)
     samples = draw_samples(spec.scatter, spec.n, spec.sampler, spec.seed)
     jobs = build_jobs(spec)
     identity = run_identity(spec, samples, jobs)
     key = identity_hash(identity)
-    if scheduler is not None:
-        # fail fast, before anything is written
-        close_client(connect_scheduler(scheduler, scheduler_timeout), scheduler_timeout)
     prepare_out(out, identity, resume, force=force)
     chunk_size = identity["chunk_size"]
     tasks = make_tasks(samples, chunk_size)
