@@ -126,7 +126,8 @@ def test_run_writes_every_step_with_progress_and_records(study):
     assert f"[{N_STEPS}/{N_STEPS}] report" in out
     assert (root / "report" / "report.html").is_file()
     assert (root / "report" / "report.pdf").is_file()
-    left = [p for p in root.glob(".*") if p.name != ".report-cache"]  # the report's own cache
+    # the report's own cache, and the marker of a folder the tool made
+    left = [p for p in root.glob(".*") if p.name not in (".report-cache", MARKER)]
     assert not left, "staging or previous folders left behind"
 
 
