@@ -16,9 +16,14 @@ from pathlib import Path
 from suspension_study.models import registry
 from suspension_study.reports.figures import save
 from suspension_study.reports.tradeoff_figures import ablation_figure, fronts_figure
-from suspension_study.study.cli_common import bounded_int, positive_float, settings_from_args
+from suspension_study.study.cli_common import (
+    bounded_int,
+    out_options,
+    positive_float,
+    settings_from_args,
+)
 from suspension_study.study.errors import UserError
-from suspension_study.study.output import check_out_folder, versions, write_json
+from suspension_study.study.output import versions, write_json
 from suspension_study.study.tables import format_table
 from suspension_study.study.tradeoff import COMFORT_METRICS, FRONTS, TradeoffSpec
 
@@ -116,7 +121,7 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
     p.add_argument(
         "--resume", action="store_true", help="finish the run stored in --out (same arguments)"
     )
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    out_options(p)
     p.set_defaults(func=run)
 
 
@@ -157,7 +162,6 @@ def run(args: argparse.Namespace) -> int:
         mc_samples=args.mc_samples,
     )
     out = Path(args.out)
-    check_out_folder(out)
     workers = args.workers or min(2, os.cpu_count() or 1)
     print(
         f"tradeoff: {len(spec.controllers)} controllers x {len(spec.fronts)} fronts x "
@@ -166,7 +170,13 @@ def run(args: argparse.Namespace) -> int:
         flush=True,
     )
     result = api.tradeoff(
-        spec, out, workers=workers, scheduler=args.scheduler, resume=args.resume, log=print
+        spec,
+        out,
+        workers=workers,
+        scheduler=args.scheduler,
+        resume=args.resume,
+        log=print,
+        force=args.force,
     )
     df = api.write_tradeoff(result, out)
     comfort = "ISO 2631 a_w [m/s²]" if spec.cost == "iso2631_awk" else "RMS body acc. [m/s²]"

@@ -947,6 +947,7 @@ def run_tradeoff(
     scheduler: str | None = None,
     resume: bool = False,
     log: Callable[[str], None] | None = None,
+    force: bool = False,
 ) -> TradeoffResult:
     """Trace the fronts of ``spec`` (module docstring).
 
@@ -966,6 +967,9 @@ def run_tradeoff(
         Finish the run stored in ``folder`` (same spec required); finished points are kept.
     log : callable, optional
         Receives one line per finished point.
+    force : bool
+        ``folder`` may hold another run of this tool: its files are replaced (never files
+        the tool did not write).
 
     Raises
     ------
@@ -978,7 +982,7 @@ def run_tradeoff(
     folder = Path(folder)
     log = log or (lambda line: None)
     identity = spec.identity()
-    _prepare(folder, identity, resume)
+    _prepare(folder, identity, resume, force)
     passive = passive_point(spec)
     stored = _load_points(folder) if resume else {}
     ex = _Executor(workers, scheduler)
@@ -1304,9 +1308,31 @@ def _line(p: dict[str, Any]) -> str:
     )
 
 
-def _prepare(folder: Path, identity: dict[str, Any], resume: bool) -> None:
+#: The files ``study tradeoff`` writes into its folder (points/ by pattern).
+FILES: tuple[str, ...] = (
+    "run.json",
+    "fronts.parquet",
+    "fronts.json",
+    "fronts.png",
+    "ablation.csv",
+    "ablation.png",
+    "intervals.csv",
+    "manifest.json",
+)
+POINT_PATTERN = "points/*.json"
+
+
+def _prepare(folder: Path, identity: dict[str, Any], resume: bool, force: bool = False) -> None:
+    """Claim ``folder`` (:func:`study.output.claim_out`) and write or check ``run.json``."""
+    from suspension_study.study.output import claim_out, write_json
+
     run_file = folder / "run.json"
     digest = _hash(identity)
+    claim = claim_out(folder, "tradeoff", force or resume, notes=not resume)
+    if resume and claim.state == "own" and claim.previous != "tradeoff":
+        raise UserError(f"resume: {folder} holds a 'study {claim.previous}' run, not fronts")
+    if force and not resume and claim.state == "own":
+        claim.remove_owned()  # the earlier run's files; files this tool did not write stay
     if resume:
         if not run_file.is_file():
             raise UserError(f"resume: no trade-off run to resume in {folder} (run.json not found)")
@@ -1322,14 +1348,15 @@ def _prepare(folder: Path, identity: dict[str, Any], resume: bool) -> None:
                 f"resume: arguments differ from the run stored in {run_file}: "
                 + ("; ".join(diffs) or "another format")
             )
+        claim.adopt(files=FILES, patterns=[POINT_PATTERN])
         return
     if run_file.exists() or (folder / "points").exists():
         raise UserError(
             f"out: {folder} already holds a trade-off run; add --resume to finish it, or "
             "choose another folder"
         )
-    from suspension_study.study.output import write_json
-
+    claim.check_replaceable(list(FILES))
+    claim.adopt(files=FILES, patterns=[POINT_PATTERN])
     (folder / "points").mkdir(parents=True, exist_ok=True)
     write_json(run_file, {"format": RUN_FORMAT, "hash": digest, "identity": identity})
 

@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 from suspension_study.reports.html import SECTIONS
 from suspension_study.study.cli import main
+from suspension_study.study.output import MARKER
 
 CHROMIUM_FLAGS = (
     "--headless",
@@ -125,7 +126,8 @@ def test_run_writes_every_step_with_progress_and_records(study):
     assert f"[{N_STEPS}/{N_STEPS}] report" in out
     assert (root / "report" / "report.html").is_file()
     assert (root / "report" / "report.pdf").is_file()
-    left = [p for p in root.glob(".*") if p.name != ".report-cache"]  # the report's own cache
+    # the report's own cache, and the marker of a folder the tool made
+    left = [p for p in root.glob(".*") if p.name not in (".report-cache", MARKER)]
     assert not left, "staging or previous folders left behind"
 
 
@@ -353,7 +355,8 @@ def test_report_never_replaced_by_a_half_written_one(study, tmp_path, monkeypatc
     assert code == 1 and "Pango missing" in err
     assert html.read_bytes() == first
     assert (root / "report" / "report.pdf").read_bytes() == b"%PDF-earlier"
-    assert sorted(p.name for p in (root / "report").iterdir()) == ["report.html", "report.pdf"]
+    names = sorted(p.name for p in (root / "report").iterdir() if p.name != MARKER)
+    assert names == ["report.html", "report.pdf"]
 
 
 def test_run_bad_input_exits_2(tmp_path):
