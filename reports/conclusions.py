@@ -862,11 +862,29 @@ def tradeoff_front_finding(study: Study, front: str) -> str:
     return text + "; ties within 0.5 % count for each."
 
 
+def _tuned_h_text(study: Study) -> str:
+    """What the full tuning of AF-AFC did with H: off (at 0) and what binds, or its value."""
+    opt = study.optimize
+    r = (opt.controllers.get("af-afc") if opt is not None else None) or {}
+    h = (r.get("gains") or {}).get("H")
+    if not r.get("success") or not finite(h) or "H" not in (r.get("decisions") or []):
+        return ""
+    binding = ", ".join((r.get("binding") or [])[:4])
+    if h <= 1e-3:
+        return (
+            "The tuning with every gain free drove H to 0: under these limits AFC adds "
+            "nothing" + (f"; what binds there: {binding}" if binding else "") + "."
+        )
+    return f"The tuning with every gain free set H = {h:.3g}" + (
+        f" (binding there: {binding})." if binding else "."
+    )
+
+
 def afc_finding(study: Study) -> str:
     """What the AFC loop adds, from the AFC-weight ablation: comfort, robustness or nothing."""
     tr = study.tradeoff
     if tr is None or tr.ablation is None or tr.ablation.empty:
-        return ""
+        return _tuned_h_text(study)
     ab = tr.ablation
     nom = ab[ab["plant"] == "nominal"]
     base = nom[nom["H"] == 0]
@@ -918,4 +936,7 @@ def afc_finding(study: Study) -> str:
             + "; ".join(robust_notes)
             + "."
         )
+    tuned = _tuned_h_text(study)
+    if tuned:
+        parts.append(tuned)
     return " ".join(parts)

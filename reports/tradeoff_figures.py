@@ -44,34 +44,60 @@ def fronts_figure(df: pd.DataFrame, comfort_label: str, title: str = "") -> plt.
     )
     refs = df[df["front"].isin(tuple(REFERENCE_MARKERS))]
     anchors = df[(df["front"] == "anchor") & (df["status"] == "ok")]
+    shown = pd.concat(
+        [
+            df[df["front"].isin(fronts) & (df["status"] == "ok")],
+            anchors,
+            df[df["front"] == "passive"],
+        ]
+    )["comfort"]
+    shown = shown[np.isfinite(shown)]
+    top = 1.12 * float(shown.max()) if len(shown) else None
+    bottom = 0.9 * float(shown.min()) if len(shown) else None
     for ax, front in zip(axes[0], fronts, strict=False):
         xcol, xlabel = PANELS[front]
         d = df[df["front"] == front]
         for name, g in d.groupby("controller", sort=False):
             colour = colour_of(name)
-            ok = g[(g["status"] == "ok") & ~g["dominated"].astype(bool)].sort_values(xcol)
-            ax.plot(ok[xcol], ok["comfort"], "o-", color=colour, ms=4, lw=1.2, label=label_of(name))
+            a = anchors[anchors["controller"] == name]
+            ok = g[(g["status"] == "ok") & ~g["dominated"].astype(bool)]
+            # the anchor is the loose end of the front: the line runs from it
+            line = pd.concat([ok, a]).sort_values(xcol)
+            ax.plot(
+                line[xcol], line["comfort"], "o-", color=colour, ms=4, lw=1.2, label=label_of(name)
+            )
             dom = g[(g["status"] == "ok") & g["dominated"].astype(bool)]
             ax.plot(dom[xcol], dom["comfort"], "o", mfc="none", color=colour, ms=5)
             bad = g[g["status"].isin(("infeasible", "failed"))]
-            ax.plot(bad[xcol], bad["comfort"], "x", color="0.55", ms=5)
-            a = anchors[anchors["controller"] == name]
+            ax.plot(
+                bad[xcol],
+                bad["comfort"].clip(upper=top) if top else bad["comfort"],
+                "x",
+                color="0.55",
+                ms=5,
+            )
             ax.plot(a[xcol], a["comfort"], "o", color=colour, ms=8, mec="k", mew=0.6)
         for _, r in refs.iterrows():
             marker = REFERENCE_MARKERS[r["front"]]
             colour = "k" if r["front"] == "passive" else colour_of(r["controller"])
             what = "passive" if r["front"] == "passive" else f"{label_of(r['controller'])}, untuned"
+            y = r["comfort"]
+            if top is not None and np.isfinite(y) and y > top:
+                # off the scale of the fronts: drawn at the top edge with its value
+                ax.annotate(
+                    f"{what}: {y:.3g}",
+                    (r[xcol], top),
+                    xytext=(0, -12),
+                    textcoords="offset points",
+                    fontsize=7,
+                    ha="center",
+                )
+                y = top
             ax.plot(
-                r[xcol],
-                r["comfort"],
-                marker,
-                color=colour,
-                ms=10,
-                mec="k",
-                mew=0.6,
-                label=what,
-                ls="none",
+                r[xcol], y, marker, color=colour, ms=10, mec="k", mew=0.6, label=what, ls="none"
             )
+        if top is not None:
+            ax.set_ylim(bottom, top * 1.02)
         ax.set_xlabel(xlabel)
         ax.grid(True, alpha=0.3)
         ax.set_title(

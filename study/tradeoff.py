@@ -49,13 +49,20 @@ import numpy as np
 import pandas as pd
 from suspension_study.models import registry
 from suspension_study.models.parameters import PlantParams
+from suspension_study.models.simulator import SimulationError, simulate
 from suspension_study.optimizers.ipopt import solve
 from suspension_study.optimizers.margins import margin_verdict
 from suspension_study.optimizers.problem import Bound, Limits
 from suspension_study.optimizers.result import TuningResult
 from suspension_study.study import signals
 from suspension_study.study.errors import RunFailed, UserError
-from suspension_study.study.runs import RunSettings, build_road, run_controller
+from suspension_study.study.runs import (
+    RunSettings,
+    build_road,
+    metrics_of,
+    road_speed,
+    run_controller,
+)
 from suspension_study.study.scenarios import scenario
 from suspension_study.study.tuning import (
     DEFAULT_MARGIN_PLANTS,
@@ -404,10 +411,12 @@ def _on_plants(
         sc = scenario(spec.scenario)
         road = build_road(sc.road, spec.duration, settings.dt, dict(sc.settings))
         try:
-            _, metrics = run_controller(
-                controller, road, replace(settings, params=plant, gains={controller: held})
+            # the controller as designed and tuned for the nominal plant, on this plant
+            sim = simulate(
+                loop, road, plant, held, jit=settings.jit, noise_seed=settings.noise_seed
             )
-        except (RunFailed, UserError):
+            metrics = metrics_of(sim, plant, road_speed(road))
+        except SimulationError:
             metrics = {}
         lim = spec.limits
         verdict = margin_verdict(loop, plant, held, lim.disk_margin, lim.min_damping)
