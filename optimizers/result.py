@@ -110,8 +110,10 @@ def _violation_text(v: dict) -> str:
 
 
 def outcome_text(r: dict) -> str:
-    """What a tuning did, in words: whether its start was feasible (and which limit it broke,
-    by how much), whether the result is feasible, and how the costs compare.
+    """What a tuning did, in words.
+
+    Whether its start was feasible (and which limit it broke, by how much), whether the
+    result is feasible, and how the costs compare.
 
     "succeeded" is said only of a result that is feasible and, where the start was
     feasible, no worse than the start. Used by the console of ``study optimize`` and by

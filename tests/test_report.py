@@ -45,9 +45,9 @@ STEP_FOLDERS = (
     "compare-tuned-bump",
     "linear",
 )
-#: The steps after montecarlo (step 11) and their numbers; the report is step 14.
-SENSOR_STEPS = {"sensors-compare": 12, "sensors-linear": 13}
-N_STEPS = 14
+#: The steps after montecarlo (step 11) and their numbers; the report is step 15.
+SENSOR_STEPS = {"sensors-compare": 12, "sensors-linear": 13, "tradeoff": 14}
+N_STEPS = 15
 
 #: Caption fragments of the figures every complete quick study must have, with counts.
 FIGURES = {
@@ -71,8 +71,8 @@ MC_FIGURES = {
     "Empirical CDF of the RMS body acc.": 1,
     "Distribution of the ISO 2631 weighted RMS acc.": 1,
     "Distribution of the peak susp. travel": 1,
-    "Distribution of the max dyn. tyre load / static": 1,
-    "Empirical CDF of the max dyn. tyre load / static": 1,
+    "Distribution of the RMS dyn. tyre load / static": 1,
+    "Empirical CDF of the RMS dyn. tyre load / static": 1,
     "Tornado of the sensitivities": 1,
     "most sensitive parameters": 1,
     "Sensitivity of the RMS body acceleration": 1,
@@ -303,7 +303,8 @@ def test_report_names_missing_sections_and_their_commands(study, tmp_path):
     code, out, err = run_main(["report", "--from", str(root), "--no-pdf"])
     assert code == 0, err
     assert "missing in 5 Optimisation" in out and "study optimize --controller all" in out
-    assert "missing in 6 Linear analysis" in out and "study linear --controller all" in out
+    assert "missing in 7 Linear analysis" in out and "study linear --controller all" in out
+    assert "missing in 6 Trade-off fronts" in out and "study tradeoff" in out
     assert "missing in 4 Time responses: the comparison on the sine road" in out
     text = (root / "report" / "report.html").read_text()
     for sid, _, _ in SECTIONS:
@@ -557,5 +558,5 @@ def test_skip_sensors_group():
     from suspension_study.study.pipeline import parse_skip, plan_steps
 
     names = [s.name for s in plan_steps(None, None, 8, True, True)]
-    assert names[-2:] == ["sensors-compare", "sensors-linear"]
+    assert names[-3:] == ["sensors-compare", "sensors-linear", "tradeoff"]
     assert parse_skip("sensors", names) == {"sensors-compare", "sensors-linear"}

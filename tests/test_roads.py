@@ -175,9 +175,11 @@ def test_step_over_a_contact_patch_is_the_step_averaged_over_it() -> None:
     fine = np.arange(0, 1.0, 1e-6)
     bare = np.where(fine >= 0.5, 0.06, 0.0)
     k = round(window / 1e-6)
-    avg = np.convolve(bare, np.ones(k) / k)[: fine.size]  # trailing window: [t - 15 ms, t]
-    idx = np.searchsorted(fine, t[:-1])
-    np.testing.assert_allclose(road.z_r[:-1], avg[idx], rtol=0, atol=0.06 / k * 2)
+    csum = np.concatenate([[0.0], np.cumsum(bare)])
+    avg = (csum[k:] - csum[:-k]) / k  # mean over the trailing window [t - 15 ms, t]
+    idx = np.searchsorted(fine, t[:-1]) - (k - 1)
+    inside = idx >= 0
+    np.testing.assert_allclose(road.z_r[:-1][inside], avg[idx[inside]], rtol=0, atol=2 * 0.06 / k)
     with pytest.raises(RoadError, match="patch"):
         make_road("step", 1.0, 0.001, patch=-0.1)
 
