@@ -11,6 +11,7 @@ import casadi as ca
 import numpy as np
 from suspension_study.models.closed_loop import ClosedLoop
 from suspension_study.optimizers.callback import IterationCallback
+from suspension_study.optimizers.fast_nlp import FastNlp, FastPathUnavailable, fast_functions
 from suspension_study.optimizers.problem import (
     NlpParts,
     TuningProblem,
@@ -106,16 +107,31 @@ class _Progress(IterationCallback):
         return [0]
 
 
-def _evaluator(parts: NlpParts) -> ca.Function:
-    return ca.Function("evaluate", [parts.z], [parts.cost, parts.constraints, parts.scenario_costs])
+def _evaluator(parts: NlpParts, fast: FastNlp | None = None) -> Callable:
+    """``z -> (cost, constraints, scenario costs)`` as flat arrays."""
+    if fast is not None:
+
+        def evaluate(z):
+            ev = fast.evaluate(np.asarray(z, float), jacobian=False)
+            return np.array([ev.cost]), ev.constraints, ev.scenario_costs
+
+        return evaluate
+    fn = ca.Function("evaluate", [parts.z], [parts.cost, parts.constraints, parts.scenario_costs])
+    return lambda z: tuple(np.array(v).ravel() for v in fn(z))
 
 
-def judged(parts: NlpParts, z: np.ndarray) -> tuple[dict, dict, list[dict]]:
+def judged(
+    parts: NlpParts, z: np.ndarray, fast: FastNlp | None = None
+) -> tuple[dict, dict, list[dict]]:
     """Real constraint values, limits and violations at a scaled point (for the result)."""
-    g, v = (
-        np.array(m).ravel()
-        for m in ca.Function("judge", [parts.z], [parts.constraints, parts.values])(z)
-    )
+    if fast is not None:
+        ev = fast.evaluate(np.asarray(z, float), jacobian=False)
+        g, v = ev.constraints, ev.values
+    else:
+        g, v = (
+            np.array(m).ravel()
+            for m in ca.Function("judge", [parts.z], [parts.constraints, parts.values])(z)
+        )
     names = parts.constraint_names
     values = dict(zip(names, v.tolist(), strict=True))
     limits = dict(zip(names, list(parts.limits), strict=True))
@@ -126,13 +142,17 @@ def judged(parts: NlpParts, z: np.ndarray) -> tuple[dict, dict, list[dict]]:
 FORCE_LOOP_GAINS = ("Kp", "Ki")
 
 
-def _margin_solver(parts: NlpParts, lbz: np.ndarray, ubz: np.ndarray):
+def _margin_solver(
+    parts: NlpParts, lbz: np.ndarray, ubz: np.ndarray, margin_fn: ca.Function | None = None
+):
     """Phase-1 solvers (None without margin constraints): ``min |z - z_0|^2`` subject to the
-    damping constraints alone, then to all margin constraints."""
+    damping constraints alone, then to all margin constraints (``margin_fn``: a Function of
+    z giving them, in place of the expressions)."""
     if parts.margin_constraints.numel() == 0:
         return None
     z0 = ca.MX.sym("z0", parts.z.numel())
-    check = ca.Function("margins", [parts.z], [parts.margin_constraints])
+    expr = parts.margin_constraints if margin_fn is None else margin_fn(parts.z)
+    check = ca.Function("margins", [parts.z], [expr])
     opts = {
         "ipopt.hessian_approximation": "limited-memory",
         "ipopt.max_iter": 200,
@@ -157,7 +177,7 @@ def _margin_solver(parts: NlpParts, lbz: np.ndarray, ubz: np.ndarray):
                     "x": parts.z,
                     "p": z0,
                     "f": ca.sumsqr(parts.z - z0),
-                    "g": parts.margin_constraints[idx],
+                    "g": expr[idx],
                 },
                 opts,
             ),
@@ -229,6 +249,7 @@ def solve(
     should_stop: Callable[[], object] | None = None,
     log_file: str | Path | None = None,
     extra_starts: list[tuple[str, np.ndarray]] | None = None,
+    fast: bool = True,
 ) -> TuningResult:
     """Tune ``problem`` with Ipopt.
 
@@ -270,10 +291,25 @@ def solve(
     extra_starts : list of (str, array), optional
         Further named scaled starts, tried after the nominal one (e.g. the gains equivalent
         to another controller's tuned design); clipped to the box.
+    fast : bool
+        Evaluate the NLP and its first derivatives through the batched kernel
+        (:class:`optimizers.fast_nlp.FastNlp`: the same numbers to rounding) where it can be
+        built and ``hessian`` is ``'limited-memory'``; otherwise, or with False, through
+        CasADi's expressions (rollouts compiled with ``jit``).
     """
     t0 = time.perf_counter()
+    fast_nlp = None
+    if fast and hessian == "limited-memory":
+        # the expressions are then only the fast path's source: no CasADi JIT build
+        parts = parts or build_nlp(problem, loop, passive_loop, jit=False)
+        try:
+            fast_nlp = FastNlp(parts, problem, loop)
+        except FastPathUnavailable:
+            if jit:
+                parts = build_nlp(problem, loop, passive_loop, jit=True)
     parts = parts or build_nlp(problem, loop, passive_loop, jit=jit)
-    evaluate = _evaluator(parts)
+    evaluate = _evaluator(parts, fast_nlp)
+    fast_fg, fast_margins = fast_functions(fast_nlp) if fast_nlp is not None else (None, None)
     lbz = np.array([d.z_bounds[0] for d in problem.decisions])
     ubz = np.array([d.z_bounds[1] for d in problem.decisions])
     opts = {
@@ -311,6 +347,9 @@ def solve(
     opts["iteration_callback"] = progress
     opts["ipopt.print_level"] = 0
     nlp = {"x": parts.z, "f": parts.cost, "g": parts.constraints}
+    if fast_fg is not None:
+        f_fast, g_fast = fast_fg(parts.z)
+        nlp = {"x": parts.z, "f": f_fast, "g": g_fast}
     solver_name = f"tune_{problem.controller.name.replace('-', '_')}"
     # with jit the rollouts inside the NLP are compiled (build_nlp, derivatives included);
     # the NLP around them is not (it holds the damping callback, which cannot be compiled)
@@ -324,11 +363,11 @@ def solve(
         for k in range(starts - 1)
     ]
     candidates = [zx for _, zx in named]
-    f0, g0, s0 = (np.array(v).ravel() for v in evaluate(z_nominal))
+    f0, g0, s0 = evaluate(z_nominal)
     history: list[dict] = []
     runs: list[dict] = []
     best = None
-    phase1 = _margin_solver(parts, lbz, ubz) if margin_start else None
+    phase1 = _margin_solver(parts, lbz, ubz, fast_margins) if margin_start else None
     first = np.array([d.name in FORCE_LOOP_GAINS for d in problem.decisions])
     for k, zs in enumerate(candidates):
         moved = "not needed"
@@ -360,12 +399,12 @@ def solve(
                 }
             )
         z = np.array(sol["x"]).ravel()
-        f, g, sc = (np.array(v).ravel() for v in evaluate(z))
+        f, g, sc = evaluate(z)
         feasible = is_feasible(g)
         picked, picked_iter = "last iterate", len(it.get("obj", [])) - 1
         if progress.best_z is not None and (not feasible or progress.best_f < float(f[0])):
             z = progress.best_z
-            f, g, sc = (np.array(v).ravel() for v in evaluate(z))
+            f, g, sc = evaluate(z)
             feasible = is_feasible(g)
             picked = f"best feasible iterate ({progress.best_k})"
             picked_iter = progress.best_k
@@ -427,7 +466,7 @@ def solve(
             "picked_iter": -1,
         }
         z, f, g, sc = z_nominal, f0, g0, s0
-    values, limits, violated = judged(parts, z)
+    values, limits, violated = judged(parts, z, fast_nlp)
     improved = (not feasible0) or float(f[0]) <= float(f0[0]) + 1e-12
     kept_start = run["picked"].startswith("nominal start")
     converged = run["status"] in SUCCESS_STATUSES
