@@ -9,13 +9,16 @@ node by node). Here the same quantities are computed from the same matrices:
 - the closed-loop matrix and the state-space matrices of each loop transfer, and their
   directional derivatives ``d/dz`` (``jtimes`` of :attr:`SymbolicLoops.matrices`, the
   function the expressions are built from), mapped over the plants in one CasADi call;
-- ``L(z) = C x + D`` with ``x = (zI - A)^-1 B`` on the grid, one stacked complex
-  ``numpy.linalg.solve`` for all plants and frequencies, and its derivative from the left
-  solution ``y = (zI - A)^-T C^T``: ``dL = dC x + y^T (dA x + dB) + dD``;
+- ``L(z) = C x + D`` with ``x = (zI - A)^-1 B`` on the grid, for all plants and frequencies
+  at once (modal form where the eigenvectors are well conditioned, else a stacked complex
+  solve), and its derivative from the left solution ``y = (zI - A)^-T C^T``:
+  ``dL = dC x + y^T (dA x + dB) + dD``;
 - ``|S - 1/2|^2 = |1 - L|^2/(4|1 + L|^2)``, its KS aggregate and the aggregate's gradient
   (the softmax weights times the derivative of each term);
-- the damping aggregate and its gradient by :func:`models.margins_symbolic._ks_damping`, the
-  function the symbolic constraint's callback calls, chained with ``dA_cl/dz``.
+- the damping aggregate and its gradient by the formulas of
+  :func:`models.margins_symbolic._ks_damping` (the function the symbolic constraint's
+  callback calls), on the stack of every plant's closed-loop matrix, chained with
+  ``dA_cl/dz``.
 
 Same formulas, same constants (:data:`KS_RHO`, :data:`GRID_ALLOWANCE`), same grid: the values
 agree with the expressions' to rounding and the gradients with CasADi's AD of them
@@ -31,10 +34,16 @@ from suspension_study.models.linearize import margin_grid
 from suspension_study.models.margins_symbolic import (
     GRID_ALLOWANCE,
     KS_RHO,
-    _ks_damping,
+    W0,
+    ZERO_POLE,
     symbolic_loops,
 )
 from suspension_study.models.simulator import call_numpy
+
+#: Largest condition number of the eigenvector matrix for which the loop responses are
+#: computed in modal form (:meth:`BatchedMargins._solves`); its rounding error, about
+#: ``cond * eps`` = 2e-10 of the response, is below the 1e-9 the gradients are held to.
+MODAL_COND = 1e6
 
 
 class BatchedMargins:
@@ -68,16 +77,16 @@ class BatchedMargins:
         self.dt = sym.dt
         self.alpha_min, self.zeta_min, self.n_z = alpha_min, zeta_min, int(n_z)
         self.loop_names = sym.names
-        fn = sym.matrices
-        p = ca.MX.sym("p", fn.size1_in(0))
-        g = ca.MX.sym("g", fn.size1_in(1))
-        seeds = ca.MX.sym("G", fn.size1_in(1), self.n_z)
+        fn = sym.matrices.expand()  # SX: its forward mode is about half the MX one's size
+        p = ca.SX.sym("p", fn.size1_in(0))
+        g = ca.SX.sym("g", fn.size1_in(1))
+        seeds = ca.SX.sym("G", fn.size1_in(1), self.n_z)
         mats = [ca.densify(m) for m in fn(p, g)]
         self.shapes = [m.shape for m in mats]
         outs = mats + [ca.densify(ca.jtimes(ca.vec(m), g, seeds)) for m in mats]
-        one = ca.Function("margin_matrices_fwd", [p, g, seeds], outs).expand()
+        one = ca.Function("margin_matrices_fwd", [p, g, seeds], outs)
         self.fn = one.map("margin_matrices_fwd_map", "serial", self.M, [1, 2], [])
-        bare = ca.Function("margin_matrices", [p, g], mats).expand()
+        bare = ca.Function("margin_matrices", [p, g], mats)
         self.fn0 = bare.map("margin_matrices_map", "serial", self.M, [1], [])
         wt = 2 * np.pi * margin_grid(self.dt, n_freq) * self.dt
         self.z = np.cos(wt) + 1j * np.sin(wt)
@@ -138,14 +147,7 @@ class BatchedMargins:
                 per_vals.append(v)
                 per_jac.append(j)
         if self.zeta_min is not None:
-            c = np.empty(self.M)
-            v = np.empty(self.M)
-            j = np.empty((self.M, self.n_z))
-            for m in range(self.M):
-                ks, grad, zmin, _ = _ks_damping(vals[0][m], self.dt, self.zeta_min, KS_RHO)
-                c[m], v[m] = ks, zmin
-                if jac_too:
-                    j[m] = np.einsum("ik,jik->j", grad, ders[0][m])
+            c, v, j = self._damping(vals[0], ders[0] if jac_too else None)
             per_cons.append(c)
             per_vals.append(v)
             per_jac.append(j)
@@ -154,11 +156,70 @@ class BatchedMargins:
         jac = np.stack(per_jac, axis=1).reshape(-1, self.n_z) if jac_too else None
         return cons, values, jac
 
+    def _damping(self, a: np.ndarray, da: np.ndarray | None):
+        """:func:`models.margins_symbolic._ks_damping` of every plant at once, chained with
+        ``dA/dz``: left eigenvectors as the rows of ``V^-1`` (``w^H v = 1``)."""
+        lam, vr = np.linalg.eig(a)
+        live = np.abs(lam) >= ZERO_POLE
+        u = np.log(np.where(live, lam, 1.0))
+        re, th = u.real, u.imag
+        r = np.maximum(np.abs(u), 1e-15)
+        zm, w0 = self.zeta_min, W0 * self.dt
+        zeta = np.where(live, -re / r, 1.0)
+        c = np.where(live, 1 + (re + zm * r) / (r + w0), -np.inf)
+        top = np.max(c, axis=1, keepdims=True)
+        any_live = np.any(live, axis=1)
+        top = np.where(any_live[:, None], top, 0.0)
+        wts = np.where(live, np.exp(KS_RHO * (c - top)), 0.0)
+        total = np.sum(wts, axis=1)
+        ks = np.where(any_live, top[:, 0] + np.log(np.where(any_live, total, 1.0)) / KS_RHO, 0.0)
+        zmin = np.min(zeta, axis=1)
+        if da is None:
+            return ks, zmin, None
+        pi = wts / np.where(any_live, total, 1.0)[:, None]
+        pi = np.where(pi > 1e-16, pi, 0.0)
+        num, den = re + zm * r, r + w0
+        c_re = ((1 + zm * re / r) * den - num * re / r) / den**2
+        c_th = (zm * th / r * den - num * th / r) / den**2
+        vinv = np.linalg.inv(vr)
+        dlam = np.einsum("mia,mjab,mbi->mji", vinv, da, vr)  # (V^-1 dA_j V)_ii
+        du = dlam / np.where(live, lam, 1.0)[:, None, :]
+        jac = np.einsum("mi,mji->mj", pi, np.real((c_re - 1j * c_th)[:, None, :] * du))
+        return ks, zmin, jac
+
+    def _solves(self, a: np.ndarray, b: np.ndarray, c: np.ndarray, left: bool):
+        """``x = (zI - A)^-1 b`` and (``left``) ``y = (zI - A)^-T c^T`` on the grid.
+
+        Modal form ``(zI - A)^-1 = V diag(1/(z - lambda)) V^-1`` (``n^2`` operations per
+        frequency instead of a factorisation) where the eigenvectors are well conditioned,
+        ``cond(V) <= MODAL_COND`` (rounding error about ``cond(V) * eps`` of the response);
+        a stacked complex solve for the other plants.
+        """
+        lam, v = np.linalg.eig(a)
+        vinv = np.linalg.inv(v)
+        cond = np.linalg.norm(v, axis=(1, 2)) * np.linalg.norm(vinv, axis=(1, 2))
+        q = 1.0 / (self.z[None, :, None] - lam[:, None, :])  # (M, F, n)
+        bt = np.einsum("mik,mk->mi", vinv, b[..., 0])
+        x = np.einsum("mik,mfk->mfi", v, q * bt[:, None, :])
+        y = None
+        if left:
+            ct = np.einsum("mki,mk->mi", v, c[:, 0, :])
+            y = np.einsum("mki,mfk->mfi", vinv, q * ct[:, None, :])
+        bad = np.flatnonzero(~(cond <= MODAL_COND))
+        if bad.size:
+            n = a.shape[1]
+            zi = self.z[None, :, None, None] * np.eye(n) - a[bad, None]
+            x[bad] = np.linalg.solve(zi, np.broadcast_to(b[bad, None], (*zi.shape[:2], n, 1)))[
+                ..., 0
+            ]
+            if left:
+                ct = np.broadcast_to(np.swapaxes(c[bad], -1, -2)[:, None], (*zi.shape[:3], 1))
+                y[bad] = np.linalg.solve(np.swapaxes(zi, -1, -2), ct)[..., 0]
+        return x, y
+
     def _disk(self, a2: float, mats: list, dmats: list | None):
         a, b, c, d = mats
-        n = a.shape[1]
-        zi = self.z[None, :, None, None] * np.eye(n) - a[:, None]  # (M, F, n, n)
-        x = np.linalg.solve(zi, np.broadcast_to(b[:, None], (*zi.shape[:2], n, 1)))[..., 0]
+        x, y = self._solves(a, b, c, dmats is not None)
         lz = np.einsum("mi,mfi->mf", c[:, 0, :], x) + d[:, 0, 0, None]
         num = np.abs(1 - lz) ** 2
         den = np.abs(1 + lz) ** 2
@@ -171,17 +232,20 @@ class BatchedMargins:
         value = 1 / np.sqrt(np.max(dev2, axis=1))
         if dmats is None:
             return ks, value, None
+        # dh = Re(kappa dL) (from d|1 -+ L|^2 = -+2 Re(conj(1 -+ L) dL)); the KS gradient is
+        # Re(sum_f pi_f kappa_f dL_f), dL = y^T dA x + y^T dB + dC x + dD: the sums over the
+        # grid are taken first (adjoint matrices WA, WB, WC, WD), then each direction
+        kappa = a2 * (-2 * np.conj(1 - lz) * den - 2 * num * np.conj(1 + lz)) / (4 * den**2)
+        om = (w / total[:, None]) * kappa
+        wa = np.matmul(np.swapaxes(om[..., None] * y, 1, 2), x)  # (M, n, n)
+        wb = np.einsum("mf,mfi->mi", om, y)
+        wc = np.einsum("mf,mfk->mk", om, x)
+        wd = np.sum(om, axis=1)
         da, db, dc, dd = dmats
-        ct = np.broadcast_to(np.swapaxes(c, -1, -2)[:, None], (*x.shape, 1))
-        y = np.linalg.solve(np.swapaxes(zi, -1, -2), ct)[..., 0]
-        dl = (
-            np.einsum("mfi,mjik,mfk->mfj", y, da, x)
-            + np.einsum("mfi,mji->mfj", y, db[..., 0])
-            + np.einsum("mjk,mfk->mfj", dc[:, :, 0, :], x)
-            + dd[:, None, :, 0, 0]
+        jac = np.real(
+            np.einsum("mik,mjik->mj", wa, da)
+            + np.einsum("mi,mji->mj", wb, db[..., 0])
+            + np.einsum("mk,mjk->mj", wc, dc[:, :, 0, :])
+            + wd[:, None] * dd[:, :, 0, 0]
         )
-        dnum = -2 * np.real(np.conj(1 - lz)[..., None] * dl)
-        dden = 2 * np.real(np.conj(1 + lz)[..., None] * dl)
-        dh = a2 * (dnum * den[..., None] - num[..., None] * dden) / (4 * den[..., None] ** 2)
-        jac = np.einsum("mf,mfj->mj", w / total[:, None], dh)
         return ks, value, jac
