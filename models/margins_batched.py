@@ -6,9 +6,9 @@ expressions; their Jacobian through CasADi's virtual machine costs about as much
 tuning's rollouts (one real ``2n x 2n`` solve per frequency, plant and loop, differentiated
 node by node). Here the same quantities are computed from the same matrices:
 
-- the closed-loop matrix and the state-space matrices of each loop transfer, and their
-  directional derivatives ``d/dz`` (``jtimes`` of :attr:`SymbolicLoops.matrices`, the
-  function the expressions are built from), mapped over the plants in one CasADi call;
+- the closed-loop matrix and the state-space matrices of each loop transfer
+  (:attr:`SymbolicLoops.matrices`, the function the expressions are built from, as SX),
+  mapped over the plants in one CasADi call;
 - ``L(z) = C x + D`` with ``x = (zI - A)^-1 B`` on the grid, for all plants and frequencies
   at once (modal form where the eigenvectors are well conditioned, else a stacked complex
   solve), and its derivative from the left solution ``y = (zI - A)^-T C^T``:
@@ -17,8 +17,10 @@ node by node). Here the same quantities are computed from the same matrices:
   (the softmax weights times the derivative of each term);
 - the damping aggregate and its gradient by the formulas of
   :func:`models.margins_symbolic._ks_damping` (the function the symbolic constraint's
-  callback calls), on the stack of every plant's closed-loop matrix, chained with
-  ``dA_cl/dz``.
+  callback calls), on the stack of every plant's closed-loop matrix;
+- the gradients with respect to the matrices chained to the gains by one reverse sweep of
+  the matrices' Function per constraint (CasADi's reverse mode, mapped over the plants),
+  then ``dg/dz``.
 
 Same formulas, same constants (:data:`KS_RHO`, :data:`GRID_ALLOWANCE`), same grid: the values
 agree with the expressions' to rounding and the gradients with CasADi's AD of them
@@ -77,43 +79,42 @@ class BatchedMargins:
         self.dt = sym.dt
         self.alpha_min, self.zeta_min, self.n_z = alpha_min, zeta_min, int(n_z)
         self.loop_names = sym.names
-        fn = sym.matrices.expand()  # SX: its forward mode is about half the MX one's size
+        fn = sym.matrices.expand()
         p = ca.SX.sym("p", fn.size1_in(0))
         g = ca.SX.sym("g", fn.size1_in(1))
-        seeds = ca.SX.sym("G", fn.size1_in(1), self.n_z)
         mats = [ca.densify(m) for m in fn(p, g)]
         self.shapes = [m.shape for m in mats]
-        outs = mats + [ca.densify(ca.jtimes(ca.vec(m), g, seeds)) for m in mats]
-        one = ca.Function("margin_matrices_fwd", [p, g, seeds], outs)
-        self.fn = one.map("margin_matrices_fwd_map", "serial", self.M, [1, 2], [])
-        bare = ca.Function("margin_matrices", [p, g], mats)
-        self.fn0 = bare.map("margin_matrices_map", "serial", self.M, [1], [])
-        wt = 2 * np.pi * margin_grid(self.dt, n_freq) * self.dt
-        self.z = np.cos(wt) + 1j * np.sin(wt)
+        self.offsets = np.cumsum([0] + [r * c for r, c in self.shapes])
+        flat = ca.vertcat(*[ca.vec(m) for m in mats])
         names = [f"disk_margin[{n}]" for n in self.loop_names] if alpha_min is not None else []
         if zeta_min is not None:
             names.append("min_damping")
         self.names = tuple(names)
+        bare = ca.Function("margin_matrices", [p, g], mats)
+        self.fn0 = bare.map("margin_matrices_map", "serial", self.M, [1], [])
+        # reverse mode: the gradient of every constraint with respect to the matrices is
+        # formed in numpy (below); one adjoint sweep per constraint gives d/dg (about half
+        # the instructions of n_z forward directions)
+        seeds = ca.SX.sym("W", flat.numel(), len(self.names))
+        rev = ca.Function("margin_matrices_rev", [p, g, seeds], [ca.jtimes(flat, g, seeds, True)])
+        self.rev = rev.map("margin_matrices_rev_map", "serial", self.M, [1], [])
+        wt = 2 * np.pi * margin_grid(self.dt, n_freq) * self.dt
+        self.z = np.cos(wt) + 1j * np.sin(wt)
+        self._cache: tuple[bytes, list] | None = None
 
-    def _stacks(self, g: np.ndarray, G: np.ndarray | None) -> tuple[list, list | None]:
-        if G is None:
-            res = call_numpy(self.fn0, [self.P.T, g])
-        else:
-            res = call_numpy(self.fn, [self.P.T, g, G])
-        k = len(self.shapes)
+    def _stacks(self, g: np.ndarray) -> list:
+        """The matrices at every plant, ``(M, rows, cols)`` each (the last call's cached)."""
+        key = g.tobytes()
+        if self._cache is not None and self._cache[0] == key:
+            return self._cache[1]
+        res = call_numpy(self.fn0, [self.P.T, g])
         # mapped output: r x (c*M), column-major per plant
         vals = [
             v.T.reshape(self.M, c, r).transpose(0, 2, 1)
-            for (r, c), v in zip(self.shapes, res[:k], strict=True)
+            for (r, c), v in zip(self.shapes, res, strict=True)
         ]
-        if G is None:
-            return vals, None
-        # derivative: (r*c) x (n_z*M), vec(m) column-major -> (M, n_z, r, c)
-        ders = [
-            d.T.reshape(self.M, self.n_z, c, r).transpose(0, 1, 3, 2)
-            for (r, c), d in zip(self.shapes, res[k:], strict=True)
-        ]
-        return vals, ders
+        self._cache = (key, vals)
+        return vals
 
     def values(self, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Constraints and values alone (no derivatives), as :meth:`evaluate`."""
@@ -133,32 +134,47 @@ class BatchedMargins:
         """
         return self._evaluate(np.asarray(g, float).ravel(), np.asarray(G, float))
 
+    def _seed(self, out: int, grad: np.ndarray, seeds: np.ndarray, k: int) -> None:
+        """Put ``grad`` (M, rows, cols), d constraint k / d matrix ``out``, into the seeds."""
+        r, c = self.shapes[out]
+        lo = self.offsets[out]
+        seeds[:, lo : lo + r * c, k] = np.swapaxes(grad, 1, 2).reshape(self.M, r * c)
+
     def _evaluate(self, g: np.ndarray, G: np.ndarray | None):
-        vals, ders = self._stacks(g, G)
-        jac_too = ders is not None
-        per_cons, per_vals, per_jac = [], [], []
+        vals = self._stacks(g)
+        jac_too = G is not None
+        seeds = np.zeros((self.M, int(self.offsets[-1]), len(self.names))) if jac_too else None
+        per_cons, per_vals = [], []
+        k = 0
         if self.alpha_min is not None:
             a2 = ((1 + GRID_ALLOWANCE) * self.alpha_min) ** 2
             for i in range(len(self.loop_names)):
-                mats = vals[1 + 4 * i : 5 + 4 * i]
-                dmats = ders[1 + 4 * i : 5 + 4 * i] if jac_too else None
-                c, v, j = self._disk(a2, mats, dmats)
+                c, v, adj = self._disk(a2, vals[1 + 4 * i : 5 + 4 * i], jac_too)
                 per_cons.append(c)
                 per_vals.append(v)
-                per_jac.append(j)
+                if jac_too:
+                    for j, grad in enumerate(adj):
+                        self._seed(1 + 4 * i + j, grad, seeds, k)
+                k += 1
         if self.zeta_min is not None:
-            c, v, j = self._damping(vals[0], ders[0] if jac_too else None)
+            c, v, grad = self._damping(vals[0], jac_too)
             per_cons.append(c)
             per_vals.append(v)
-            per_jac.append(j)
+            if jac_too:
+                self._seed(0, grad, seeds, k)
         cons = np.stack(per_cons, axis=1).ravel()  # plant-major, as the expressions
         values = np.stack(per_vals, axis=1).ravel()
-        jac = np.stack(per_jac, axis=1).reshape(-1, self.n_z) if jac_too else None
+        if not jac_too:
+            return cons, values, None
+        # seeds: per plant (n_flat x n_cons), column-major data of the mapped input
+        w_in = np.swapaxes(seeds, 1, 2).reshape(self.M * len(self.names), -1).T
+        dg = call_numpy(self.rev, [self.P.T, g, w_in])[0]  # n_g x (n_cons * M)
+        jac = dg.T @ G  # rows: plant-major, constraint within
         return cons, values, jac
 
-    def _damping(self, a: np.ndarray, da: np.ndarray | None):
-        """:func:`models.margins_symbolic._ks_damping` of every plant at once, chained with
-        ``dA/dz``: left eigenvectors as the rows of ``V^-1`` (``w^H v = 1``)."""
+    def _damping(self, a: np.ndarray, grad_too: bool):
+        """:func:`models.margins_symbolic._ks_damping` of every plant at once and its
+        gradient with respect to ``A`` (left eigenvectors: the rows of ``V^-1``)."""
         lam, vr = np.linalg.eig(a)
         live = np.abs(lam) >= ZERO_POLE
         u = np.log(np.where(live, lam, 1.0))
@@ -174,7 +190,7 @@ class BatchedMargins:
         total = np.sum(wts, axis=1)
         ks = np.where(any_live, top[:, 0] + np.log(np.where(any_live, total, 1.0)) / KS_RHO, 0.0)
         zmin = np.min(zeta, axis=1)
-        if da is None:
+        if not grad_too:
             return ks, zmin, None
         pi = wts / np.where(any_live, total, 1.0)[:, None]
         pi = np.where(pi > 1e-16, pi, 0.0)
@@ -182,10 +198,10 @@ class BatchedMargins:
         c_re = ((1 + zm * re / r) * den - num * re / r) / den**2
         c_th = (zm * th / r * den - num * th / r) / den**2
         vinv = np.linalg.inv(vr)
-        dlam = np.einsum("mia,mjab,mbi->mji", vinv, da, vr)  # (V^-1 dA_j V)_ii
-        du = dlam / np.where(live, lam, 1.0)[:, None, :]
-        jac = np.einsum("mi,mji->mj", pi, np.real((c_re - 1j * c_th)[:, None, :] * du))
-        return ks, zmin, jac
+        # d lambda_i/dA_ab = vinv[i, a] v[b, i]; du = d lambda/lambda; dc = Re((c_re - j c_th) du)
+        coef = pi * (c_re - 1j * c_th) / np.where(live, lam, 1.0)
+        grad = np.real(np.einsum("mi,mia,mbi->mab", coef, vinv, vr))
+        return ks, zmin, grad
 
     def _solves(self, a: np.ndarray, b: np.ndarray, c: np.ndarray, left: bool):
         """``x = (zI - A)^-1 b`` and (``left``) ``y = (zI - A)^-T c^T`` on the grid.
@@ -217,9 +233,11 @@ class BatchedMargins:
                 y[bad] = np.linalg.solve(np.swapaxes(zi, -1, -2), ct)[..., 0]
         return x, y
 
-    def _disk(self, a2: float, mats: list, dmats: list | None):
+    def _disk(self, a2: float, mats: list, grad_too: bool):
+        """KS constraint, grid disk margin and (``grad_too``) the constraint's gradient with
+        respect to ``(A, B, C, D)`` of every plant."""
         a, b, c, d = mats
-        x, y = self._solves(a, b, c, dmats is not None)
+        x, y = self._solves(a, b, c, grad_too)
         lz = np.einsum("mi,mfi->mf", c[:, 0, :], x) + d[:, 0, 0, None]
         num = np.abs(1 - lz) ** 2
         den = np.abs(1 + lz) ** 2
@@ -230,22 +248,15 @@ class BatchedMargins:
         total = np.sum(w, axis=1)
         ks = top[:, 0] + np.log(total) / KS_RHO
         value = 1 / np.sqrt(np.max(dev2, axis=1))
-        if dmats is None:
+        if not grad_too:
             return ks, value, None
         # dh = Re(kappa dL) (from d|1 -+ L|^2 = -+2 Re(conj(1 -+ L) dL)); the KS gradient is
-        # Re(sum_f pi_f kappa_f dL_f), dL = y^T dA x + y^T dB + dC x + dD: the sums over the
-        # grid are taken first (adjoint matrices WA, WB, WC, WD), then each direction
+        # Re(sum_f pi_f kappa_f dL_f) with dL = y^T dA x + y^T dB + dC x + dD: summed over
+        # the grid, the gradients with respect to A, B, C, D
         kappa = a2 * (-2 * np.conj(1 - lz) * den - 2 * num * np.conj(1 + lz)) / (4 * den**2)
         om = (w / total[:, None]) * kappa
-        wa = np.matmul(np.swapaxes(om[..., None] * y, 1, 2), x)  # (M, n, n)
-        wb = np.einsum("mf,mfi->mi", om, y)
-        wc = np.einsum("mf,mfk->mk", om, x)
-        wd = np.sum(om, axis=1)
-        da, db, dc, dd = dmats
-        jac = np.real(
-            np.einsum("mik,mjik->mj", wa, da)
-            + np.einsum("mi,mji->mj", wb, db[..., 0])
-            + np.einsum("mk,mjk->mj", wc, dc[:, :, 0, :])
-            + wd[:, None] * dd[:, :, 0, 0]
-        )
-        return ks, value, jac
+        wa = np.real(np.matmul(np.swapaxes(om[..., None] * y, 1, 2), x))  # (M, n, n)
+        wb = np.real(np.einsum("mf,mfi->mi", om, y))[:, :, None]
+        wc = np.real(np.einsum("mf,mfk->mk", om, x))[:, None, :]
+        wd = np.real(np.sum(om, axis=1))[:, None, None]
+        return ks, value, (wa, wb, wc, wd)
