@@ -203,42 +203,43 @@ class BatchedMargins:
         grad = np.real(np.einsum("mi,mia,mbi->mab", coef, vinv, vr))
         return ks, zmin, grad
 
-    def _solves(self, a: np.ndarray, b: np.ndarray, c: np.ndarray, left: bool):
-        """``x = (zI - A)^-1 b`` and (``left``) ``y = (zI - A)^-T c^T`` on the grid.
+    def _solves(self, a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, grad: bool):
+        """``L = c x + d`` on the grid, and (``grad``) ``x = (zI - A)^-1 b`` and
+        ``y = (zI - A)^-T c^T``.
 
-        Modal form ``(zI - A)^-1 = V diag(1/(z - lambda)) V^-1`` (``n^2`` operations per
-        frequency instead of a factorisation) where the eigenvectors are well conditioned,
-        ``cond(V) <= MODAL_COND`` (rounding error about ``cond(V) * eps`` of the response);
-        a stacked complex solve for the other plants.
+        Modal form ``(zI - A)^-1 = V diag(1/(z - lambda)) V^-1`` (``n`` to ``n^2`` operations
+        per frequency instead of a factorisation) where the eigenvectors are well
+        conditioned, ``cond(V) <= MODAL_COND`` (rounding error about ``cond(V) * eps`` of the
+        response); a stacked complex solve for the other plants.
         """
         lam, v = np.linalg.eig(a)
         vinv = np.linalg.inv(v)
         cond = np.linalg.norm(v, axis=(1, 2)) * np.linalg.norm(vinv, axis=(1, 2))
         q = 1.0 / (self.z[None, :, None] - lam[:, None, :])  # (M, F, n)
-        bt = np.einsum("mik,mk->mi", vinv, b[..., 0])
-        x = np.einsum("mik,mfk->mfi", v, q * bt[:, None, :])
-        y = None
-        if left:
-            ct = np.einsum("mki,mk->mi", v, c[:, 0, :])
-            y = np.einsum("mki,mfk->mfi", vinv, q * ct[:, None, :])
+        bt = np.matmul(vinv, b)[..., 0]  # V^-1 b
+        ct = np.matmul(c, v)[:, 0, :]  # c V
+        lz = np.matmul(q, (ct * bt)[..., None])[..., 0] + d[:, 0, 0, None]
+        x = y = None
+        if grad:
+            x = np.matmul(q * bt[:, None, :], np.swapaxes(v, 1, 2))
+            y = np.matmul(q * ct[:, None, :], vinv)
         bad = np.flatnonzero(~(cond <= MODAL_COND))
         if bad.size:
             n = a.shape[1]
             zi = self.z[None, :, None, None] * np.eye(n) - a[bad, None]
-            x[bad] = np.linalg.solve(zi, np.broadcast_to(b[bad, None], (*zi.shape[:2], n, 1)))[
-                ..., 0
-            ]
-            if left:
-                ct = np.broadcast_to(np.swapaxes(c[bad], -1, -2)[:, None], (*zi.shape[:3], 1))
-                y[bad] = np.linalg.solve(np.swapaxes(zi, -1, -2), ct)[..., 0]
-        return x, y
+            xb = np.linalg.solve(zi, np.broadcast_to(b[bad, None], (*zi.shape[:2], n, 1)))[..., 0]
+            lz[bad] = np.einsum("mi,mfi->mf", c[bad, 0, :], xb) + d[bad, 0, 0, None]
+            if grad:
+                x[bad] = xb
+                cb = np.broadcast_to(np.swapaxes(c[bad], -1, -2)[:, None], (*zi.shape[:3], 1))
+                y[bad] = np.linalg.solve(np.swapaxes(zi, -1, -2), cb)[..., 0]
+        return lz, x, y
 
     def _disk(self, a2: float, mats: list, grad_too: bool):
         """KS constraint, grid disk margin and (``grad_too``) the constraint's gradient with
         respect to ``(A, B, C, D)`` of every plant."""
         a, b, c, d = mats
-        x, y = self._solves(a, b, c, grad_too)
-        lz = np.einsum("mi,mfi->mf", c[:, 0, :], x) + d[:, 0, 0, None]
+        lz, x, y = self._solves(a, b, c, d, grad_too)
         num = np.abs(1 - lz) ** 2
         den = np.abs(1 + lz) ** 2
         dev2 = num / (4 * den)
