@@ -621,7 +621,9 @@ def build_nlp(
             s, tuple(problem.params), roll, x0, w, p_cols, rows, post, np.array(weights)
         )
         blocks.append(block)
-        _, y_all = roll(x0, w, p_cols if n_par > 1 else p_cols[:, 0], g)
+        # the rollout maps over p period by period: plant k's vector on each of its N columns
+        # (a matrix of n_par columns would be repeated cyclically, one plant per period)
+        _, y_all = roll(x0, w, np.repeat(p_cols, n, axis=1) if n_par > 1 else p_cols[:, 0], g)
         b_raw, b_cons, b_vals = post(y_all[list(rows), :])
         raw.append(b_raw)
         cost = cost + ca.dot(ca.DM(block.cost_weights), b_raw)
