@@ -93,9 +93,10 @@ def problem_for(name: str, settings: RunSettings):
 def per_iteration(prob, loop, passive, parts, fast: bool, iters: int) -> tuple[float, int]:
     """Wall time of one Ipopt iteration on real solves from the nominal start (no phase 1):
     the difference of a solve of ``2 iters`` and one of ``iters`` iterations over the
-    difference of their iteration counts (the set-up and the final evaluations cancel)."""
+    difference of their iteration counts (the set-up and the final evaluations cancel),
+    after a warm-up solve of one iteration."""
     walls, counts = [], []
-    for k in (iters, 2 * iters):
+    for k in (1, iters, 2 * iters):  # the first: a warm-up (derivative Functions, JIT builds)
         t = time.perf_counter()
         res = solve(
             prob,
@@ -109,10 +110,10 @@ def per_iteration(prob, loop, passive, parts, fast: bool, iters: int) -> tuple[f
         )
         walls.append(time.perf_counter() - t)
         counts.append(res.iterations)
-    d = counts[1] - counts[0]
+    d = counts[2] - counts[1]
     if d <= 0:  # converged within iters: the longer solve over its iterations
-        return walls[1] / max(counts[1], 1), counts[1]
-    return (walls[1] - walls[0]) / d, d
+        return walls[2] / max(counts[2], 1), counts[2]
+    return (walls[2] - walls[1]) / d, d
 
 
 def bench_controller(name: str, args, settings: RunSettings) -> None:
@@ -197,7 +198,7 @@ def bench_controller(name: str, args, settings: RunSettings) -> None:
     zs = parts_jit.z
     fg = ca.Function("fg", [zs], [parts_jit.cost, parts_jit.constraints])
     full = ca.vertcat(parts_jit.cost, parts_jit.constraints)
-    jac = ca.Function("jac", [zs], [full, ca.jacobian(full, zs)])
+    jac = ca.Function("fg_jacobian", [zs], [full, ca.jacobian(full, zs)])
     t = time.perf_counter()
     jac(z0)
     t_first = time.perf_counter() - t
@@ -214,7 +215,7 @@ def bench_controller(name: str, args, settings: RunSettings) -> None:
         me = parts_jit.margin_constraints
         jm = ca.Function("jm", [zs], [me, ca.jacobian(me, zs)])
         c_m = median_time(lambda: jm(z0), args.casadi_repeats)
-    row(sec, "CasADi: first Jacobian call (JIT build of the derivative code)", ms(t_first))
+    row(sec, "CasADi: first Jacobian call (builds the derivative Functions)", ms(t_first))
     row(sec, "CasADi: values of cost and constraints", ms(c_val))
     row(sec, "CasADi: values and Jacobians", ms(c_jac), f"{c_jac / t_jac:.1f}x the fast path")
     row(sec, "CasADi:   rollout blocks: values (rollouts + KS aggregation)", ms(c_bv))
