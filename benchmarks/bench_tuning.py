@@ -17,7 +17,7 @@ and 16 scattered plants), built by the same code (:func:`study.tuning.make_probl
   and their parts (the sensitivity kernel, ``post`` with its forward derivative, the margins
   with their gradients, the rest: Python);
 - one Ipopt iteration of each path measured on a real solve (``--iters`` iterations from the
-  nominal start, the wall time of the solve over its iterations), and its ratio to the
+  nominal start, the median time between iteration callbacks), and its ratio to the
   references (target: the fast path's iteration <= 5x plain rollout + linearisation).
 
 ``--cli`` also times ``study optimize --controller all`` at its defaults, and with
@@ -91,29 +91,23 @@ def problem_for(name: str, settings: RunSettings):
 
 
 def per_iteration(prob, loop, passive, parts, fast: bool, iters: int) -> tuple[float, int]:
-    """Wall time of one Ipopt iteration on real solves from the nominal start (no phase 1):
-    the difference of a solve of ``2 iters`` and one of ``iters`` iterations over the
-    difference of their iteration counts (the set-up and the final evaluations cancel),
-    after a warm-up solve of one iteration."""
-    walls, counts = [], []
-    for k in (1, iters, 2 * iters):  # the first: a warm-up (derivative Functions, JIT builds)
-        t = time.perf_counter()
-        res = solve(
-            prob,
-            loop,
-            passive,
-            max_iter=k,
-            print_level=0,
-            fast=fast,
-            parts=parts,
-            margin_start=False,
-        )
-        walls.append(time.perf_counter() - t)
-        counts.append(res.iterations)
-    d = counts[2] - counts[1]
-    if d <= 0:  # converged within iters: the longer solve over its iterations
-        return walls[2] / max(counts[2], 1), counts[2]
-    return (walls[2] - walls[1]) / d, d
+    """Wall time of one Ipopt iteration on a real solve from the nominal start (no phase 1):
+    the median time between consecutive iteration callbacks (function and derivative
+    evaluations, line search, Ipopt's own work, Python), after a warm-up solve of one
+    iteration (derivative Functions, JIT builds)."""
+    solve(prob, loop, passive, max_iter=1, print_level=0, fast=fast, parts=parts)
+    res = solve(
+        prob,
+        loop,
+        passive,
+        max_iter=iters,
+        print_level=0,
+        fast=fast,
+        parts=parts,
+        margin_start=False,
+    )
+    t = np.array([h["wall_s"] for h in res.history], float)
+    return float(np.median(np.diff(t))), len(t) - 1
 
 
 def bench_controller(name: str, args, settings: RunSettings) -> None:
@@ -187,7 +181,7 @@ def bench_controller(name: str, args, settings: RunSettings) -> None:
     it_fast, its = per_iteration(prob, loop, passive, parts, True, args.iters)
     row(
         sec,
-        f"fast: one Ipopt iteration (over {its} iterations of a solve)",
+        f"fast: one Ipopt iteration (median of {its} in a solve)",
         ms(it_fast),
         f"{it_fast / ref:.2f}x the reference (target <= 5x)",
     )
@@ -221,10 +215,10 @@ def bench_controller(name: str, args, settings: RunSettings) -> None:
     row(sec, "CasADi:   rollout blocks: values (rollouts + KS aggregation)", ms(c_bv))
     row(sec, "CasADi:   rollout blocks: values and derivatives", ms(c_bj))
     row(sec, "CasADi:   margin constraints and Jacobian at the plants", ms(c_m))
-    it_cas, its = per_iteration(prob, loop, passive, parts_jit, False, min(args.iters, 3))
+    it_cas, its = per_iteration(prob, loop, passive, parts_jit, False, min(args.iters, 4))
     row(
         sec,
-        f"CasADi: one Ipopt iteration (over {its} iterations of a solve)",
+        f"CasADi: one Ipopt iteration (median of {its} in a solve)",
         ms(it_cas),
         f"{it_cas / ref:.1f}x the reference; {it_cas / it_fast:.1f}x the fast path",
     )
@@ -285,9 +279,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--controllers", default=",".join(registry.tunable_names()))
     ap.add_argument("--repeats", type=int, default=5, help="repeats of the fast timings (5)")
     ap.add_argument("--casadi-repeats", type=int, default=2, help="repeats of CasADi's (2)")
-    ap.add_argument(
-        "--iters", type=int, default=5, help="Ipopt iterations timed: solves of k and 2k (5)"
-    )
+    ap.add_argument("--iters", type=int, default=8, help="Ipopt iterations of the timed solves (8)")
     ap.add_argument(
         "--no-casadi",
         dest="casadi",
