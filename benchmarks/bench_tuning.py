@@ -25,7 +25,9 @@ and 16 scattered plants), built by the same code (:func:`study.tuning.make_probl
 worktree), back to back.
 
 Run: ``.venv/bin/python benchmarks/bench_tuning.py [--controllers skyhook,lqr,af,af-afc]
-[--repeats 5] [--iters 8] [--no-casadi] [--cli [--before REV]] [--markdown FILE]``.
+[--repeats 5] [--iters 8] [--no-casadi] [--no-profile] [--cli [--before REV]]
+[--markdown FILE]`` (docs/tuning_table.md: the profile; docs/tuning_cli.md: ``--no-profile
+--cli --before REV``).
 """
 
 from __future__ import annotations
@@ -228,8 +230,8 @@ def _cli_time(python: str, env: dict, label: str) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [
             python,
-            "-m",
-            "suspension_study.study.entry",
+            "-c",
+            "from suspension_study.study.entry import main; raise SystemExit(main())",
             "optimize",
             "--controller",
             "all",
@@ -287,6 +289,12 @@ def main(argv: list[str] | None = None) -> int:
         help="skip CasADi's path (minutes: its JIT builds)",
     )
     ap.add_argument("--cli", action="store_true", help="time `study optimize --controller all`")
+    ap.add_argument(
+        "--no-profile",
+        dest="profile",
+        action="store_false",
+        help="skip the per-controller profile (with --cli: the command line alone)",
+    )
     ap.add_argument("--before", metavar="REV", help="with --cli: also at git revision REV")
     ap.add_argument("--markdown", metavar="FILE", help="also write the table as markdown")
     args = ap.parse_args(argv)
@@ -302,7 +310,7 @@ def main(argv: list[str] | None = None) -> int:
     settings = RunSettings(get_params("paper"))
     load0 = os.getloadavg()
     print(f"load average at start {load0[0]:.2f} on {os.cpu_count()} cores")
-    for name in names:
+    for name in names if args.profile else ():
         bench_controller(name, args, settings)
     if args.cli:
         bench_cli(args)
