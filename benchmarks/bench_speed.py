@@ -36,6 +36,11 @@ Sections (``--sections``, default all):
     operations; float64). Compile times are excluded from both. Skipped with a message when
     JAX is not installed (``pip install -e ".[bench]"``). Checked: max difference of every
     output over its peak.
+``mc_jax``
+    ``study montecarlo --n N --controllers skyhook --scenarios sine`` (fresh process, default
+    workers; the evaluation phase of its manifest: rollouts, metrics, stability and the
+    chunk files) against the JAX rollout alone of ``jax`` for the same N, run right after
+    each command, ``--mc-repeats`` times.
 
 Run: ``.venv/bin/python benchmarks/bench_speed.py [--n 500] [--repeats 5]
 [--sections single,periods,montecarlo,jax] [--markdown out/speed.md]``. About 10 minutes on
@@ -588,11 +593,65 @@ def section_jax(args) -> None:
     )
 
 
+def section_mc_jax(args) -> None:
+    """``study montecarlo --n N --controllers skyhook --scenarios sine`` (a fresh process,
+    default workers: the evaluation phase of its manifest) against the JAX rollout alone of
+    the same loop, road and number of plants, interleaved."""
+    try:
+        import jax
+    except ImportError:
+        row("mc_jax", "skipped", "-", 'JAX not installed: pip install -e ".[bench]"')
+        return
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+
+    loop = make_loop("skyhook", get_params("paper"))
+    W = road_inputs(sine_road())
+    P = _scattered(args.n)
+    g = loop.controller.gain_vector()
+    x0 = loop.initial_state(0.0)
+    f = jax_step(loop.step)
+
+    def one(p):
+        def body(x, w):
+            return f(x, w, p, jnp.asarray(g))
+
+        return jax.lax.scan(body, jnp.asarray(x0), jnp.asarray(W.T))[1].T
+
+    batched = jax.jit(jax.vmap(one))
+    batched(jnp.asarray(P)).block_until_ready()  # compile
+    evals, walls, jaxs = [], [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(args.mc_repeats):
+            extra = ["--controllers", "skyhook", "--scenarios", "sine"]
+            wall, man = run_montecarlo(args.n, Path(tmp) / f"mc{r}", extra)
+            evals.append(man["timings_s"]["evaluation"])
+            walls.append(wall)
+            t0 = time.perf_counter()
+            batched(jnp.asarray(P)).block_until_ready()
+            jaxs.append(time.perf_counter() - t0)
+    ev_s, jax_s = statistics.median(evals), statistics.median(jaxs)
+    row(
+        "mc_jax",
+        f"study montecarlo --n {args.n} --controllers skyhook --scenarios sine: evaluation",
+        f"{ev_s:.2f} s",
+        f"wall {statistics.median(walls):.1f} s; rollouts, metrics, stability, chunk files; "
+        f"median of {args.mc_repeats}",
+    )
+    row(
+        "mc_jax",
+        f"JAX jit(vmap(scan)) rollout alone, skyhook, sine, {args.n} plants",
+        f"{jax_s:.2f} s",
+        f"evaluation / JAX rollout: {ev_s / jax_s:.2f} (target <= 1), run right after each",
+    )
+
+
 SECTIONS = {
     "single": section_single,
     "periods": section_periods,
     "montecarlo": section_montecarlo,
     "jax": section_jax,
+    "mc_jax": section_mc_jax,
 }
 
 

@@ -264,10 +264,22 @@ def bench_cli(args) -> None:
                 capture_output=True,
             )
             try:
-                pkg = Path(tmp) / "pkg"
-                pkg.mkdir()
-                (pkg / "suspension_study").symlink_to(wt)
-                env_b = {**env, "PYTHONPATH": str(pkg)}
+                # the package as installed from REV: suspension_study/ with its subpackages
+                # (models, optimizers, reports, study live at the repository's root)
+                pkg = Path(tmp) / "pkg" / "suspension_study"
+                pkg.mkdir(parents=True)
+                for f in (wt / "suspension_study").iterdir():
+                    (pkg / f.name).symlink_to(f)
+                for sub in ("models", "optimizers", "reports", "study"):
+                    if (wt / sub / "__init__.py").exists():
+                        (pkg / sub).symlink_to(wt / sub)
+                env_b = {**env, "PYTHONPATH": str(pkg.parent)}
+                probe = "import suspension_study.optimizers.ipopt as m; print(m.__file__)"
+                where = subprocess.run(
+                    [sys.executable, "-c", probe], env=env_b, capture_output=True, text=True
+                ).stdout.strip()
+                if not where.startswith(str(pkg)):
+                    raise RuntimeError(f"--before: the package resolved to {where!r}")
                 _cli_time(sys.executable, env_b, f"at {args.before}")
             finally:
                 subprocess.run(
