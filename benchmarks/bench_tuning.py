@@ -241,7 +241,9 @@ def _cli_time(python: str, env: dict, label: str) -> None:
         ]
         load = os.getloadavg()[0]
         t = time.perf_counter()
-        subprocess.run(cmd, check=True, capture_output=True, env=env)
+        # run from the temporary folder: with -c the working directory comes first on the
+        # path, and the repository's own suspension_study/ would shadow PYTHONPATH
+        subprocess.run(cmd, check=True, capture_output=True, env=env, cwd=tmp)
         wall = time.perf_counter() - t
     row(
         "cli",
@@ -276,7 +278,11 @@ def bench_cli(args) -> None:
                 env_b = {**env, "PYTHONPATH": str(pkg.parent)}
                 probe = "import suspension_study.optimizers.ipopt as m; print(m.__file__)"
                 where = subprocess.run(
-                    [sys.executable, "-c", probe], env=env_b, capture_output=True, text=True
+                    [sys.executable, "-c", probe],
+                    env=env_b,
+                    capture_output=True,
+                    text=True,
+                    cwd=tmp,
                 ).stdout.strip()
                 if not where.startswith(str(pkg)):
                     raise RuntimeError(f"--before: the package resolved to {where!r}")
