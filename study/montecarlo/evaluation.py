@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import signal
@@ -631,7 +632,7 @@ def build_payload(
     if any(job.loop.nw > 3 for job in controllers):
         noise = noise_rows(n_steps, s.noise_seed)
         noise.setflags(write=False)
-    return WorkerPayload(
+    payload = WorkerPayload(
         key,
         tuple(controllers),
         tuple(scenarios),
@@ -641,6 +642,19 @@ def build_payload(
         noise,
         s.params.rattle_space,
     )
+    _warm_up(payload, s.params.to_vector(), chunk_size or 4)
+    return payload
+
+
+def _warm_up(payload: WorkerPayload, p: np.ndarray, chunk_size: int) -> None:
+    """Build here, once, what every process builds at its first chunk (forked workers
+    inherit it; it used to be most of a second per worker): the ISO 2631 Wk filter
+    (``scipy.signal``, whose import alone is most of that) and each controller's mapped
+    linearisation Functions at the chunk's size (shared gains)."""
+    model_metrics._wk_sos(payload.dt)
+    for job in payload.controllers:
+        with contextlib.suppress(Exception):  # a failure belongs to the chunks, not here
+            linearised_stability_batch(job.loop, np.tile(p, (chunk_size, 1)), job.g)
 
 
 def run_identity(
