@@ -143,3 +143,26 @@ class SensitivityRollout:
         ya = self.kernel(xa, W, pa, g)
         dy = ya[nr:].reshape(d, nr, B, self.n_steps).transpose(1, 0, 2, 3)
         return ya[:nr], dy
+
+
+_CACHE: dict[tuple, tuple[ca.Function, SensitivityRollout]] = {}
+
+
+def sensitivity_rollout(
+    step: ca.Function, rows: tuple[int, ...], n_dir: int, n_steps: int, lanes: int = SENS_LANES
+) -> SensitivityRollout:
+    """:class:`SensitivityRollout` of ``step`` (cached in the process: a tuning that solves
+    many problems of one loop, a front, builds its kernels once).
+
+    Raises
+    ------
+    KernelError
+        Unsupported step, or no working C compiler.
+    """
+    key = (id(step), tuple(rows), int(n_dir), int(n_steps), int(lanes))
+    hit = _CACHE.get(key)
+    if hit is not None and hit[0] is step:  # the id of a collected Function can be reused
+        return hit[1]
+    out = SensitivityRollout(step, tuple(rows), int(n_dir), int(n_steps), int(lanes))
+    _CACHE[key] = (step, out)
+    return out

@@ -29,8 +29,8 @@ from suspension_study.models.batched_sensitivity import (
     EXACT_FLAGS,
     SEGMENT,
     SENS_LANES,
-    SensitivityRollout,
     lane_plan,
+    sensitivity_rollout,
 )
 from suspension_study.models.closed_loop import ClosedLoop
 from suspension_study.models.margins_batched import BatchedMargins
@@ -54,6 +54,29 @@ class Evaluation:
     constraints_jac: np.ndarray | None = None
 
 
+_PRIMAL: dict[tuple, tuple[ca.Function, BatchedRollout]] = {}
+
+
+def _exact_rollout(step: ca.Function, n: int) -> BatchedRollout:
+    """The bare step's kernel with the sensitivity kernel's arithmetic (cached)."""
+    key = (id(step), int(n))
+    hit = _PRIMAL.get(key)
+    if hit is not None and hit[0] is step:
+        return hit[1]
+    out = BatchedRollout(
+        source=kernel_source(step, SENS_LANES, reciprocals=False, libmvec=False, segment=SEGMENT),
+        nx=step.nnz_in(0),
+        ny=step.nnz_out(1),
+        n_p=step.nnz_in(2),
+        n_g=step.nnz_in(3),
+        n_steps=int(n),
+        lanes=SENS_LANES,
+        flags=EXACT_FLAGS,
+    )
+    _PRIMAL[key] = (step, out)
+    return out
+
+
 class _Group:
     """The blocks of one rollout length, as lanes of one sensitivity kernel."""
 
@@ -66,25 +89,14 @@ class _Group:
         self.d = lane_plan(len(cols), n_z, SENS_LANES)
         self.groups = -(-n_z // self.d)
         self.lanes = [(bi, k, q) for bi, k in cols for q in range(self.groups)]
-        self.kernel = SensitivityRollout(loop.step, self.rows, self.d, self.n)
+        self.kernel = sensitivity_rollout(loop.step, self.rows, self.d, self.n)
         self.x0 = np.array([blocks[bi].x0 for bi, _, _ in self.lanes], float)
         self.W = np.hstack([blocks[bi].w for bi, _, _ in self.lanes])
         self.P = np.array([blocks[bi].p[:, k] for bi, k, _ in self.lanes], float)
         self.n_z = n_z
         # values alone (Ipopt's trial points): the step without derivatives, same arithmetic
         self.cols = cols
-        self.primal = BatchedRollout(
-            source=kernel_source(
-                loop.step, SENS_LANES, reciprocals=False, libmvec=False, segment=SEGMENT
-            ),
-            nx=loop.step.nnz_in(0),
-            ny=loop.step.nnz_out(1),
-            n_p=loop.step.nnz_in(2),
-            n_g=loop.step.nnz_in(3),
-            n_steps=self.n,
-            lanes=SENS_LANES,
-            flags=EXACT_FLAGS,
-        )
+        self.primal = _exact_rollout(loop.step, self.n)
         self.x0_cols = np.array([blocks[bi].x0 for bi, _ in cols], float)
         self.W_cols = np.hstack([blocks[bi].w for bi, _ in cols])
         self.P_cols = np.array([blocks[bi].p[:, k] for bi, k in cols], float)
