@@ -135,23 +135,32 @@ def test_gradient_against_central_differences():
     assert np.all(np.abs(grad - d1) <= 10 * err + 1e-9 * np.linalg.norm(grad) + 1e-12)
 
 
-def test_tuning_results_equal_casadi_path(monkeypatch):
+@pytest.mark.slow
+def test_tuning_results_equal_casadi_path():
     """A short default tuning (skyhook, 1 s scenarios, the nominal margin plant) gives the
     same status and the same cost to the printed 4 digits through the fast path as through
-    CasADi's expressions; with the fast path unavailable, solve falls back to the latter."""
+    CasADi's expressions (about 40 s: CasADi's path)."""
     prob, loop, passive = _problem("skyhook", margin_plants=0)
     fast = ipopt.solve(prob, loop, passive, print_level=0)
     slow = ipopt.solve(prob, loop, passive, print_level=0, fast=False)
     assert fast.status == slow.status
     assert f"{fast.cost_final:.4f}" == f"{slow.cost_final:.4f}"
 
+
+def test_fallback_when_the_fast_path_is_unavailable(monkeypatch):
+    """With the fast path unavailable, solve takes CasADi's expressions: the same iterates
+    as ``fast=False``; the fast path's first iterates agree with them to Ipopt's rounding."""
+    prob, loop, passive = _problem("skyhook", margin_plants=0)
+    fast = ipopt.solve(prob, loop, passive, print_level=0, max_iter=2)
+
     def unavailable(*a, **k):
         raise FastPathUnavailable("test")
 
     monkeypatch.setattr(ipopt, "FastNlp", unavailable)
-    fallback = ipopt.solve(prob, loop, passive, print_level=0, max_iter=3)
-    capped = ipopt.solve(prob, loop, passive, print_level=0, max_iter=3, fast=False)
+    fallback = ipopt.solve(prob, loop, passive, print_level=0, max_iter=2)
+    capped = ipopt.solve(prob, loop, passive, print_level=0, max_iter=2, fast=False)
     assert fallback.z == capped.z
+    assert np.allclose(fast.z, capped.z, rtol=1e-6, atol=1e-9)
 
 
 def test_lane_plan():
