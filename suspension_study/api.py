@@ -21,7 +21,7 @@ See ``docs/API.md`` for a worked example.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -35,12 +35,14 @@ from suspension_study.models.linearize import LinearModel, eigen_table, lineariz
 from suspension_study.models.linearize import stability_summary as _stability_summary
 from suspension_study.models.parameters import PlantParams
 from suspension_study.models.roads import Road
-from suspension_study.models.sensors import SensorSet, load_sensors
+from suspension_study.models.sensors import SensorSet
+from suspension_study.models.sensors import load_sensors as _load_sensors
 from suspension_study.models.simulator import SimResult
 from suspension_study.optimizers.result import TuningResult
 from suspension_study.study import force_tracking as _force_tracking
 from suspension_study.study import identification as _identification
-from suspension_study.study.config import load_params
+from suspension_study.study import userfiles as _files
+from suspension_study.study.config import load_params as _load_params
 from suspension_study.study.errors import UserError
 from suspension_study.study.export_run import ExportResult, ExportSpec, export_controller
 from suspension_study.study.force_tracking import ForceTracking, ForceTrackingSpec
@@ -56,6 +58,7 @@ from suspension_study.study.sweep import SweepResult, SweepSpec, run_sweep
 from suspension_study.study.tradeoff import TradeoffResult, TradeoffSpec, run_tradeoff
 from suspension_study.study.tradeoff import write_results as _write_tradeoff
 from suspension_study.study.tuning import SolverOptions, TuningConfig, tune_one
+from suspension_study.study.tuning import load_tuning_config as _load_tuning_config
 
 __all__ = list(API_NAMES)
 
@@ -90,8 +93,8 @@ def settings(
     n_sub: int = DEFAULT_SUBSTEPS,
     smooth: bool = True,
     jit: bool = False,
-    gains: dict[str, dict[str, float]] | None = None,
-    sensors: str | SensorSet = "ideal",
+    gains: dict[str, dict[str, float]] | str | Path | None = None,
+    sensors: str | Path | SensorSet = "ideal",
     noise_seed: int = 0,
 ) -> RunSettings:
     """Numerical settings of the runs.
@@ -108,9 +111,11 @@ def settings(
         Smooth valve terms (default) or exact ones.
     jit : bool
         Compile with the C compiler (worth it for long runs; default: CasADi's VM).
-    gains : dict, optional
-        Controller name -> gain name -> value; missing gains take the nominal values.
-    sensors : str or SensorSet
+    gains : dict or path, optional
+        Controller name -> gain name -> value, or a gains file (``study optimize``'s
+        gains.toml, :func:`save_gains`); missing gains take the nominal values. A file tuned
+        at another control period than ``dt`` is refused, as by ``--gains``.
+    sensors : str, path or SensorSet
         Measurement model: ``'ideal'``, ``'default'``, a TOML file or a set
         (:mod:`models.sensors`, docs/MODEL.md sec. 9).
     noise_seed : int
@@ -120,8 +125,18 @@ def settings(
     -------
     RunSettings
     """
-    p = params if isinstance(params, PlantParams) else load_params(params)
-    sens = load_sensors(sensors)  # SensorError (a ValueError, one line) for bad input
+    p = params if isinstance(params, PlantParams) else _load_params(str(params))
+    sens = _load_sensors(sensors)  # SensorError (a ValueError, one line) for bad input
+    if isinstance(gains, (str, Path)):
+        tuned_at = _files.gains_period(gains)
+        if tuned_at is not None and abs(tuned_at - dt) > 1e-12:
+            raise UserError(f"gains: {gains} was tuned at dt = {tuned_at:g} s, but dt is {dt:g} s")
+        gains = _files.load_gains(gains)
+    elif gains is not None and not isinstance(gains, dict):
+        raise UserError(
+            f"gains: must be a dict of controller -> gain -> value or a gains file path, got "
+            f"{type(gains).__name__}"
+        )
     return RunSettings(
         p,
         dt=dt,
@@ -132,6 +147,161 @@ def settings(
         sensors=sens,
         noise_seed=int(noise_seed),
     )
+
+
+# ------------------------------------------------------------------------------ files
+
+
+def load_gains(path: str | Path) -> dict[str, dict[str, float]]:
+    """The gains of a gains file, as ``study optimize`` writes it (``gains.toml``).
+
+    Parameters
+    ----------
+    path : str or Path
+        A gains TOML file: ``[meta]`` and one ``[<controller>.gains]`` table per controller.
+
+    Returns
+    -------
+    dict
+        Controller -> gain name -> value (controller units); ``settings(gains=...)`` takes it.
+
+    Raises
+    ------
+    UserError
+        Missing or broken file, a section that is not a registered controller, a value that
+        is not a finite number.
+    """
+    return _files.load_gains(path)
+
+
+def save_gains(
+    path: str | Path,
+    gains: dict[str, dict[str, float]],
+    *,
+    settings: RunSettings | None = None,
+    overwrite: bool = False,
+) -> Path:
+    """Write gains as a gains file: every command reads it (``--gains``).
+
+    ``study optimize --out`` of the same folder merges its sections into it.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.toml`` file to write (refused when it exists, unless ``overwrite``).
+    gains : dict
+        Controller -> gain name -> value, e.g. ``ss.tune(...).gains`` under its name.
+    settings : RunSettings, optional
+        Its parameter set and ``dt`` go into ``[meta]`` (default: :func:`settings`'s).
+    overwrite : bool
+        Replace an existing file.
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
+    s = _settings(settings)
+    return _files.save_gains(path, gains, params=s.params, dt=s.dt, overwrite=overwrite)
+
+
+def load_params(spec: str | Path) -> PlantParams:
+    """A parameter set by name (``paper``, ``alleyne1995``) or from a ``--params`` TOML file.
+
+    Parameters
+    ----------
+    spec : str or Path
+        A set name or a file as ``study identify`` writes it (``base``, ``tyre``,
+        ``[params]`` with ``i_max`` and ``rattle_space``, ``[provenance]``).
+
+    Returns
+    -------
+    PlantParams
+    """
+    return _load_params(str(spec))
+
+
+def save_params(params: PlantParams, path: str | Path, *, overwrite: bool = False) -> Path:
+    """Write a parameter set as a ``--params`` file (every value, the tyre law, provenance).
+
+    Parameters
+    ----------
+    params : PlantParams
+    path : str or Path
+        The ``.toml`` file to write (refused when it exists, unless ``overwrite``).
+    overwrite : bool
+
+    Returns
+    -------
+    Path
+        The file written; ``load_params`` of it gives the same values.
+    """
+    return _files.save_params(params, path, overwrite=overwrite)
+
+
+def load_sensors(spec: str | Path) -> SensorSet:
+    """A sensor set: ``ideal``, ``default`` or a ``--sensors`` TOML file.
+
+    Parameters
+    ----------
+    spec : str or Path
+
+    Returns
+    -------
+    SensorSet
+    """
+    return _load_sensors(spec)
+
+
+def save_sensors(sensors: SensorSet, path: str | Path, *, overwrite: bool = False) -> Path:
+    """Write a sensor set as a ``--sensors`` file (one table per non-ideal signal).
+
+    Parameters
+    ----------
+    sensors : SensorSet
+    path : str or Path
+        The ``.toml`` file to write (refused when it exists, unless ``overwrite``).
+    overwrite : bool
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
+    return _files.save_sensors(sensors, path, overwrite=overwrite)
+
+
+def load_tuning_config(path: str | Path) -> TuningConfig:
+    """A ``study optimize --config`` file (bounds, starts, tuned gains, scenarios, limits).
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    TuningConfig
+        What :func:`tune` takes as ``config``.
+    """
+    return _load_tuning_config(str(path))
+
+
+def save_tuning_config(cfg: TuningConfig, path: str | Path, *, overwrite: bool = False) -> Path:
+    """Write a tuning configuration as a ``study optimize --config`` file.
+
+    Parameters
+    ----------
+    cfg : TuningConfig
+    path : str or Path
+        The ``.toml`` file to write (refused when it exists, unless ``overwrite``).
+    overwrite : bool
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
+    return _files.save_tuning_config(cfg, path, overwrite=overwrite)
 
 
 def _road(road: RoadSpec | Road | str, dt: float) -> Road:
@@ -294,9 +464,10 @@ class TuneResult:
 def tune(
     controller: str,
     *,
-    scenarios: Sequence[str] = DEFAULT_SCENARIOS,
-    duration: float = 5.0,
-    cost: str = "rms_body_acc",
+    scenarios: Sequence[str] | None = None,
+    duration: float | None = None,
+    cost: str | None = None,
+    config: str | Path | TuningConfig | None = None,
     options: SolverOptions | None = None,
     settings: RunSettings | None = None,
 ) -> TuneResult:
@@ -306,12 +477,18 @@ def tune(
     ----------
     controller : str
         A tunable controller of the registry.
-    scenarios : sequence of str
-        Names of :data:`study.scenarios.SCENARIOS` (equal weights).
-    duration : float
-        Length of each scenario, s.
-    cost : str
-        A name of :data:`optimizers.costs.COSTS`.
+    scenarios : sequence of str, optional
+        Names of :data:`study.scenarios.SCENARIOS` (equal weights; default: the config's,
+        else ``study run``'s scenarios).
+    duration : float, optional
+        Length of each scenario, s (default: the config's, else 5 s).
+    cost : str, optional
+        A name of :data:`optimizers.costs.COSTS` (default: the config's, else
+        ``rms_body_acc``).
+    config : path or TuningConfig, optional
+        A ``study optimize --config`` file (bounds, starts, tuned gains, scenarios,
+        ``[limits]``) or its :class:`TuningConfig`; the arguments above override it, as
+        the options of ``study optimize`` do.
     options : SolverOptions, optional
         Method, iterations, starts, robust and Pareto options (default: Ipopt, 60
         iterations, quiet).
@@ -328,7 +505,20 @@ def tune(
         A problem that cannot be posed.
     """
     s = _settings(settings)
-    cfg = TuningConfig(scenarios=tuning_scenarios(tuple(scenarios)), duration=duration, cost=cost)
+    if config is None:
+        cfg = TuningConfig()
+    elif isinstance(config, TuningConfig):
+        cfg = config
+    else:
+        cfg = _load_tuning_config(str(config))
+    changes: dict[str, Any] = {}
+    if scenarios is not None:
+        changes["scenarios"] = tuning_scenarios(tuple(scenarios))
+    if duration is not None:
+        changes["duration"] = duration
+    if cost is not None:
+        changes["cost"] = cost
+    cfg = replace(cfg, **changes)
     res, per_scenario, stability = tune_one(
         controller, s, cfg, options or SolverOptions(quiet=True)
     )
