@@ -314,6 +314,37 @@ class SensorSet:
         """The same set with every bias 0 (the linearisation's operating point)."""
         return replace(self, specs=tuple(replace(s, bias=0.0) for s in self.specs))
 
+    def part(self, name: str) -> SensorSet:
+        """The same sensors with one kind of error only (:data:`SENSOR_PARTS`): what that
+        kind alone does to a run.
+
+        Raises
+        ------
+        SensorError
+            An unknown part.
+        """
+        if name not in SENSOR_PARTS:
+            raise SensorError(
+                f"part: unknown sensor part {name!r} (allowed: {', '.join(SENSOR_PARTS)})"
+            )
+        keep = SENSOR_PARTS[name]
+        ideal = {"gain_error": 0.0, "bias": 0.0, "noise_rms": 0.0, "cutoff_hz": None, "delay": 0}
+        specs = tuple(
+            replace(s, **{f: v for f, v in ideal.items() if f not in keep}) for s in self.specs
+        )
+        return SensorSet(f"{self.name}, {name} only", specs)
+
+
+#: The kinds of error of a sensor model, each with the fields it keeps (:meth:`SensorSet.part`):
+#: the random one (noise) and the deterministic ones (scale error and offset, low-pass
+#: filters, delays).
+SENSOR_PARTS: dict[str, tuple[str, ...]] = {
+    "noise": ("noise_rms",),
+    "scale and offset": ("gain_error", "bias"),
+    "filters": ("cutoff_hz",),
+    "delays": ("delay",),
+}
+
 
 IDEAL = SensorSet("ideal")
 

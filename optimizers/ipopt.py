@@ -459,7 +459,8 @@ def solve(
     elif not usable_status:
         msg = f"Ipopt failed ({run['status']})"
     elif not converged:
-        msg = f"feasible and no worse than the start, but not converged ({run['status']})"
+        than = "no worse than the start" if feasible0 else "the start was infeasible"
+        msg = f"feasible ({than}), but not converged ({run['status']})"
     if run["picked"] != "last iterate" and not kept_start:
         msg = (msg + "; " if msg else "") + f"result is Ipopt's {run['picked']}"
     return TuningResult(

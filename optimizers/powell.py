@@ -141,7 +141,8 @@ def solve_powell(
         )
     )
     if success and not converged:
-        msg = "feasible and no worse than the start, but not converged"
+        than = "no worse than the start" if feasible0 else "the start was infeasible"
+        msg = f"feasible ({than}), but not converged"
     return TuningResult(
         controller=problem.controller.name,
         status=status,

@@ -101,12 +101,55 @@ class TuningResult:
         return outcome_text(self.to_dict())
 
 
-def _violation_text(v: dict) -> str:
-    rel = ">" if v.get("sense", "<=") == "<=" else "<"
-    head = str(v.get("name", "?")).split(" (")[0]
+def violation_text(v: dict) -> str:
+    """How one entry of ``violated``/``violated_initial`` breaks its limit, in words.
+
+    ``travel[step] (peak |zs-zu| <= 0.1 m (1 x rattle space)) at 1.026 x its limit, 2.6 %
+    over`` for a limit stated as a ratio (limit 1), ``min_damping 0.07393 < limit 0.1, 26.1 %
+    under`` otherwise.
+    """
+    upper = v.get("sense", "<=") == "<="
+    name = str(v.get("name", "?"))
+    head, _, cond = name.partition(" (")
+    cond = cond.removesuffix(")")
+    value, limit = float(v.get("value", float("nan"))), float(v.get("limit", float("nan")))
+    if limit == 1.0 and cond and not cond.startswith((">", "<")):
+        text = f"{head} ({cond}) at {value:.4g} x its limit"
+    else:
+        text = f"{head} {value:.4g} {'>' if upper else '<'} limit {limit:.4g}"
+    if np.isfinite(value) and np.isfinite(limit) and limit != 0:
+        text += f", {100 * abs(value - limit) / abs(limit):.1f} % {'over' if upper else 'under'}"
+    if not v.get("real_violated", True):
+        text += f" (within the limit, but its smooth aggregate is {v.get('normalised', 0):.4f})"
+    return text
+
+
+def _start_text(r: dict) -> str:
+    c0 = r.get("cost_initial", float("nan"))
+    bad = r.get("violated_initial") or []
+    if r.get("feasible_initial"):
+        return f"the nominal start (cost {c0:.4f}) meets every limit"
+    if not bad:
+        return f"the nominal start (cost {c0:.4f}) breaks a limit"
+    more = f" and {len(bad) - 3} more" if len(bad) > 3 else ""
     return (
-        f"{head} {v.get('value', float('nan')):.4g} {rel} limit {v.get('limit', float('nan')):.4g}"
+        f"the nominal start (cost {c0:.4f}) breaks "
+        + "; ".join(violation_text(v) for v in bad[:3])
+        + more
     )
+
+
+def outcome_word(r: dict) -> str:
+    """``succeeded`` or ``failed`` (the one word both the console and the report use).
+
+    "succeeded" is said only of a result that is feasible and, where the start was
+    feasible, no worse than the start (``success`` of :class:`TuningResult`, checked here
+    again so that a record of another version cannot say more than its numbers).
+    """
+    c0, c1 = r.get("cost_initial", float("nan")), r.get("cost_final", float("nan"))
+    feasible = r.get("feasible_final", r.get("success"))
+    no_worse = not r.get("feasible_initial") or (np.isfinite(c1) and c1 <= c0 + 1e-12)
+    return "succeeded" if r.get("success") and feasible and no_worse else "failed"
 
 
 def outcome_text(r: dict) -> str:
@@ -114,22 +157,12 @@ def outcome_text(r: dict) -> str:
     by how much), whether the result is feasible, and how the costs compare.
 
     "succeeded" is said only of a result that is feasible and, where the start was
-    feasible, no worse than the start. Used by the console of ``study optimize`` and by
-    the report, so that both say the same.
+    feasible, no worse than the start (:func:`outcome_word`). Used by the console of
+    ``study optimize`` and by the report, so that both say the same.
     """
     c0, c1 = r.get("cost_initial", float("nan")), r.get("cost_final", float("nan"))
-    start_bad = r.get("violated_initial") or []
-    if r.get("feasible_initial"):
-        start = f"the nominal start (cost {c0:.4f}) meets every limit"
-    elif start_bad:
-        start = (
-            f"the nominal start (cost {c0:.4f}) breaks "
-            + "; ".join(_violation_text(v) for v in start_bad[:3])
-            + (f" and {len(start_bad) - 3} more" if len(start_bad) > 3 else "")
-        )
-    else:
-        start = f"the nominal start (cost {c0:.4f}) breaks a limit"
-    if not r.get("success"):
+    start = _start_text(r)
+    if outcome_word(r) != "succeeded":
         why = r.get("message") or r.get("status", "")
         return f"failed ({r.get('status')}): {start}; {why}"
     if r.get("feasible_initial"):

@@ -9,6 +9,7 @@ Rules (module constants, stated in the report):
 
 - best: the lowest value of a metric among the compared controllers (registry
   ``compared``; the paper's reproductions are judged separately in :func:`paper_claims`);
+  every controller within :data:`reports.phrases.TIE` (0.5 %) of it ties for best;
 - fragile: a loop whose disk margin is below :data:`DISK_FRAGILE` (or below the thresholds
   a tuning wrote into result.json, when present);
 - at a bound: a tuned gain within :data:`BOUND_TOL` (relative) of its lower or upper bound;
@@ -27,6 +28,8 @@ from typing import Any
 
 import numpy as np
 from suspension_study.models import registry
+from suspension_study.models.metrics import METRIC_UNITS
+from suspension_study.reports import phrases
 from suspension_study.reports.loader import Study, finite
 
 #: Disk margin below which a loop is called fragile (skew 0: 0.3 is about 2.7 dB and 17 deg).
@@ -66,7 +69,14 @@ class Best:
         without a Monte Carlo result for the road).
     mc_n : int
     runner_up : str
-        Second-lowest controller ('' when only one).
+        The lowest controller outside the tie ('' when none).
+    tied : list of str
+        Every controller within :data:`reports.phrases.TIE` of the lowest, lowest first
+        (``controller`` is the first; one entry: a clear best).
+    tied_values : list of float
+        Their values, in the same order.
+    unit : str
+        The metric's unit (:data:`models.metrics.METRIC_UNITS`).
     """
 
     road: str
@@ -81,6 +91,20 @@ class Best:
     mc_ci_high: float = math.nan
     mc_n: int = 0
     runner_up: str = ""
+    tied: list[str] = field(default_factory=list)
+    tied_values: list[float] = field(default_factory=list)
+    unit: str = ""
+
+    @property
+    def tie(self) -> bool:
+        """Whether another controller is within the tie tolerance of the best."""
+        return len(self.tied) > 1
+
+    def ranking(self) -> phrases.Ranking:
+        """The tie at the top as a :class:`reports.phrases.Ranking` (for the sentences)."""
+        tied = self.tied or [self.controller]
+        values = self.tied_values or [self.value]
+        return phrases.Ranking(tied, [], dict(zip(tied, values, strict=True)))
 
 
 @dataclass
@@ -110,6 +134,7 @@ class Robustness:
     worst_ci: tuple[float, float] = (math.nan, math.nan)
     worst_scenario: str = ""
     worst_limit: float = math.nan
+    worst_op: str = ">"
 
 
 @dataclass
@@ -161,6 +186,16 @@ class MassEstimate:
     low: float
     high: float
     true_mass: float
+    start: float = math.nan
+
+    @property
+    def starts_true(self) -> bool:
+        """Whether m' starts at the true mass and stays within :data:`reports.phrases.TIE`
+        of it: on the nominal plant it has nothing to learn."""
+        vals = (self.start, self.low, self.high)
+        return finite(self.true_mass) and all(
+            finite(v) and phrases.within(v, self.true_mass) for v in vals
+        )
 
 
 # ------------------------------------------------------------------------------ best
@@ -198,10 +233,10 @@ def best_per_road(study: Study, metrics: tuple[str, ...] = BEST_METRICS) -> list
                 for c, v in cm.metrics.items()
                 if c in _compared(cm.metrics) and finite(v.get(metric))
             }
-            if not vals:
+            rank = phrases.lowest(vals)
+            if rank is None:
                 continue
-            order = sorted(vals, key=lambda c: vals[c])
-            best = order[0]
+            best = rank.best[0]
             passive = vals.get("passive", math.nan)
             change = (
                 100 * (vals[best] - passive) / passive if finite(passive) and passive else math.nan
@@ -220,7 +255,10 @@ def best_per_road(study: Study, metrics: tuple[str, ...] = BEST_METRICS) -> list
                     float(mcm.get("mean_ci_low", math.nan)),
                     float(mcm.get("mean_ci_high", math.nan)),
                     int(mcm.get("n", 0) or 0),
-                    order[1] if len(order) > 1 else "",
+                    rank.rest[0] if rank.rest else "",
+                    list(rank.best),
+                    [rank.values[c] for c in rank.best],
+                    METRIC_UNITS.get(metric, ""),
                 )
             )
     return out
@@ -333,6 +371,7 @@ def robustness(study: Study) -> list[Robustness]:
                     r.worst_exceedance = str(e.get("metric") or name)
                     r.worst_scenario = str(scen)
                     r.worst_limit = float(e.get("limit", math.nan))
+                    r.worst_op = ">=" if ">=" in str(e.get("condition", "")) else ">"
         out.append(r)
     return out
 
@@ -344,10 +383,11 @@ def exceedance_text(r: Robustness) -> str:
     """'peak susp. travel > 0.08 m' for the worst exceedance of ``r``."""
     from suspension_study.reports.labels import label, unit_of
 
+    name = label(r.worst_exceedance).split(" (")[0]
     if not finite(r.worst_limit):
-        return label(r.worst_exceedance)
+        return name
     unit = unit_of(r.worst_exceedance)
-    return f"{label(r.worst_exceedance)} > {r.worst_limit:.3g} {unit}".strip()
+    return f"{name} {r.worst_op} {phrases.num(r.worst_limit)} {unit}".strip()
 
 
 def _bounds(specs: list[Mapping[str, Any]]) -> dict[str, tuple[float, float, str]]:
@@ -500,10 +540,32 @@ def mass_estimates(
             continue
         out.append(
             MassEstimate(
-                c, road, float(half.mean()), float(half.min()), float(half.max()), true_mass
+                c,
+                road,
+                float(half.mean()),
+                float(half.min()),
+                float(half.max()),
+                true_mass,
+                float(m[0]) if m.size and np.isfinite(m[0]) else math.nan,
             )
         )
     return out
+
+
+def mass_text(m: MassEstimate) -> str:
+    """``290 kg (range 290 to 290 kg over the second half; it starts at the true ...)``."""
+    txt = (
+        f"{phrases.quantity(m.mean, 'kg')} (range {phrases.num(m.low)} to "
+        f"{phrases.quantity(m.high, 'kg')} over the second half"
+    )
+    if m.starts_true:
+        txt += (
+            "; it starts at the true sprung mass and stays there: on the nominal plant it has "
+            "nothing to learn (the Monte Carlo scatters m_s)"
+        )
+    elif phrases.is_number(m.start):
+        txt += f"; it starts at {phrases.quantity(m.start, 'kg')}"
+    return txt + ")"
 
 
 # ------------------------------------------------------------------------------ power
@@ -592,20 +654,38 @@ def power_finding(study: Study) -> str:
     cm = power_comparison(study)
     if not rows or cm is None:
         return ""
-    best = max(rows, key=lambda r: r.comfort_gain_pct)
+    rank = phrases.lowest({r.controller: cm.metrics[r.controller][POWER_COMFORT] for r in rows})
+    if rank is None:
+        return ""
+    by_name = {r.controller: r for r in rows}
+    best = by_name[rank.best[0]]
     cheap = [r for r in rows if finite(r.gain_per_kW) and r.comfort_gain_pct > 0]
     kind = "tuned" if cm.tuned else "nominal"
+    q = phrases.quantity
+    who = (
+        f"the most comfortable, {phrases.label(best.controller)},"
+        if not rank.tie
+        else f"{phrases.label(best.controller)} (tied for the most comfortable with "
+        f"{phrases.names(rank.best[1:])}, within {100 * rank.tol:g} %)"
+    )
+    per_km = (
+        f", {q(best.energy_per_km / 1000, 'kJ/km')}"
+        if phrases.is_number(best.energy_per_km)
+        else ""
+    )
+    peak = (
+        f" (peak {q(best.peak_power, 'W')}{per_km})" if phrases.is_number(best.peak_power) else ""
+    )
     text = (
-        f"Power on the ISO 8608 road ({kind} gains): the most comfortable, "
-        f"{registry.label_of(best.controller)}, lowers a_w by {best.comfort_gain_pct:.0f} % "
-        f"for a mean hydraulic power of {best.mean_power:.0f} W (peak {best.peak_power:.0f} W, "
-        f"{best.energy_per_km / 1000:.3g} kJ/km)"
+        f"Power on the ISO 8608 road ({kind} gains): {who} lowers a_w by "
+        f"{phrases.num(best.comfort_gain_pct, 2)} % for a mean hydraulic power of "
+        f"{q(best.mean_power, 'W')}{peak}"
     )
     if cheap:
         top = max(cheap, key=lambda r: r.gain_per_kW)
         text += (
             f"; the most comfort per kW is {registry.label_of(top.controller)}'s "
-            f"({top.gain_per_kW:.3g} %/kW at {top.mean_power:.0f} W)"
+            f"({phrases.quantity(top.gain_per_kW, '%/kW')} at {q(top.mean_power, 'W')})"
         )
     worse = [registry.label_of(r.controller) for r in rows if r.comfort_gain_pct <= 0]
     if worse:
@@ -766,21 +846,66 @@ def sensor_finding(study: Study) -> str:
         text += "; no controller loses its stability verdict"
     if any(e.full_state for e in effects):
         text += " (* full-state: reads a signal no sensor gives, taken exact)"
-    return text + "."
+    text += "."
+    cause = sensor_cause(pair[0], pair[1])
+    return text + (f" {cause}" if cause else "")
+
+
+def sensor_cause(ideal: Any, other: Any) -> str:
+    """Where the change with sensors comes from: each kind of sensor error alone
+    (``sensor_parts.json`` of the run with sensors), against the ideal run; '' without it."""
+    parts = other.sensor_parts
+    names = [c for c in _compared(ideal.metrics) if c != "passive" and c in other.metrics]
+    if not names:
+        return ""
+    if not parts:
+        return (
+            "(The run with sensors has no sensor_parts.json: what each kind of sensor error "
+            "does alone was not computed.)"
+        )
+    effects: dict[str, tuple[float, str]] = {}
+    for part, table in parts.items():
+        changes = {
+            c: phrases.change(table[c]["rms_body_acc"], ideal.metrics[c]["rms_body_acc"])
+            for c in names
+            if c in table and phrases.is_number(table[c].get("rms_body_acc"))
+        }
+        changes = {c: v for c, v in changes.items() if phrases.is_number(v)}
+        if changes:
+            c = max(changes, key=lambda k: abs(changes[k]))
+            effects[part] = (changes[c], c)
+    if not effects:
+        return ""
+    listed = "; ".join(
+        f"{part} {phrases.pct(d)} ({phrases.label(c)})" for part, (d, c) in effects.items()
+    )
+    text = (
+        "Each kind of sensor error alone (same road, gains, plant and noise seed), the largest "
+        f"change of the RMS body acceleration against the ideal run: {listed}."
+    )
+    tie = 100 * phrases.TIE
+    noise = effects.get("noise")
+    deterministic = sorted(
+        ((abs(d), p) for p, (d, _) in effects.items() if p != "noise" and abs(d) > tie),
+        reverse=True,
+    )
+    if deterministic and (noise is None or abs(noise[0]) <= tie):
+        text += (
+            f" The noise does nothing here (within {tie:g} %): the change comes from the "
+            f"{phrases.names([p for _, p in deterministic], labelled=False)}, a deterministic "
+            "detuning of the gains, not robustness to measurement noise."
+        )
+    elif noise is not None and abs(noise[0]) > tie:
+        text += f" The noise alone changes it by up to {phrases.pct(noise[0])}."
+    return text
 
 
 # ------------------------------------------------------------------ trade-off fronts
 
 #: Relative comfort difference below which two designs tie (:data:`study.tradeoff.TIE`: the
-#: same value, read from the run where it is stored).
-TRADEOFF_TIE: float = 0.005
-
-
-def _names_text(names: list[str]) -> str:
-    labels = [registry.label_of(n) for n in names]
-    if len(labels) <= 1:
-        return "".join(labels)
-    return ", ".join(labels[:-1]) + " and " + labels[-1]
+#: same value, read from the run where it is stored; the sentences' own rule,
+#: :data:`reports.phrases.TIE`).
+TRADEOFF_TIE: float = phrases.TIE
 
 
 def tradeoff_default_finding(study: Study) -> str:
@@ -797,24 +922,25 @@ def tradeoff_default_finding(study: Study) -> str:
     ref = float(passive.iloc[0]) if len(passive) else math.nan
     low = min(comfort.values())
     what = (
-        f"{_names_text(best)} tie for the best comfort"
+        f"{phrases.names(best)} tie for the best comfort"
         if len(best) > 1
         else f"{registry.label_of(best[0])} gives the best comfort"
     )
+    q = phrases.quantity
     parts = [
         f"At the default limits (vehicle data: rattle space, road holding, force, pressure, "
-        f"margins), {what}, a_w = {low:.3g} m/s²"
+        f"margins), {what}, a_w = {q(low, 'm/s^2')}"
         + (
-            f" against passive's {ref:.3g} m/s² ({100 * (low / ref - 1):+.0f} %)"
+            f" against passive's {q(ref, 'm/s^2')} ({phrases.pct(100 * (low / ref - 1))})"
             if finite(ref)
             else ""
         )
         + "."
     ]
-    others = sorted((v, k) for k, v in comfort.items() if k not in best)
+    others = sorted((v, k) for k, v in comfort.items() if k not in best and finite(v))
     if others:
         parts.append(
-            "Then " + "; ".join(f"{registry.label_of(k)} {v:.3g} m/s²" for v, k in others) + "."
+            "Then " + "; ".join(f"{phrases.label(k)} {q(v, 'm/s^2')}" for v, k in others) + "."
         )
     tie = tr.meta.get("tie", TRADEOFF_TIE)
     if len(best) > 1:
@@ -848,18 +974,17 @@ def tradeoff_front_finding(study: Study, front: str) -> str:
         )
     order = sorted(wins.items(), key=lambda kv: -kv[1])
     lead = [n for n, k in order if k == order[0][1]]
-    text = (
-        f"At equal {what} ({shared} grid points where two or more controllers meet the bound), "
-        + (
-            f"{_names_text(lead)} give the best comfort at {order[0][1]} of them"
-            if len(lead) > 1
-            else f"{registry.label_of(lead[0])} gives the best comfort at {order[0][1]} of them"
-        )
+    grid = phrases.plural(shared, "grid point")
+    text = f"At equal {what} ({grid} where two or more controllers meet the bound), " + (
+        f"{phrases.names(lead)} give the best comfort at {order[0][1]} of them"
+        if len(lead) > 1
+        else f"{registry.label_of(lead[0])} gives the best comfort at {order[0][1]} of them"
     )
     rest = [f"{registry.label_of(n)} at {k}" for n, k in order if n not in lead]
     if rest:
         text += " (" + ", ".join(rest) + ")"
-    return text + "; ties within 0.5 % count for each."
+    tie = tr.meta.get("tie", TRADEOFF_TIE)
+    return text + f"; designs within {100 * tie:g} % of the best count as best for each."
 
 
 def afc_finding(study: Study) -> str:
@@ -919,3 +1044,188 @@ def afc_finding(study: Study) -> str:
             + "."
         )
     return " ".join(parts)
+
+
+# ------------------------------------------------------------------------------ settling
+
+#: A body within this fraction of the road's largest height from the road's final level at
+#: the end of the run has returned to it (5 %: 3 mm after the 6 cm step).
+SETTLE_FRACTION: float = 0.05
+#: The part of the run ``final_body_offset`` averages over (:mod:`models.metrics`).
+SETTLE_TAIL: float = 0.1
+
+
+@dataclass
+class Settling:
+    """Whether each controller's body returns to the road's level by the end of a run.
+
+    Attributes
+    ----------
+    road : str
+    tuned : bool
+    offsets : dict
+        Controller -> ``final_body_offset`` (mean zs - zr over the last 10 % of the run), m.
+    tolerance : float
+        :data:`SETTLE_FRACTION` of the road's largest height, m.
+    window : tuple of float
+        The times the offset is averaged over, s (start, end).
+    since : float
+        Time from the road's last change (the step, the end of the bump) to the window's
+        start, s (NaN when unknown).
+    held : list of str
+        Controllers whose body is farther than ``tolerance`` from the road's level.
+    absolute : list of str
+        Of those, the ones that read the absolute body displacement zs (registry
+        ``measures``: a reference height fixed to the body's static height, not the road's)
+        and stay on the side of the old level, on a road whose final level differs from its
+        initial one (the step); empty when no controller that does not read zs has settled
+        (the run is then too short to tell).
+    rise : float
+        The road's final level minus its initial one, m.
+    """
+
+    road: str
+    tuned: bool
+    offsets: dict[str, float]
+    tolerance: float
+    window: tuple[float, float]
+    since: float
+    held: list[str]
+    absolute: list[str]
+    rise: float = 0.0
+
+
+def _ends_level(zr: np.ndarray, t: np.ndarray) -> tuple[bool, float]:
+    """Whether the road is level over the last :data:`SETTLE_TAIL` of the run, and when it
+    last changed (s)."""
+    tail = t >= t[-1] - SETTLE_TAIL * (t[-1] - t[0])
+    level = zr[tail]
+    height = float(np.max(np.abs(zr))) if zr.size else 0.0
+    if height == 0 or np.ptp(level) > 1e-6 * height:
+        return False, math.nan
+    moving = np.flatnonzero(np.abs(zr - level[-1]) > 1e-6 * height)
+    return True, float(t[moving[-1]]) if moving.size else float(t[0])
+
+
+def settling(study: Study) -> list[Settling]:
+    """Settling on every compared road that ends level (the step, the bump)."""
+    out = []
+    for cm in study.comparisons:
+        offsets = {
+            c: float(m["final_body_offset"])
+            for c, m in cm.metrics.items()
+            if c in _compared(cm.metrics) and finite(m.get("final_body_offset"))
+        }
+        frame = next((f for f in cm.frames.values() if "zr" in f and "t" in f), None)
+        if not offsets or frame is None:
+            continue
+        t, zr = frame["t"].to_numpy(dtype=float), frame["zr"].to_numpy(dtype=float)
+        level, changed = _ends_level(zr, t)
+        if not level:
+            continue
+        tol = SETTLE_FRACTION * float(np.max(np.abs(zr)))
+        start = float(t[-1] - SETTLE_TAIL * (t[-1] - t[0]))
+        held = [c for c, v in offsets.items() if abs(v) > tol]
+        rise = float(zr[-1] - zr[0])
+
+        def reads_zs(c: str) -> bool:
+            return c in registry.all_names() and "body_disp" in (registry.entry(c).measures or ())
+
+        settled_others = [c for c in offsets if c not in held and not reads_zs(c)]
+        absolute = [
+            c
+            for c in held
+            if reads_zs(c) and abs(rise) > tol and offsets[c] * rise < 0 and settled_others
+        ]
+        out.append(
+            Settling(
+                cm.road_name,
+                cm.tuned,
+                offsets,
+                tol,
+                (start, float(t[-1])),
+                start - changed,
+                held,
+                absolute,
+                rise,
+            )
+        )
+    return out
+
+
+def settling_finding(s: Settling) -> str:
+    """One sentence: who returns to the road's level by the end of the run, who does not."""
+    q = phrases.quantity
+    head = (
+        f"Settling on the {s.road} ({'tuned' if s.tuned else 'nominal'} gains): over the last "
+        f"{100 * SETTLE_TAIL:g} % of the run ({phrases.num(s.window[0])} to "
+        f"{q(s.window[1], 's')}"
+        + (f", {q(s.since, 's')} after the road's last change" if finite(s.since) else "")
+        + ") "
+    )
+    back = [c for c in s.offsets if c not in s.held]
+    parts = []
+    if back:
+        worst = max(back, key=lambda c: abs(s.offsets[c]))
+        parts.append(
+            f"the body of {phrases.names(back)} is within {q(1000 * s.tolerance, 'mm')} "
+            f"({100 * SETTLE_FRACTION:g} % of the road's height) of the road's level "
+            f"(largest offset {q(1000 * s.offsets[worst], 'mm')}, {phrases.label(worst)})"
+        )
+    if s.held:
+        offs = ", ".join(f"{phrases.label(c)} {q(1000 * s.offsets[c], 'mm')}" for c in s.held)
+        parts.append(f"the body of {phrases.names(s.held)} is not back ({offs}, mean zs - zr)")
+    text = head + "; ".join(parts) + "."
+    if s.absolute:
+        text += (
+            f" {phrases.names(s.absolute)} read the absolute body displacement zs with the "
+            "body's static height before the road moved as their reference: their position term "
+            f"holds the body below the road's new level ({q(1000 * s.rise, 'mm')} higher) "
+            "instead of following the road."
+        )
+    elif not back:
+        text += " The run ends too soon after the road's change for any body to settle."
+    return text
+
+
+# ------------------------------------------------------------------------------ tuning words
+
+
+def _broken(v: Mapping[str, Any]) -> str:
+    """``travel[step] (2.6 % over)`` for a violated-constraint record."""
+    head = str(v.get("name", "?")).split(" (")[0]
+    value, limit = v.get("value"), v.get("limit")
+    if phrases.is_number(value) and phrases.is_number(limit) and float(limit) != 0:
+        d = 100 * abs(float(value) - float(limit)) / abs(float(limit))
+        side = "over" if v.get("sense", "<=") == "<=" else "under"
+        return f"{head} ({phrases.num(d, 2)} % {side})"
+    return head
+
+
+def tuning_brief(r: Mapping[str, Any]) -> str:
+    """How one tuning ended, short (the summary): the word of
+    :func:`optimizers.result.outcome_word`, the start's feasibility and what it broke, the
+    costs."""
+    from suspension_study.optimizers.result import outcome_word
+
+    c0, c1 = r.get("cost_initial"), r.get("cost_final")
+    word = outcome_word(dict(r))
+    if word != "succeeded":
+        why = r.get("message") or "no reason recorded"
+        return f"failed ({r.get('status')}: {why})"
+    conv = "" if r.get("converged") else f", not converged ({r.get('status')})"
+    if not (phrases.is_number(c0) and phrases.is_number(c1)):
+        return f"succeeded{conv} (costs not recorded)"
+    if r.get("feasible_initial"):
+        if c1 < c0:
+            return (
+                f"succeeded{conv}: {phrases.num(c0)} → {phrases.num(c1)} from a feasible start "
+                f"({phrases.num(100 * (1 - c1 / c0), 2)} % lower)"
+            )
+        return f"succeeded{conv}: nothing feasible below its feasible start ({phrases.num(c0)})"
+    bad = [_broken(v) for v in (r.get("violated_initial") or [])]
+    broke = f" breaks {phrases.names(bad, labelled=False)}" if bad else " breaks a limit"
+    return (
+        f"succeeded{conv}: its start ({phrases.num(c0)}){broke}; the best feasible design found "
+        f"costs {phrases.num(c1)}"
+    )

@@ -142,6 +142,8 @@ class Comparison:
     folder: StepFolder
     metrics: dict[str, dict[str, float]]
     frames: dict[str, pd.DataFrame]
+    #: ``sensor_parts.json`` (``--sensor-parts``): part -> controller -> comfort metrics.
+    sensor_parts: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)
 
     @property
     def road(self) -> dict[str, Any]:
@@ -543,6 +545,12 @@ def _load_compare(study: Study, folder: StepFolder) -> None:
         return
     names = list(folder.manifest.get("controllers") or metrics)
     comp = Comparison(folder, metrics, _frames(folder.path, names, study.notes))
+    if (folder.path / "sensor_parts.json").is_file():
+        parts = read_json(folder.path / "sensor_parts.json", study.notes)
+        if isinstance(parts, dict) and all(_table_of_tables(v) for v in parts.values()):
+            comp.sensor_parts = parts
+        else:
+            study.notes.append(f"{folder.path / 'sensor_parts.json'}: not part -> table; ignored")
     if comp.sensors != "ideal":
         for other in study.sensor_comparisons:
             if (other.road_name, other.tuned, other.sensors) == (

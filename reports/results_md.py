@@ -16,6 +16,7 @@ from suspension_study.models import registry
 from suspension_study.reports import conclusions as cc
 from suspension_study.reports.labels import axis_label
 from suspension_study.reports.loader import Study, finite
+from suspension_study.reports.phrases import TIE
 from suspension_study.reports.power_sensor_tables import (
     FULL_STATE_NOTE,
     POWER_HEADER,
@@ -145,9 +146,7 @@ def _paper_table(study: Study) -> str:
     if ms:
         out += ".\n\nMass estimate m' on the sine road, second half (the paper reports about "
         out += f"{cc.PAPER_MASS_ESTIMATE_KG:g} kg): " + "; ".join(
-            f"{registry.label_of(m.controller)} mean {_fmt(m.mean, 3)} kg "
-            f"({_fmt(m.low, 3)} to {_fmt(m.high, 3)})"
-            for m in ms
+            f"{registry.label_of(m.controller)} {cc.mass_text(m)}" for m in ms
         )
     return out + "."
 
@@ -174,7 +173,7 @@ def _tuned_table(study: Study, specs: Mapping[str, list]) -> str:
             [
                 registry.label_of(c),
                 r.get("status", "?"),
-                _fmt(r.get("success")),
+                cc.tuning_brief(r),
                 f"{_fmt(r.get('cost_initial'), 4)} → {_fmt(r.get('cost_final'), 4)}",
                 _fmt(r.get("iterations")),
                 (_fmt(dm, 3) + (" FRAGILE" if fragile else "")) if finite(dm) else "-",
@@ -187,8 +186,8 @@ def _tuned_table(study: Study, specs: Mapping[str, list]) -> str:
         [
             "controller",
             "status",
-            "gains written",
-            "cost",
+            "outcome (start, costs)",
+            "cost [1]",
             "iterations",
             "disk margin",
             "verdict",
@@ -258,7 +257,9 @@ def _best_table(study: Study) -> str:
         [
             b.road,
             axis_label(b.metric),
-            registry.label_of(b.controller),
+            ", ".join(registry.label_of(c) for c in b.tied) + f" (tie within {100 * TIE:g} %)"
+            if b.tie
+            else registry.label_of(b.controller),
             _fmt(b.value, 4),
             f"{b.change_pct:+.1f} %" if finite(b.change_pct) else "-",
             f"{_fmt(b.mc_mean, 3)} [{_fmt(b.mc_ci_low, 3)}, {_fmt(b.mc_ci_high, 3)}]"
@@ -267,7 +268,11 @@ def _best_table(study: Study) -> str:
         ]
         for b in bests
     ]
-    return md_table(["road", "metric", "best", "value", "vs passive", "MC mean [95 % CI]"], rows)
+    return (
+        f"Best: the lowest value; controllers within {100 * TIE:g} % of it tie and are named "
+        "together (value: the lowest; Monte Carlo: the first named).\n\n"
+        + md_table(["road", "metric", "best", "value", "vs passive", "MC mean [95 % CI]"], rows)
+    )
 
 
 def _power_table(study: Study) -> str:

@@ -18,9 +18,12 @@ from suspension_study.study.cli_common import (
 )
 from suspension_study.study.errors import UserError
 from suspension_study.study.output import OutputDir, write_json
-from suspension_study.study.tables import format_table
+from suspension_study.study.tables import format_table, with_unit
 
 from suspension_study import api
+
+#: What ``--sensor-parts`` writes: part -> controller -> comfort metrics (m/s^2).
+SENSOR_PARTS_FILE = "sensor_parts.json"
 
 #: Metrics shown in the terminal table (all are in metrics.json).
 SHOWN = (
@@ -39,7 +42,8 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
     p = sub.add_parser(
         "compare",
         parents=parents,
-        help="run passive, skyhook, lqr, af and af-afc on one road and compare",
+        help=f"run the {len(registry.comparison_names())} controllers "
+        f"({', '.join(registry.comparison_names())}) on one road and compare",
         description="Run the controllers on the same road and parameters; print the metrics "
         "with % change against passive; write metrics.json ({controller: {metric: value}}), "
         "<controller>/timeseries.parquet, response.png (Figs 10-11), mass.png (Fig. 9), "
@@ -51,6 +55,13 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
         default=",".join(registry.comparison_names()),
         metavar="LIST",
         help=f"comma-separated controllers (default {','.join(registry.comparison_names())})",
+    )
+    p.add_argument(
+        "--sensor-parts",
+        action="store_true",
+        help="with --sensors other than ideal: also run the comparison with each kind of "
+        "sensor error alone (noise; scale and offset; filters; delays) and write "
+        "sensor_parts.json (what each does to the comfort)",
     )
     out_options(p)
     p.set_defaults(func=run)
@@ -81,6 +92,9 @@ def run(args: argparse.Namespace) -> int:
             df.to_parquet(out.path(f"{name}/timeseries.parquet"), index=False)
             frames[name] = df
         write_json(out.path("metrics.json"), metrics)
+        if args.sensor_parts and not settings.sensors.ideal:
+            parts = api.sensor_parts(names, road, settings=settings)
+            write_json(out.path(SENSOR_PARTS_FILE), parts)
         label = run_title(road, args, settings.params.name)
         save(response_figure(frames, f"Responses: {label}"), out.path("response.png"))
         afc = {n: f for n, f in frames.items() if "m_est" in f.columns}
@@ -104,6 +118,8 @@ def run(args: argparse.Namespace) -> int:
         f"{settings.sensors.name} sensors"
     )
     print(comparison_table(metrics))
+    if "passive" in metrics:
+        print("(in brackets: change against passive, %)")
     full = [n for n in names if registry.entry(n).full_state]
     if full:
         print(
@@ -127,4 +143,4 @@ def comparison_table(metrics: dict[str, dict[str, float]]) -> str:
                 cell += f" ({pct_change(m[k], ref[k]):+.0f}%)"
             row.append(cell)
         rows.append(row)
-    return format_table(("controller", *SHOWN), rows)
+    return format_table(("controller", *(with_unit(k) for k in SHOWN)), rows)

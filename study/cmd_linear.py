@@ -16,6 +16,7 @@ from suspension_study.models.linearize import PATHS, LinearizationError, check_p
 from suspension_study.models.roads import road_names
 from suspension_study.reports.figures import save
 from suspension_study.reports.linear_figures import bode_figure, pole_figure
+from suspension_study.reports.phrases import operating_point_text
 from suspension_study.study.cli_common import (
     bounded_int,
     check_samples,
@@ -168,7 +169,7 @@ def eigen_lines(poles: pd.DataFrame) -> str:
         )
         for r in shown.itertuples()
     ]
-    return format_table(("z", "|z|", "f_n [Hz]", "zeta", "kind"), rows)
+    return format_table(("z [1]", "|z| [1]", "f_n [Hz]", "zeta [1]", "kind"), rows)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -202,7 +203,11 @@ def run(args: argparse.Namespace) -> int:
         )
     for name, r in study.analyses.items():
         n = len(r.model.state_names)
-        print(f"{name} ({settings.params.name}, at {r.operating_point['at']}): {n} states")
+        print(
+            f"{name}: linearised {operating_point_text(r.operating_point['at'])}, "
+            f"{settings.params.name} parameter set; {n} states; discrete poles z (|z| < 1: "
+            "stable), with the natural frequency and damping of the equivalent continuous pole"
+        )
         print(eigen_lines(r.poles))
         print(f"  verdict: {r.verdict}")
         for line in margin_lines(r.margins) or ["  margins: no feedback loop"]:

@@ -13,7 +13,7 @@ from typing import Any
 import pandas as pd
 import tomli_w
 from suspension_study.models import registry
-from suspension_study.optimizers.costs import cost_names
+from suspension_study.optimizers.costs import COSTS, cost_names
 from suspension_study.optimizers.problem import LIMIT_KINDS
 from suspension_study.optimizers.result import TuningResult
 from suspension_study.reports.figures import convergence_figure, pareto_figure, save
@@ -402,7 +402,8 @@ def run(args: argparse.Namespace) -> int:
             )
             print(
                 f"   {name}: {r.status}, {r.iterations} iterations, {r.wall_s:.1f} s, cost "
-                f"{r.cost_initial:.4f} -> {r.cost_final:.4f} (1 = passive"
+                f"{r.cost_initial:.4f} (start {'feasible' if r.feasible_initial else 'INFEASIBLE'})"
+                f" -> {r.cost_final:.4f} (1 = passive"
                 f"{'; worse than passive' if r.cost_final > 1 else ''}), {verdict}; "
                 f"linearised loop at the nominal plant: {st.get('verdict_text')}",
                 flush=True,
@@ -508,36 +509,8 @@ def run(args: argparse.Namespace) -> int:
                 _section_records(new_sections, meta, cfg, args),
             )
             write_json(out.path(gainsfile.SECTIONS_NAME), records)
-    print("\nsummary (cost = weighted mean RMS body acceleration / passive's)")
-    rows = []
-    for n, r in results.items():
-        rows.append(
-            (
-                n,
-                r.status,
-                r.iterations,
-                f"{r.wall_s:.1f}",
-                r.cost_initial,
-                r.cost_final,
-                "yes" if r.success else "no",
-                str(stability[n].get("verdict")),
-            )
-        )
-    print(
-        format_table(
-            (
-                "controller",
-                "status",
-                "iter",
-                "wall_s",
-                "cost_before",
-                "cost_after",
-                "success",
-                "margins",
-            ),
-            rows,
-        )
-    )
+    print(f"\nsummary ({cost_sentence(cfg)})")
+    print(summary_table(results, stability))
     for n in names:
         for sname, m in metrics[n].items():
             if "error" in m:
@@ -549,7 +522,7 @@ def run(args: argparse.Namespace) -> int:
                 f" m/s^2; peak_susp_defl after {m['after']['peak_susp_defl']:.4f} m; "
                 f"peak_force after {m['after']['peak_force']:.0f} N"
             )
-    print("\noutcome")
+    print("\noutcome (cost 1 = passive)")
     for n, r in results.items():
         print(f"   {n}: {r.outcome()}")
     failed = [n for n, r in results.items() if not r.success]
@@ -579,6 +552,46 @@ def run(args: argparse.Namespace) -> int:
         )
     print(f"wrote {args.out}/ (gains.toml sections {', '.join(new_sections)} written)")
     return 0
+
+
+def cost_sentence(cfg: TuningConfig) -> str:
+    """What the cost of a tuning is, in words (the summary table's heading)."""
+    weights = [float(s.get("weight", 1.0)) for s in cfg.scenarios]
+    names = [s["name"] for s, w in zip(cfg.scenarios, weights, strict=True) if w > 0]
+    mean = "weighted mean" if len(set(w for w in weights if w > 0)) > 1 else "mean"
+    return (
+        f"cost = {mean} over {', '.join(names)} of the {COSTS[cfg.cost].description or cfg.cost} "
+        "divided by passive's; "
+        "1 = passive, lower is better"
+    )
+
+
+def summary_table(results: dict[str, TuningResult], stability: dict[str, dict]) -> str:
+    """The end-of-run table: status, iterations, wall time, costs, success, margins."""
+    rows = [
+        (
+            n,
+            r.status,
+            r.iterations,
+            f"{r.wall_s:.1f}",
+            r.cost_initial,
+            r.cost_final,
+            "yes" if r.success else "no",
+            str(stability[n].get("verdict")),
+        )
+        for n, r in results.items()
+    ]
+    header = (
+        "controller",
+        "status",
+        "iterations [1]",
+        "wall time [s]",
+        "cost at start [1]",
+        "cost tuned [1]",
+        "success",
+        "margins",
+    )
+    return format_table(header, rows)
 
 
 def _dump_toml(doc: dict[str, Any], path: Path) -> None:

@@ -29,9 +29,9 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
     )
     p.add_argument(
         "--controller",
-        choices=registry.all_names(),
+        choices=registry.comparison_names(),
         default="passive",
-        help="controller (default passive)",
+        help=f"controller on the road (default passive): {', '.join(registry.comparison_names())}",
     )
     road_options(p)
     p.add_argument(

@@ -21,7 +21,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 from suspension_study.models import registry
-from suspension_study.models.parameters import LIMIT_NAMES, PARAM_NAMES
+from suspension_study.models.parameters import LIMIT_NAMES, LIMIT_UNITS, PARAM_NAMES, PARAM_UNITS
 from suspension_study.reports.figures import save
 from suspension_study.study.cli_common import (
     out_options,
@@ -32,7 +32,7 @@ from suspension_study.study.cli_common import (
 from suspension_study.study.errors import UserError
 from suspension_study.study.output import OutputDir, write_json
 from suspension_study.study.sweep import COLUMNS, SweepSpec, check_param
-from suspension_study.study.tables import format_table
+from suspension_study.study.tables import format_table, with_unit
 
 from suspension_study import api
 
@@ -123,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
             ),
         )
     print(f"{args.metric} against {args.param}, {args.road} road, {base.params.name} parameters")
-    print(_table(df, args.metric))
+    print(_table(df, args.param, args.metric))
     for line in _failures(df, len(spec.names)):
         print(f"study sweep: warning: {line}", file=sys.stderr)
     print(f"wrote {args.out}/")
@@ -185,7 +185,7 @@ def _markdown(df: pd.DataFrame, args: argparse.Namespace, params_name: str) -> s
     return "\n".join(lines) + "\n"
 
 
-def _table(df: pd.DataFrame, metric: str) -> str:
+def _table(df: pd.DataFrame, param: str, metric: str) -> str:
     d = df[df["metric"] == metric]
     rows = []
     for (v, name), g in d.groupby(["value", "controller"], sort=False):
@@ -194,7 +194,8 @@ def _table(df: pd.DataFrame, metric: str) -> str:
         if r["status"] == "ok" and np.isfinite(r["pct_vs_passive"]):
             cell += f" ({r['pct_vs_passive']:+.0f}%)"
         rows.append((f"{v:g}", name, cell))
-    return format_table(("value", "controller", metric), rows)
+    units = {**PARAM_UNITS, **LIMIT_UNITS}
+    return format_table((with_unit(param, units[param]), "controller", with_unit(metric)), rows)
 
 
 def _figure(df: pd.DataFrame, param: str, metric: str, title: str) -> plt.Figure:

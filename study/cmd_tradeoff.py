@@ -235,7 +235,7 @@ def run(args: argparse.Namespace) -> int:
             (
                 "controller",
                 "front",
-                "point",
+                "point (index)",
                 "epsilon [1]",
                 "status",
                 f"{spec.cost} [m/s^2]",

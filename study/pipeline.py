@@ -271,16 +271,18 @@ def sensor_steps(dur: tuple[str, ...], common: tuple[str, ...]) -> list[Step]:
 
     The comparison repeats ``compare-tuned-<SENSOR_ROAD>`` (same road, seed, duration and
     gains; nominal gains when there are no tuned ones, like ``compare-nominal-...``) with
-    ``--sensors default`` and noise seed 0, the same noise for every controller; the
-    linear step gives the disk margins with the sensors' filters and delays in the loops
-    (few frequency points: only the margins are read, and they do not depend on them).
+    ``--sensors default`` and noise seed 0, the same noise for every controller, and again
+    with each kind of sensor error alone (``--sensor-parts``: noise, scale and offset,
+    filters, delays; what the report says the change comes from); the linear step gives
+    the disk margins with the sensors' filters and delays in the loops (few frequency
+    points: only the margins are read, and they do not depend on them).
     """
     sens = ("--sensors", SENSORS, "--noise-seed", "0")
     return [
         Step(
             "sensors-compare",
             "compare",
-            (*compare_args(SENSOR_ROAD), *dur, *sens, *common),
+            (*compare_args(SENSOR_ROAD), *dur, *sens, "--sensor-parts", *common),
             tuned=True,
         ),
         Step(

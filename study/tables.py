@@ -4,9 +4,34 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 
-from suspension_study.models.metrics import ACTUATOR_METRIC_UNITS, METRIC_UNITS
+from suspension_study.models.metrics import (
+    ACTUATOR_METRIC_UNITS,
+    IDLE_POWER_METRIC_UNITS,
+    MECH_POWER_METRIC_UNITS,
+    METRIC_UNITS,
+    POWER_METRIC_UNITS,
+)
 
-UNITS = {**METRIC_UNITS, **ACTUATOR_METRIC_UNITS}
+#: Unit of every metric a command can print (SI; "1" for a ratio).
+UNITS = {
+    **METRIC_UNITS,
+    **ACTUATOR_METRIC_UNITS,
+    **POWER_METRIC_UNITS,
+    **MECH_POWER_METRIC_UNITS,
+    **IDLE_POWER_METRIC_UNITS,
+}
+
+
+def with_unit(name: str, unit: str | None = None) -> str:
+    """A column header ``name [unit]``: ``unit`` or the metric's own (``[1]`` for a ratio).
+
+    Raises
+    ------
+    KeyError
+        For a metric without a known unit when no ``unit`` is given (a header without a
+        unit is a bug, not a blank).
+    """
+    return f"{name} [{UNITS[name] if unit is None else unit}]"
 
 
 def format_table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
@@ -38,5 +63,5 @@ def format_table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str
 
 def metrics_table(metrics: Mapping[str, float]) -> str:
     """A metric / value / unit table."""
-    rows = [(k, float(v), UNITS.get(k, "")) for k, v in metrics.items()]
+    rows = [(k, float(v), UNITS[k]) for k, v in metrics.items()]
     return format_table(("metric", "value", "unit"), rows)

@@ -817,7 +817,7 @@ def pareto_sweep(problem, loop, passive, start: TuningResult, n: int, solve_kw: 
             }
         )
         print(
-            f"   pareto: travel x{factor:.3f}: cost {r.cost_final:.4f} "
+            f"   {problem.controller.name} pareto: travel x{factor:.3f}: cost {r.cost_final:.4f} "
             f"({'feasible' if r.feasible_final else 'infeasible'}, {r.status})",
             flush=True,
         )

@@ -433,6 +433,48 @@ def compare(
     return CompareResult({n: simulate(n, r, settings=s) for n in names})
 
 
+#: The metrics :func:`sensor_parts` keeps of each run (comfort).
+SENSOR_PART_METRICS: tuple[str, ...] = ("rms_body_acc", "iso2631_awk")
+
+
+def sensor_parts(
+    controllers: Sequence[str],
+    road: RoadSpec | Road | str = "iso8608",
+    *,
+    settings: RunSettings | None = None,
+) -> dict[str, dict[str, dict[str, float]]]:
+    """What each kind of sensor error alone does: the comparison once per part of the
+    settings' sensor model (noise; scale and offset; filters; delays), same road, plant,
+    gains and noise seed.
+
+    Parameters
+    ----------
+    controllers : sequence of str
+    road : RoadSpec, Road or str
+    settings : RunSettings, optional
+        Its ``sensors`` is the model taken apart (``ideal`` has no parts: empty result).
+
+    Returns
+    -------
+    dict
+        Part (:data:`models.sensors.SENSOR_PARTS`) -> controller -> the metrics of
+        :data:`SENSOR_PART_METRICS` (SI units); parts the model does not have are left out.
+    """
+    from suspension_study.models.sensors import SENSOR_PARTS
+
+    s = _settings(settings)
+    r = _road(road, s.dt)
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for part in SENSOR_PARTS:
+        sens = s.sensors.part(part)
+        if sens.ideal:
+            continue
+        only = replace(s, sensors=sens)
+        res = compare(controllers, r, settings=only).metrics
+        out[part] = {c: {k: float(m[k]) for k in SENSOR_PART_METRICS} for c, m in res.items()}
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class TuneResult:
     """A tuned controller.

@@ -66,6 +66,7 @@ SHORT_LABELS: dict[str, str] = {
     "peak_tyre_defl": "peak tyre defl.",
     "rms_force": "RMS force",
     "vdv": "VDV",
+    "final_body_offset": "body offset at end",
 }
 
 

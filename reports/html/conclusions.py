@@ -11,7 +11,9 @@ import math
 from collections import defaultdict
 from typing import Any
 
+from suspension_study.models import registry
 from suspension_study.reports import conclusions as cc
+from suspension_study.reports import phrases as ph
 from suspension_study.reports.html.common import (
     Figures,
     Raw,
@@ -23,7 +25,7 @@ from suspension_study.reports.html.common import (
     pct_change,
     table,
 )
-from suspension_study.reports.labels import axis_label, label, unit_of
+from suspension_study.reports.labels import axis_label, label
 from suspension_study.reports.loader import Study, finite
 
 
@@ -32,25 +34,49 @@ def gain_specs(ctx: ReportContext) -> dict[str, list[dict[str, Any]]]:
     return {c: list(info.get("gains", [])) for c, info in ctx.controllers.items()}
 
 
-def _value(v: float, metric: str) -> str:
-    u = unit_of(metric)
-    return f"{fmt(v, 3)} {u}".strip()
-
-
-def _ci(b: cc.Best) -> str:
-    if not finite(b.mc_mean):
+def _mc_text(b: cc.Best) -> str:
+    """``Monte Carlo mean of AF-AFC 1.64 m/s² (95 % CI 1.52 to 1.76 m/s², 8 plants)``."""
+    if not ph.is_number(b.mc_mean):
         return ""
+    u = ph.unit_text(b.unit)
     ci = ""
-    if finite(b.mc_ci_low) and finite(b.mc_ci_high):
-        ci = f", 95 % CI {fmt(b.mc_ci_low, 3)} to {fmt(b.mc_ci_high, 3)}"
-    return f"Monte Carlo mean {fmt(b.mc_mean, 3)}{ci} over {b.mc_n} plants"
+    if ph.is_number(b.mc_ci_low) and ph.is_number(b.mc_ci_high):
+        ci = f"95 % CI {ph.num(b.mc_ci_low)} to {ph.quantity(b.mc_ci_high, b.unit)}, "
+    return (
+        f"Monte Carlo mean of {ph.label(b.controller)} {ph.num(b.mc_mean)}{' ' + u if u else ''}"
+        f" ({ci}{ph.plural(b.mc_n, 'plant')})"
+    )
+
+
+def best_phrase(b: cc.Best) -> str:
+    """The lowest of one road: ``step: AF-AFC, 1.89 m/s² (-21 % against passive; ...)`` or
+    ``step: a tie of AF and AF-AFC within 0.5 %, 1.00 and 1.00 m/s² (...)`` (plain text)."""
+    rank = b.ranking()
+    notes = []
+    if "passive" in rank.best:
+        notes.append(
+            "no active controller is lower than passive"
+            if not rank.tie
+            else "passive is in the tie: no active controller is clearly lower"
+        )
+    elif ph.is_number(b.passive):
+        pcts = list(dict.fromkeys(ph.pct(ph.change(v, b.passive)) for v in rank.values.values()))
+        span = pcts[0] if len(pcts) == 1 else f"{pcts[0]} to {pcts[-1]}"
+        notes.append(f"{span} against passive")
+    mc = _mc_text(b)
+    if mc:
+        notes.append(mc)
+    tail = f" ({'; '.join(notes)})" if notes else ""
+    return f"{b.road}: {ph.tie_phrase(rank, b.unit)}{tail}"
 
 
 def _margin_text(ms: list[cc.LoopMargin]) -> str:
     parts = []
     for m in ms:
         loop = m.loop.replace("_", " ")
-        txt = f"{loop} disk margin {fmt(m.disk_margin, 2)}"
+        if not ph.is_number(m.disk_margin):
+            continue
+        txt = f"{loop} disk margin {ph.num(m.disk_margin, 2)}"
         if m.fragile:
             txt += f" (<b>fragile</b>: {esc(m.reason)})"
         parts.append(txt)
@@ -62,19 +88,25 @@ def _robust_text(r: cc.Robustness | None, pressure: tuple[int, int] | None) -> s
         return ""
     txt = f"in the Monte Carlo {r.unstable} of {r.n} runs had an unstable linearised loop"
     txt += f" and {r.diverged} diverged" if r.diverged else ", none diverged"
-    if finite(r.worst_p):
+    if ph.is_number(r.worst_p):
         lo, hi = r.worst_ci
+        ci = f" [{ph.num(lo, 2)}, {ph.num(hi, 2)}]" if ph.is_number(lo) and ph.is_number(hi) else ""
         txt += (
             f"; its highest limit exceedance is P({esc(cc.exceedance_text(r))}) = "
-            f"{fmt(r.worst_p, 2)} [{fmt(lo, 2)}, {fmt(hi, 2)}] on {esc(r.worst_scenario)}"
+            f"{ph.num(r.worst_p, 2)}{ci} on {esc(r.worst_scenario)}"
         )
     if pressure:
         txt += f"; |p_L| > P_s in {pressure[0]} of {pressure[1]} runs"
     return txt
 
 
+#: Metrics of the headline answer (comfort: what the tuning minimises).
+HEADLINE_METRICS: tuple[str, ...] = ("rms_body_acc", "iso2631_awk")
+
+
 def headline_answer(study: Study) -> str:
-    """The first lines of the summary: the best controller and how robust it is (HTML)."""
+    """The first lines of the summary: the lowest per road (ties named as ties) and how
+    robust each of those controllers is (HTML)."""
     bests = cc.best_per_road(study)
     if not bests:
         return ""
@@ -87,46 +119,49 @@ def headline_answer(study: Study) -> str:
     for b in bests:
         by_metric[b.metric].append(b)
     items = []
-    for metric in ("rms_body_acc", "iso2631_awk"):
+    named: list[str] = []
+    for metric in HEADLINE_METRICS:
         bs = by_metric.get(metric, [])
         if not bs:
             continue
-        winners = list(dict.fromkeys(b.controller for b in bs))
-        roads = "; ".join(
-            f"{esc(b.road)} {_value(b.value, metric)} ({fmt_pct(b.change_pct)} against passive"
-            + (f"; {_ci(b)}" if _ci(b) else "")
-            + ")"
-            for b in bs
-        )
-        who = " / ".join(name_of(w) for w in winners)
-        items.append(f"<b>Lowest {esc(label(metric))}: {esc(who)}</b> ({roads}).")
-    best = by_metric.get("rms_body_acc", bests)[0].controller
-    how = []
-    mt = _margin_text(margins.get(best, []))
-    if mt:
-        how.append(f"linearised at rest, its {mt}")
-    rt = _robust_text(robust.get(best), pressure.get(best))
-    if rt:
-        how.append(rt)
-    if how:
-        fragile = any(m.fragile for m in margins.get(best, []))
-        r = robust.get(best)
+        named += [c for b in bs for c in (b.tied or [b.controller]) if c not in named]
+        roads = "; ".join(esc(best_phrase(b)) for b in bs)
+        items.append(f"<b>Lowest {esc(label(metric))}</b>: {roads}.")
+    for c in (n for n in registry.headline_order() if n in named and n != "passive"):
+        how = []
+        mt = _margin_text(margins.get(c, []))
+        if mt:
+            how.append(f"linearised at rest, its {mt}")
+        rt = _robust_text(robust.get(c), pressure.get(c))
+        if rt:
+            how.append(rt)
+        if not how:
+            continue
+        fragile = any(m.fragile for m in margins.get(c, []))
+        r = robust.get(c)
         shaky = fragile or (r is not None and r.n and (r.unstable + r.diverged) > 0)
         verdict = "not robust" if shaky else "robust on these checks"
-        items.append(
-            f"<b>How robust is {esc(name_of(best))}: {verdict}</b>: " + "; ".join(how) + "."
-        )
+        items.append(f"<b>How robust is {esc(name_of(c))}: {verdict}</b>: " + "; ".join(how) + ".")
     kind = "tuned gains where the tuning wrote them" if bests[0].tuned else "nominal gains"
     return (
         '<div class="verdict answer"><p><b>Which is best, and how robust is it</b> '
-        f"({esc(kind)}; best = lowest among the compared controllers):</p><ul>"
+        f"({esc(kind)}; best = lowest among the compared controllers, and controllers within "
+        f"{100 * ph.TIE:g} % of it tie):</p><ul>"
         + "".join(f"<li>{i}</li>" for i in items)
         + "</ul></div>"
     )
 
 
+def best_names(b: cc.Best) -> str:
+    """``AF-AFC`` or ``AF, AF-AFC (tie)`` for the "best" column of a table."""
+    if not b.tie:
+        return name_of(b.controller)
+    return ", ".join(name_of(c) for c in b.tied) + f" (tie within {100 * ph.TIE:g} %)"
+
+
 def best_table(study: Study) -> str:
-    """Best controller per road and metric with the Monte Carlo interval."""
+    """Best controller per road and metric (ties named as ties) with the Monte Carlo
+    interval."""
     bests = cc.best_per_road(study)
     if not bests:
         return ""
@@ -136,7 +171,7 @@ def best_table(study: Study) -> str:
             [
                 b.road,
                 axis_label(b.metric),
-                name_of(b.controller),
+                best_names(b),
                 b.value,
                 fmt_pct(b.change_pct) or "-",
                 Raw(
@@ -151,8 +186,10 @@ def best_table(study: Study) -> str:
     return table(
         ["road", "metric", "best", "value", "vs passive", "MC mean [95 % CI]", "runner-up"],
         rows,
-        caption="Best (lowest) controller per road and metric, with the Monte Carlo mean of "
-        "the same controller on the same scenario and its 95 % bootstrap interval.",
+        caption="Best (lowest) controller per road and metric (controllers within "
+        f"{100 * ph.TIE:g} % of the lowest tie and are named together; value: the lowest), "
+        "with the Monte Carlo mean of the first named on the same scenario and its 95 % "
+        "bootstrap interval; runner-up: the lowest outside the tie.",
         cls="small wrap",
     )
 
@@ -211,19 +248,17 @@ def caveats(study: Study, ctx: ReportContext) -> list[str]:
                     for g, v, nom, d in a.off
                 )
             )
-        if not a.converged:
-            parts.append(f"did not converge ({esc(a.status)})")
         if not a.success:
             parts.append("its gains were not written (not a success)")
         if a.verdict:
-            parts.append(f"tuning verdict: {esc(a.verdict)}")
+            parts.append(f"linearised-loop verdict: {esc(a.verdict)}")
         if parts:
-            costs = (
-                f"cost {fmt(a.cost_initial, 3)} → {fmt(a.cost_final, 3)}"
-                if finite(a.cost_final)
-                else ""
+            r = (study.optimize.controllers if study.optimize else {}).get(a.controller, {})
+            out.append(
+                f"Tuned {esc(name_of(a.controller))} ({esc(cc.tuning_brief(r))}): "
+                + "; ".join(parts)
+                + "."
             )
-            out.append(f"Tuned {esc(name_of(a.controller))} ({costs}): " + "; ".join(parts) + ".")
     val = cc.validity(study)
     if val:
         runs = ", ".join(
@@ -247,17 +282,77 @@ def caveats(study: Study, ctx: ReportContext) -> list[str]:
     return out
 
 
+#: What a full-state controller reads that no sensor gives (models.sensors.UNMEASURABLE).
+UNMEASURABLE_TEXT: dict[str, str] = {
+    "body_disp": "the absolute body displacement",
+    "tyre_defl": "the tyre deflection",
+}
+
+
+def full_state_caveat(study: Study) -> str:
+    """Which compared controllers read a signal no sensor gives (exactly, with any sensor
+    model) and which sensors the comparisons use (HTML; '' without comparisons)."""
+    present = [
+        c
+        for c in registry.compared_names()
+        if c != "passive" and any(c in cm.metrics for cm in study.comparisons)
+    ]
+    if not present:
+        return ""
+    full = [c for c in present if registry.entry(c).full_state]
+    sensors = sorted({cm.sensors for cm in study.comparisons})
+    other = sorted({cm.sensors for cm in study.sensor_comparisons})
+    runs = (
+        f"The comparisons use {ph.names(sensors, labelled=False)} sensors"
+        + (" (every measured signal exact)" if sensors == ["ideal"] else "")
+        + (
+            f"; section 8 repeats the ISO road with {ph.names(other, labelled=False)} sensors"
+            if other
+            else ""
+        )
+        + "."
+    )
+    if not full:
+        return f"Every compared controller reads only signals a car's sensors give. {runs}"
+    groups: dict[str, list[str]] = {}
+    for c in full:
+        sig = [
+            UNMEASURABLE_TEXT[s]
+            for s in (registry.entry(c).measures or UNMEASURABLE_TEXT)
+            if s in UNMEASURABLE_TEXT
+        ]
+        groups.setdefault(ph.names(sig, labelled=False), []).append(c)
+    reads = [
+        f"{ph.names(cs)} {'reads' if len(cs) == 1 else 'read'} {what}"
+        for what, cs in groups.items()
+    ]
+    rest = [c for c in present if c not in full]
+    text = (
+        "Full-state controllers (marked * in the tables of section 8): "
+        f"{esc(', '.join(reads))}, which no sensor of a car gives; they get it exactly with "
+        "any sensor model, which favours them"
+    )
+    if rest:
+        verb = "reads" if len(rest) == 1 else "read"
+        text += f"; {esc(ph.names(rest))} {verb} only signals a car's sensors give"
+    return text + f". {esc(runs)}"
+
+
 def _assumptions(study: Study, ctx: ReportContext) -> list[str]:
     names = sorted({f.params_name for f in study.folders if f.params_name})
     out = []
     for name in names:
-        prov = ctx.parameter_sets.get(name, {}).get("provenance", {})
-        vals = ctx.parameter_sets.get(name, {}).get("values", {})
+        folder = next(f for f in study.folders if f.params_name == name)
+        vals = folder.params or ctx.parameter_sets.get(name, {}).get("values", {})
+        prov = (folder.manifest.get("settings") or {}).get("provenance") or ctx.parameter_sets.get(
+            name, {}
+        ).get("provenance", {})
         txt = f"All numbers are for the <b>{esc(name)}</b> parameter set"
-        if "i_max" in prov or "i_max" in vals:
+        if ph.is_number(vals.get("i_max")):
+            source = prov.get("i_max") or "not recorded"
             txt += (
-                f"; the valve current limit i_max = {fmt(vals.get('i_max'))} A sets the spool "
-                f"travel and valve capacity, and its value is: {esc(prov.get('i_max', '?'))}"
+                f"; the valve current limit i_max = {ph.quantity(vals['i_max'], 'A')} sets the "
+                f"spool travel and valve capacity, and its value is: {esc(source)}"
             )
         out.append(txt + ". Another set or i_max can change the ranking.")
     mc = study.montecarlo
@@ -274,13 +369,9 @@ def _assumptions(study: Study, ctx: ReportContext) -> list[str]:
                     + esc(", ".join(fixed))
                     + " and i_max stay at their nominal values."
                 )
-    present = {c for cm in study.comparisons for c in cm.metrics}
-    if "lqr" in present:
-        out.append(
-            "LQR feeds back the four plant states (body and wheel displacement and velocity) "
-            "as if measured exactly; skyhook uses the absolute body velocity. Neither has a "
-            "sensor model here, which favours them against the AF controllers' measurements."
-        )
+    fs = full_state_caveat(study)
+    if fs:
+        out.append(fs)
     if study.linear is not None:
         out.append(
             "The margins are of the loops linearised at rest with the adaptive (learning) "
@@ -331,17 +422,15 @@ def mass_paragraph(study: Study) -> str:
         return ""
     parts = []
     for m in ms:
-        parts.append(
-            f"{esc(name_of(m.controller))}: m' {fmt(m.mean, 3)} kg (range {fmt(m.low, 3)} to "
-            f"{fmt(m.high, 3)} kg over the second half)"
-        )
+        txt = f"{esc(name_of(m.controller))}: m' " + esc(cc.mass_text(m))
+        parts.append(txt)
     true = ms[0].true_mass
-    tail = f"; the plant's sprung mass is {fmt(true)} kg" if finite(true) else ""
+    tail = f"; the plant's sprung mass is {ph.quantity(true, 'kg')}" if finite(true) else ""
     return (
         "<p>Mass estimate on the sine road (nominal gains): "
         + "; ".join(parts)
         + f"{tail}. The paper reports m' fluctuating about "
-        f"{fmt(cc.PAPER_MASS_ESTIMATE_KG)} kg (its Fig. 9).</p>"
+        f"{cc.PAPER_MASS_ESTIMATE_KG:g} kg (its Fig. 9).</p>"
     )
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 from suspension_study.reports.html.common import Figures, ReportContext, esc, fmt, name_of, table
 from suspension_study.reports.html.conclusions import margins_table
 from suspension_study.reports.loader import Study, finite
+from suspension_study.reports.phrases import operating_point_text
 
 
 def _linear(study: Study, ctx: ReportContext, figs: Figures) -> str:
@@ -18,8 +19,9 @@ def _linear(study: Study, ctx: ReportContext, figs: Figures) -> str:
     gains_file = lin.folder.arguments.get("gains")
     gains_src = f"from {esc(gains_file)}" if gains_file else "nominal"
     out.append(
-        f"<p>Model: {esc(meta.get('model', 'discrete closed loop'))}; operating point "
-        f"<code>{esc(meta.get('at', '?'))}</code>; {esc(meta.get('params', ''))} parameters; "
+        f"<p>Model: {esc(meta.get('model', 'discrete closed loop'))}; linearised "
+        f"{esc(operating_point_text(str(meta.get('at', 'initial'))))}; "
+        f"{esc(meta.get('params', ''))} parameters; "
         f"gains {gains_src}"
         ".</p>"
     )

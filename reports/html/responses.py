@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from suspension_study.reports import conclusions as cc
 from suspension_study.reports.figures import (
     response_figure,
 )
@@ -36,21 +37,31 @@ def metric_label(metric: str, unit: str = "") -> str:
     return f"{label} [{unit}]" if unit and unit != "1" else label
 
 
-def _metric_header(ctx: ReportContext) -> list[str]:
-    return ["controller", *(metric_label(m, ctx.metric_units.get(m, "")) for m in COMPARE_METRICS)]
+#: Shown besides :data:`COMPARE_METRICS` on a road that ends level (the step, the bump).
+SETTLING_METRIC = "final_body_offset"
 
 
-def _metric_rows(cm: Comparison, ctx: ReportContext) -> list[list[Any]]:
+def _metric_header(ctx: ReportContext, metrics: tuple[str, ...] = COMPARE_METRICS) -> list[str]:
+    return ["controller", *(metric_label(m, ctx.metric_units.get(m, "")) for m in metrics)]
+
+
+def _metric_rows(
+    cm: Comparison, ctx: ReportContext, metrics: tuple[str, ...] = COMPARE_METRICS
+) -> list[list[Any]]:
     ref = cm.metrics.get("passive", {})
     rows = []
     for c, m in cm.metrics.items():
         row: list[Any] = [name_of(c)]
-        for k in COMPARE_METRICS:
+        for k in metrics:
             v = m.get(k)
             if v is None:
                 row.append(None)
                 continue
-            p = pct_change(v, ref.get(k)) if c != "passive" else float("nan")
+            p = (
+                pct_change(v, ref.get(k))
+                if c != "passive" and k != SETTLING_METRIC
+                else float("nan")
+            )
             text = fmt(v) + (f" ({fmt_pct(p)})" if finite(p) else "")
             row.append(Raw(f'<span class="numcell">{esc(text)}</span>'))
         rows.append(row)
@@ -70,6 +81,7 @@ def _responses(study: Study, ctx: ReportContext, figs: Figures) -> str:
             )
             + "</ul></details>"
         )
+    settles = {(s.road, s.tuned): s for s in cc.settling(study)}
     roads = list(dict.fromkeys(cm.road_name for cm in study.comparisons))
     for road in roads:
         pair = [study.comparison(road, False), study.comparison(road, True)]
@@ -81,15 +93,25 @@ def _responses(study: Study, ctx: ReportContext, figs: Figures) -> str:
             if cm is None:
                 continue
             label = road_label(cm.road)
+            settle = settles.get((cm.road_name, cm.tuned))
+            shown = (*COMPARE_METRICS, SETTLING_METRIC) if settle else COMPARE_METRICS
             out.append(
                 table(
-                    _metric_header(ctx),
-                    _metric_rows(cm, ctx),
+                    _metric_header(ctx, shown),
+                    _metric_rows(cm, ctx, shown),
                     caption=f"{kind.capitalize()} gains, {label}, {fmt(cm.duration)} s: metrics "
-                    "with % change against passive.",
+                    "with % change against passive"
+                    + (
+                        "; body offset from the road at the end: mean zs - zr over the last 10 % "
+                        "of the run (0 once the body is back at the road's level)."
+                        if settle
+                        else "."
+                    ),
                     cls="metrics",
                 )
             )
+            if settle:
+                out.append(f'<p class="finding">{esc(cc.settling_finding(settle))}</p>')
             if cm.frames:
                 frames = {k: decimate(v, MAX_POINTS) for k, v in cm.frames.items()}
                 title = _title(cm, label, kind)
@@ -101,9 +123,9 @@ def _responses(study: Study, ctx: ReportContext, figs: Figures) -> str:
                         "(paper Figs 10-11).",
                     )
                 )
-                for c in ("af-afc", "af-afc-paper"):
-                    if c in frames and "m_est" in frames[c]:
-                        mass_frames[f"{name_of(c)}, {kind} gains"] = frames[c]
+                for c, f in frames.items():
+                    if "m_est" in f:
+                        mass_frames[f"{name_of(c)}, {kind} gains"] = f
         if mass_frames:
             out.append(
                 figs.safe(

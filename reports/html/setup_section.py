@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from suspension_study.models import registry
+from suspension_study.reports import phrases as ph
 from suspension_study.reports.html.common import (
     Figures,
     ReportContext,
@@ -178,6 +180,32 @@ def _scenario_table(study: Study) -> str:
     return table(["use", "road / input", "duration [s]", "controllers"], rows, cls="wrap")
 
 
+def lift_off_elsewhere(study: Study) -> str:
+    """Where the tyre leaves the road although the limits say "no lift-off": the limit holds
+    on the random road only; on the step and the bump the tyre may leave it (plain text;
+    '' when no compared run lifts off outside the random road)."""
+    found = []
+    for cm in study.comparisons:
+        if cm.road_name == "iso8608":
+            continue
+        off = {
+            c: m["lift_off_ratio"]
+            for c, m in cm.metrics.items()
+            if c in registry.compared_names() and ph.is_number(m.get("lift_off_ratio"))
+        }
+        lifted = [c for c, v in off.items() if v >= 1]
+        if lifted:
+            kind = "tuned" if cm.tuned else "nominal"
+            found.append(f"{ph.names(lifted)} on the {cm.road_name} ({kind} gains)")
+    if not found:
+        return ""
+    return (
+        "Lift-off is limited on the random road only (road holding); on the kerb and the bump "
+        "the tuning does not limit it, and the tyre leaves the road there (tyre unloading >= "
+        "the static load) for " + "; ".join(found) + "."
+    )
+
+
 def _cost_text(study: Study) -> str:
     opt = study.optimize
     if opt is None:
@@ -229,6 +257,9 @@ def _cost_text(study: Study) -> str:
                 )
                 + ".</li>"
             )
+        lifted = lift_off_elsewhere(study)
+        if lifted:
+            items.append(f"<li>{esc(lifted)}</li>")
         if lim.get("pressure"):
             items.append("<li>Peak load pressure |p_L| &le; P_s.</li>")
     else:

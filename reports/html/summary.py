@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from typing import Any
 
 import numpy as np
 import pandas as pd
 from suspension_study.models import registry
+from suspension_study.optimizers.result import outcome_word
 from suspension_study.reports import conclusions as cc
+from suspension_study.reports import phrases as ph
 from suspension_study.reports.html import conclusions as hc
 from suspension_study.reports.html.common import (
     SECTIONS,
@@ -16,7 +18,6 @@ from suspension_study.reports.html.common import (
     Figures,
     Raw,
     ReportContext,
-    _rel,
     _short_road,
     esc,
     fmt,
@@ -163,58 +164,90 @@ def _summary(study: Study, ctx: ReportContext, figs: Figures) -> str:
     return "".join(out)
 
 
-def _summary_sentences(study: Study, comps: list[Comparison], tuned_run: bool) -> list[str]:
+def subject_of(names: Iterable[str]) -> str | None:
+    """The controller the summary's sentences are about: the first of the registry's
+    headline order (the study's subject, AF-AFC) among ``names``, passive excepted."""
+    present = set(names)
+    return next((c for c in registry.headline_order() if c in present and c != "passive"), None)
+
+
+def road_sentence(cm: Comparison) -> str:
+    """One paragraph on one road (plain text): the subject's RMS body acceleration against
+    passive and the best other controller, who is lowest (ties as ties), its travel and its
+    tyre unloading; '' when the comparison has no RMS body acceleration."""
+    m = cm.metrics
+    compared = set(registry.compared_names())
+    vals = {
+        c: v["rms_body_acc"]
+        for c, v in m.items()
+        if c in compared and ph.is_number(v.get("rms_body_acc"))
+    }
+    rank = ph.lowest(vals)
+    if rank is None:
+        return ""
+    unit = "m/s^2"
+    road = road_label(cm.road)
+    subject = subject_of(vals)
+    passive = vals.get("passive")
     out = []
-    for cm in comps:
-        m = cm.metrics
-        vals = {c: v["rms_body_acc"] for c, v in m.items() if finite(v.get("rms_body_acc"))}
-        if not vals:
-            continue
-        road = road_label(cm.road)
-        passive = vals.get("passive")
-        s = ""
-        if "af-afc" in vals:
-            rel = [
-                r
-                for r in (
-                    _rel(vals["af-afc"], passive, "passive") if passive else "",
-                    _rel(vals["af-afc"], vals["lqr"], "LQR") if "lqr" in vals else "",
-                )
-                if r
-            ]
-            s = (
-                f"On the {esc(road)}, AF-AFC's RMS body acceleration is "
-                f"{fmt(vals['af-afc'], 3)} m/s²"
+    if subject is not None:
+        v = vals[subject]
+        rel = []
+        if passive is not None:
+            rel.append(ph.relation(v, passive, "passive"))
+        others = ph.lowest({c: x for c, x in vals.items() if c not in (subject, "passive")})
+        if others is not None:
+            rival = others.best[0]
+            rel.append(ph.relation(v, vals[rival], f"the best other controller, {ph.label(rival)}"))
+        out.append(
+            f"On the {road}, {ph.label(subject)}'s RMS body acceleration is "
+            f"{ph.quantity(v, unit)}" + (", " + " and ".join(rel) if rel else "") + "."
+        )
+        if subject in rank.best and not rank.tie:
+            out.append("That is the lowest of the controllers compared.")
+        elif subject in rank.best:
+            mates = [c for c in rank.best if c != subject]
+            out.append(
+                f"That ties for the lowest with {ph.names(mates)} (within {100 * ph.TIE:g} %)."
             )
-            s += (", " + " and ".join(rel)) if rel else ""
-            s += "."
-        best = min(vals, key=lambda c: vals[c])
-        if best == "passive":
-            s += (
-                f" The lowest is passive's ({fmt(vals[best], 3)} m/s²): no active controller "
+    if subject is None or subject not in rank.best:
+        if "passive" in rank.best and not rank.tie:
+            out.append(
+                f"The lowest is passive's ({ph.quantity(rank.low, unit)}): no active controller "
                 "improves on it here."
             )
-        elif passive and best != "af-afc":
-            s += (
-                f" The lowest is {esc(name_of(best))}'s, {fmt(vals[best], 3)} m/s² "
-                f"({fmt_pct(pct_change(vals[best], passive))} against passive)."
+        else:
+            out.append(f"The lowest: {ph.tie_phrase(rank, unit)}.")
+    if subject is not None:
+        sm, pm = m.get(subject, {}), m.get("passive", {})
+        if ph.is_number(sm.get("peak_susp_defl")):
+            txt = (
+                f"{ph.label(subject)}'s peak suspension travel is "
+                f"{ph.quantity(1000 * sm['peak_susp_defl'], 'mm')}"
             )
-        elif best == "af-afc":
-            s += " That is the lowest of the controllers compared."
-        defl = {c: v.get("peak_susp_defl") for c, v in m.items()}
-        if finite(defl.get("af-afc")) and finite(defl.get("passive")):
-            s += (
-                f" AF-AFC's peak suspension deflection is {fmt(1000 * defl['af-afc'], 3)} mm "
-                f"against passive's {fmt(1000 * defl['passive'], 3)} mm"
-            )
-            lift = m.get("af-afc", {}).get("lift_off_ratio")
-            lift_p = m.get("passive", {}).get("lift_off_ratio")
-            if finite(lift):
-                s += f"; its largest tyre unloading is {fmt(100 * lift, 3)} % of the static load"
-                s += " (the tyre leaves the road)" if lift >= 1 else ""
-                s += f" against passive's {fmt(100 * lift_p, 3)} %" if finite(lift_p) else ""
-            s += "."
-        out.append(s.strip())
+            if ph.is_number(sm.get("rattle_space_use")):
+                txt += f" ({ph.num(100 * sm['rattle_space_use'])} % of the rattle space)"
+            if ph.is_number(pm.get("peak_susp_defl")):
+                txt += f" against passive's {ph.quantity(1000 * pm['peak_susp_defl'], 'mm')}"
+            lift = sm.get("lift_off_ratio")
+            if ph.is_number(lift):
+                txt += f"; its largest tyre unloading is {ph.num(100 * lift)} % of the static load"
+                if lift >= 1:
+                    t_off = sm.get("lift_off_time")
+                    txt += " (the tyre leaves the road" + (
+                        f", for {ph.quantity(t_off, 's')})" if ph.is_number(t_off) else ")"
+                    )
+                if ph.is_number(pm.get("lift_off_ratio")):
+                    txt += f" against passive's {ph.num(100 * pm['lift_off_ratio'])} %"
+            out.append(txt + ".")
+    return " ".join(out)
+
+
+def _summary_sentences(study: Study, comps: list[Comparison], tuned_run: bool) -> list[str]:
+    out = [esc(t) for t in (road_sentence(cm) for cm in comps) if t]
+    for s in cc.settling(study):
+        if s.tuned == tuned_run:
+            out.append(esc(cc.settling_finding(s)))
     untuned = []
     for c in registry.headline_order():
         kind, why = _gains_kind(study, c, tuned_run)
@@ -234,29 +267,18 @@ def _summary_sentences(study: Study, comps: list[Comparison], tuned_run: bool) -
 
 
 def _tuning_sentences(study: Study, tuned_run: bool = False) -> list[str]:
+    """How each tuning ended, in the words of the console (:func:`cc.tuning_brief`)."""
     opt = study.optimize
     if opt is None:
         return []
-    ok, failed = [], []
-    for c, r in opt.controllers.items():
-        a, b = r.get("cost_initial"), r.get("cost_final")
-        costs = f"{a:.3f} to {b:.3f}" if finite(a) and finite(b) else "costs not recorded"
-        if r.get("success"):
-            ok.append(f"{esc(name_of(c))} ({costs})")
-        else:
-            why = r.get("message") or "no reason recorded"
-            failed.append(f"{esc(name_of(c))} ({esc(r.get('status'))}: {esc(why)})")
-    out = []
     cost = opt.result.get("config", {}).get("cost", "the cost")
-    if ok:
+    parts = [f"{esc(name_of(c))} {esc(cc.tuning_brief(r))}" for c, r in opt.controllers.items()]
+    out = [f"Tuning of {esc(cost)} (relative to passive, 1 = passive): " + "; ".join(parts) + "."]
+    failed = [c for c, r in opt.controllers.items() if outcome_word(r) != "succeeded"]
+    if failed and tuned_run:
         out.append(
-            f"Tuning of {esc(cost)} (relative to passive, 1 = passive) succeeded for "
-            + ", ".join(ok)
-            + "."
+            f"The numbers above of {esc(ph.names(failed))} are for their nominal (untuned) gains."
         )
-    if failed:
-        tail = ", so their numbers above are for the nominal (untuned) gains" if tuned_run else ""
-        out.append("Tuning did not succeed for " + "; ".join(failed) + tail + ".")
     return out
 
 
@@ -335,25 +357,34 @@ def _mc_findings(study: Study) -> tuple[str, list[str], list[str]] | None:
     summ = mc.summary
     run = summ.get("run", {})
     n = summ.get("n_points") or (mc.samples["sample"].nunique() if mc.samples is not None else None)
-    intro = f"Monte Carlo over {fmt(n)} sampled plants" + (
+    subject = subject_of(summ.get("groups", {}))
+    if subject is None or not ph.is_number(n):
+        return None
+    who = esc(name_of(subject))
+    intro = f"Monte Carlo over {ph.plural(int(n), 'sampled plant')}" + (
         f" ({esc(run.get('sampler'))} sampling, seed {esc(run.get('seed'))})" if run else ""
     )
-    intro += ": AF-AFC's RMS body acceleration against the other controllers on the same samples"
+    intro += f": {who}'s RMS body acceleration against the other controllers on the same samples"
+    refs = [r for r in registry.entry(subject).mc_references if r in summ.get("groups", {})]
     items = []
     better = worse = counted = 0
     for s in _mc_scenarios(study):
         parts = []
-        for ref in ("passive", "lqr"):
-            p = _pair(summ, s, "af-afc", ref, "rms_body_acc")
+        for ref in refs:
+            p = _pair(summ, s, subject, ref, "rms_body_acc")
             if p is None and mc.samples is not None:
-                p = _paired_from_samples(mc.samples, s, "af-afc", ref, "rms_body_acc")
-            if p is None or not finite(p.get("win_rate")):
+                p = _paired_from_samples(mc.samples, s, subject, ref, "rms_body_acc")
+            if p is None or not ph.is_number(p.get("win_rate")):
                 continue
             txt = f"lower than {esc(name_of(ref))}'s in {100 * p['win_rate']:.0f} % of the samples"
             lo, hi = p.get("diff_ci_low"), p.get("diff_ci_high")
-            if finite(p.get("mean_diff")):
-                txt += f" (mean difference {float(p['mean_diff']):+.3g} m/s²"
-                txt += f", 95 % CI {fmt(lo, 3)} to {fmt(hi, 3)})" if finite(lo) else ")"
+            if ph.is_number(p.get("mean_diff")):
+                txt += f" (mean difference {ph.num(p['mean_diff'])} m/s²"
+                txt += (
+                    f", 95 % CI {ph.num(lo)} to {ph.quantity(hi, 'm/s^2')})"
+                    if ph.is_number(lo) and ph.is_number(hi)
+                    else ")"
+                )
             parts.append(txt)
             if ref == "passive" and finite(hi) and finite(lo):
                 counted += 1
@@ -364,22 +395,22 @@ def _mc_findings(study: Study) -> tuple[str, list[str], list[str]] | None:
     if not items:
         return None
     closing = []
-    if counted:
+    if counted and "passive" in refs:
         verdict = (
-            "With 95 % confidence AF-AFC lowers the mean RMS body acceleration against passive "
-            f"on {better} of the {counted} scenarios"
+            f"With 95 % confidence {who} lowers the mean RMS body acceleration against passive "
+            f"on {better} of the {ph.plural(counted, 'scenario')}"
         )
         verdict += f" and raises it on {worse}." if worse else "."
         closing.append(verdict)
-    worst = _worst_exceedance(summ, "af-afc")
+    worst = _worst_exceedance(summ, subject)
     if worst is not None:
         s, name, e = worst
         ref = summ["groups"].get("passive", {}).get(s, {}).get("exceedance", {}).get(name, {})
         txt = (
-            f"AF-AFC's highest probability of exceeding a limit is {fmt(e['p'], 2)}, "
+            f"{who}'s highest probability of exceeding a limit is {ph.num(e['p'], 2)}, "
             f"for {esc(condition_text(e, name))} on the {esc(s)} scenario"
         )
-        txt += f" (passive: {fmt(ref['p'], 2)})." if finite(ref.get("p")) else "."
+        txt += f" (passive: {ph.num(ref['p'], 2)})." if ph.is_number(ref.get("p")) else "."
         closing.append(txt)
     unstable = _divergences(summ, ("unstable",))
     if unstable:

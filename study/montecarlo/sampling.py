@@ -541,9 +541,7 @@ def _resolve_limits(data: Any, nominal: PlantParams) -> Limits:
     if data is None:
         return Limits(travel=nominal.rattle_space)
     if not isinstance(data, dict):
-        raise UserError(
-            f"scatter.limits: must be a table ({', '.join(_LIMIT_KEYS)})"
-        )
+        raise UserError(f"scatter.limits: must be a table ({', '.join(_LIMIT_KEYS)})")
     vals = {"travel": nominal.rattle_space}
     for key, v in data.items():
         if key not in _LIMIT_KEYS:
