@@ -76,7 +76,9 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         command_module(name).register(sub, parents)
     if "run" in sub.choices:
         run = command_module("run").run
-        sub.choices["run"].set_defaults(func=functools.partial(run, execute=execute))
+        sub.choices["run"].set_defaults(
+            func=functools.partial(run, execute=execute, parse=parse_step)
+        )
     return parser
 
 
@@ -133,6 +135,12 @@ def main(argv: list[str] | None = None) -> int:
 
 def _signal_name(exc: BaseException) -> str:
     return "SIGTERM" if signals.exit_code(exc) == 143 else "SIGINT"
+
+
+def parse_step(argv: list[str]) -> argparse.Namespace:
+    """The parsed command line of a ``study run`` step (every default filled in; for the
+    sizes of the ETA)."""
+    return _parser_for(list(argv)).parse_args(argv)
 
 
 def execute(argv: list[str]) -> tuple[int, str]:

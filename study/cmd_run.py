@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 from suspension_study.study.cli_common import positive_float, positive_int
 from suspension_study.study.pipeline import Executor, StudySpec, run_study
@@ -119,6 +120,7 @@ def spec_from_args(args: argparse.Namespace) -> StudySpec:
     )
 
 
-def run(args: argparse.Namespace, execute: Executor) -> int:
-    """Run the study; ``execute`` runs one ``study`` command line (from :mod:`study.cli`)."""
-    return run_study(spec_from_args(args), execute)
+def run(args: argparse.Namespace, execute: Executor, parse: Any = None) -> int:
+    """Run the study; ``execute`` runs one ``study`` command line and ``parse`` parses one
+    (both from :mod:`study.cli`)."""
+    return run_study(spec_from_args(args), execute, parse)

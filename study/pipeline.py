@@ -50,6 +50,7 @@ from pathlib import Path
 from typing import Any
 
 from suspension_study.models.parameters import PARAMETER_SETS
+from suspension_study.study import eta
 from suspension_study.study.config import load_gains_file, load_params
 from suspension_study.study.errors import RunFailed, UserError
 from suspension_study.study.output import claim_out, discard_folder, versions, write_json
@@ -60,6 +61,12 @@ from suspension_study.study.report_builder import (
     machine_description,
 )
 from suspension_study.study.scenarios import DEFAULT_SCENARIOS, compare_args
+
+
+def _now() -> float:
+    """The clock of the step times and the ETA (wall time, s; a test replaces it)."""
+    return time.time()
+
 
 #: ``execute(argv) -> (exit code, one-line message)``: runs ``study ARGV``.
 Executor = Callable[[list[str]], tuple[int, str]]
@@ -482,24 +489,6 @@ def _report_reusable(folder: Path, key: str, pdf: bool) -> bool:
 # ------------------------------------------------------------------------------ progress
 
 
-def _previous_wall(folder: Path) -> float | None:
-    """Wall time of the step's last run (its .step.json), s, or None."""
-    rec = read_record(folder)
-    v = (rec or {}).get("wall_s")
-    return float(v) if isinstance(v, (int, float)) else None
-
-
-def _previous_wall_report(out: Path) -> float | None:
-    try:
-        steps = json.loads((out / RUN_RECORD).read_text()).get("steps", [])
-    except (OSError, json.JSONDecodeError, AttributeError):
-        return None
-    for st in steps:
-        if st.get("name") == "report" and isinstance(st.get("wall_s"), (int, float)):
-            return float(st["wall_s"])
-    return None
-
-
 def _clock(seconds: float) -> str:
     s = round(seconds)
     return (
@@ -510,33 +499,42 @@ def _clock(seconds: float) -> str:
 def progress_line(
     k: int,
     total: int,
-    started: float,
-    outcomes: list[StepOutcome],
-    remaining: list[Step],
-    estimates: dict[str, float | None],
+    elapsed: float,
+    remaining: list[eta.StepEstimate],
+    done: list[tuple[eta.StepEstimate, float]],
 ) -> str:
-    """``study run: step k/N, m:ss elapsed, ETA m:ss`` before step ``k``.
+    """``study run: step k/N, m:ss elapsed, ETA m:ss (...)`` before step ``k``.
 
-    The remaining time is the sum of the remaining steps' wall times in their last run
-    (``.step.json``; a step whose inputs are unchanged is reused in about no time, which
-    makes this an upper bound), and for a step never run before the mean of the steps run so
-    far in this run; without either the ETA is 'unknown'.
+    The ETA is :func:`study.eta.remaining_seconds`: the remaining steps' estimates (cached:
+    0; this machine's history; the size model), calibrated by the steps that ran.
     """
-    elapsed = time.time() - started
-    ran = [o.wall_s for o in outcomes if o.status in ("ran", "failed") and o.wall_s]
-    mean = sum(ran) / len(ran) if ran else None
-    eta = 0.0
-    unknown = False
-    for st in [*(s.name for s in remaining), "report"]:
-        est = estimates.get(st)
-        if est is None:
-            est = mean
-        if est is None:
-            unknown = True
-            break
-        eta += est
-    tail = "ETA unknown (first run)" if unknown else f"ETA {_clock(eta)} (from step times)"
-    return f"study run: step {k}/{total}, {_clock(elapsed)} elapsed, {tail}"
+    left = eta.remaining_seconds(remaining, done)
+    sources = eta.describe_sources(remaining)
+    f = eta.calibration(done)
+    cal = f"; x{f:.2g} as measured so far" if done and abs(f - 1) > 0.005 else ""
+    return (
+        f"study run: step {k}/{total}, {_clock(elapsed)} elapsed, ETA {_clock(left)} "
+        f"({sources}{cal})"
+    )
+
+
+def _account(
+    plan: dict[str, eta.StepEstimate],
+    done: list[tuple[eta.StepEstimate, float]],
+    history: Path | None,
+    name: str,
+    outcome: StepOutcome,
+) -> None:
+    """Book a finished step: a reused one costs nothing from now on, a run one calibrates
+    the remaining estimates and joins this machine's history."""
+    est = plan[name]
+    if outcome.status == "reused" or outcome.extra.get("reused") or not outcome.wall_s:
+        plan[name] = eta.StepEstimate(name, est.size, 0.0, "cached")
+        return
+    wall = float(outcome.wall_s or 0.0)
+    done.append((est, wall))
+    if outcome.status == "ran":
+        eta.record_history(history, name, est.size, wall)
 
 
 # ------------------------------------------------------------------------------ execution
@@ -644,16 +642,17 @@ def run_step(
             command,
             key,
             record.get("message", ""),
+            extra={"reused": True},
         )
     print(f"{label} {step.name}: running ...  ({command})", flush=True)
     prev = _aside(folder)
-    t0 = time.time()
+    t0 = _now()
     try:
         code, message = execute(argv)
     except BaseException:
         _restore(folder, prev)
         raise
-    wall = round(time.time() - t0, 3)
+    wall = round(_now() - t0, 3)
     problem = output_problem(folder, step.command) if code in (0, 1) else "exit code"
     if problem is not None:
         _restore(folder, prev)
@@ -703,7 +702,7 @@ def _write_run_record(
         {
             "command": shlex.join(["study", *argv]),
             "started_at": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
-            "wall_s": round(time.time() - started, 3),
+            "wall_s": round(_now() - started, 3),
             "versions": versions(),
             "commit": _PROVENANCE["commit"],
             "machine": _PROVENANCE["machine"],
@@ -781,7 +780,93 @@ class StudySpec:
     front_points: int | None = None
 
 
-def run_study(args: StudySpec, execute: Executor) -> int:
+def _step_argv(
+    step: Step, spec: StudySpec, out: Path, params_inputs: dict[str, str]
+) -> tuple[list[str] | None, dict[str, str]]:
+    """The command line and input digests of a step as it would run now (None: a step that
+    needs tuned gains while there are none)."""
+    gains_path = out / "optimize" / GAINS_FILE
+    argv = [step.command, *step.argv, "--params", spec.params]
+    inputs = dict(params_inputs)
+    if step.tuned and gains_path.is_file():
+        argv += ["--gains", str(gains_path)]
+        inputs["gains"] = gains_digest(gains_path)
+    elif step.needs_gains:
+        return None, inputs
+    return [*argv, "--out", str(out / step.name)], inputs
+
+
+def _reusable(folder: Path, command: str, key: str) -> bool:
+    """Whether :func:`run_step` would reuse the step's folder (same key, complete files)."""
+    record = read_record(folder)
+    return (
+        record is not None
+        and record.get("hash") == key
+        and record.get("exit_code") in (0, 1)
+        and output_problem(folder, command) is None
+    )
+
+
+def plan_estimates(
+    steps: list[Step],
+    spec: StudySpec,
+    out: Path,
+    params_inputs: dict[str, str],
+    skip: set[str],
+    again: set[str],
+    parse: Callable[[list[str]], Any] | None,
+) -> dict[str, eta.StepEstimate]:
+    """What each step (and the report) is expected to cost (:mod:`study.eta`).
+
+    A step is expected to be reused when its key matches its record now; a tuned step only
+    when the tuning is reused too (a new tuning writes new gains, a new key).
+    """
+    from suspension_study.models import registry
+    from suspension_study.models.sensors import SENSOR_PARTS
+
+    counts = {
+        "compared": len(registry.compared_names()),
+        "comparison": len(registry.comparison_names()),
+        "tunable": len(registry.tunable_names()),
+        "scenarios": len(DEFAULT_SCENARIOS) + 1,
+        "sensor_parts": len(SENSOR_PARTS),
+    }
+    history = eta.read_history(eta.history_path())
+    plan: dict[str, eta.StepEstimate] = {}
+    tuning_reused = True
+    for step in steps:
+        if step.name in skip:
+            plan[step.name] = eta.StepEstimate(step.name, 0.0, 0.0, "skipped")
+            continue
+        argv, inputs = _step_argv(step, spec, out, params_inputs)
+        args = None
+        if parse is not None and argv is not None:
+            with contextlib.suppress(SystemExit, Exception):
+                args = parse(argv)
+        size = eta.step_size(step.command, args, counts)
+        cached = (
+            argv is not None
+            and step.name not in again
+            and (tuning_reused or not step.tuned)
+            and _reusable(out / step.name, step.command, step_hash(argv, out, inputs))
+        )
+        if step.name == "optimize":
+            tuning_reused = cached
+        plan[step.name] = eta.estimate(step.name, step.command, size, cached, history)
+    every = all(e.source in ("cached", "skipped") for e in plan.values())
+    report_cached = every and "report" not in again and read_record(out / "report") is not None
+    if "report" in skip:
+        plan["report"] = eta.StepEstimate("report", 0.0, 0.0, "skipped")
+    else:
+        plan["report"] = eta.estimate("report", "report", 1.0, report_cached, history)
+    return plan
+
+
+def run_study(
+    args: StudySpec,
+    execute: Executor,
+    parse: Callable[[list[str]], Any] | None = None,
+) -> int:
     """Run (or reuse) every step of the study into ``args.out``, then build the report.
 
     Parameters
@@ -791,6 +876,9 @@ def run_study(args: StudySpec, execute: Executor) -> int:
     execute : callable
         ``execute(argv) -> (exit code, one-line message)`` runs ``study ARGV`` (the command
         line provides it: :func:`study.cli.execute`).
+    parse : callable, optional
+        ``parse(argv) -> argparse.Namespace`` of a step's command line (the real parser,
+        for the sizes of the ETA; without it the sizes assume the commands' defaults).
 
     Returns
     -------
@@ -823,16 +911,22 @@ def run_study(args: StudySpec, execute: Executor) -> int:
         params_inputs["params"] = file_digest(Path(args.params))
     gains_path = out / "optimize" / GAINS_FILE
     total = len(steps) + 1
-    started = time.time()
+    started = _now()
     _PROVENANCE.update(commit=git_commit(), machine=machine_description(), load=load_average())
     own_argv = own_command(args)
     outcomes: list[StepOutcome] = []
     print(f"study run: {total} steps into {out}/ ({args.params} parameters)", flush=True)
-    estimates = {st.name: _previous_wall(out / st.name) for st in steps}
-    estimates["report"] = _previous_wall_report(out)
+    plan = plan_estimates(steps, args, out, params_inputs, skip, again, parse)
+    done: list[tuple[eta.StepEstimate, float]] = []
+    history = eta.history_path()
+
+    def progress(k: int) -> str:
+        left = [plan[s.name] for s in steps[k - 1 :]] + [plan["report"]]
+        return progress_line(k, total, _now() - started, left, done)
+
     for k, step in enumerate(steps, start=1):
         label = f"[{k}/{total}]"
-        print(progress_line(k, total, started, outcomes, steps[k - 1 :], estimates), flush=True)
+        print(progress(k), flush=True)
         if step.name in skip:
             print(f"{label} skip {step.name} (--skip)", flush=True)
             outcomes.append(StepOutcome(step.name, "skipped", message="--skip"))
@@ -849,19 +943,21 @@ def run_study(args: StudySpec, execute: Executor) -> int:
             continue
         argv += ["--out", str(out / step.name)]
         key = step_hash(argv, out, inputs)
-        outcomes.append(
-            run_step(step, argv, out / step.name, key, inputs, step.name in again, label, execute)
+        outcome = run_step(
+            step, argv, out / step.name, key, inputs, step.name in again, label, execute
         )
+        outcomes.append(outcome)
+        _account(plan, done, history, step.name, outcome)
         _write_run_record(out, started, own_argv, outcomes)
     label = f"[{total}/{total}]"
-    print(progress_line(total, total, started, outcomes, [], estimates), flush=True)
+    print(progress(len(steps) + 1), flush=True)
     if "report" in skip:
         print(f"{label} skip report (--skip)")
         outcomes.append(StepOutcome("report", "skipped", message="--skip"))
         _write_run_record(out, started, own_argv, outcomes)
     else:
         _write_run_record(out, started, own_argv, outcomes)
-        t0 = time.time()
+        t0 = _now()
         report_key = _report_key(out, not args.no_pdf)
         try:
             if "report" not in again and _report_reusable(
@@ -874,8 +970,9 @@ def run_study(args: StudySpec, execute: Executor) -> int:
                 written = build_report(out, out / "report", pdf=not args.no_pdf)
                 claim_out(out / "report", "report").adopt(files=[STEP_RECORD])
                 write_json(out / "report" / STEP_RECORD, {"step": "report", "hash": report_key})
-                wall = round(time.time() - t0, 3)
+                wall = round(_now() - t0, 3)
                 outcomes.append(StepOutcome("report", "ran", 0, wall, hash=report_key))
+                _account(plan, done, history, "report", outcomes[-1])
                 print(f"{label} report: wrote {', '.join(str(p) for p in written)}", flush=True)
         except (UserError, RunFailed) as exc:
             print(
@@ -884,11 +981,11 @@ def run_study(args: StudySpec, execute: Executor) -> int:
                 flush=True,
             )
             outcomes.append(
-                StepOutcome("report", "failed", 1, round(time.time() - t0, 3), message=str(exc))
+                StepOutcome("report", "failed", 1, round(_now() - t0, 3), message=str(exc))
             )
         _write_run_record(out, started, own_argv, outcomes)
     failed = [o for o in outcomes if o.status == "failed"]
-    wall = time.time() - started
+    wall = _now() - started
     if failed:
         names = ", ".join(f"{o.name} (exit {o.exit_code})" for o in failed)
         print(f"study run: finished in {wall:.0f} s; failed steps: {names}")

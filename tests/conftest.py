@@ -8,9 +8,28 @@ docstring, saying why. ``-m "not regression"`` runs only the reference checks.
 
 from __future__ import annotations
 
+import os
+
+import pytest
+
 
 def pytest_configure(config) -> None:
     config.addinivalue_line(
         "markers",
         "regression: pins the code's own earlier output (not an independent reference)",
     )
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _step_history(tmp_path_factory):
+    """``study run``'s step-time history (study/eta.py) goes to a temporary file: the tests
+    never write into the user's ``~/.cache``, and a developer's history never changes what
+    a test's ETA says."""
+    key = "SUSPENSION_STUDY_HISTORY"
+    old = os.environ.get(key)
+    os.environ[key] = str(tmp_path_factory.mktemp("history") / "step-times.json")
+    yield
+    if old is None:
+        os.environ.pop(key, None)
+    else:
+        os.environ[key] = old
