@@ -33,3 +33,22 @@ def _step_history(tmp_path_factory):
         os.environ.pop(key, None)
     else:
         os.environ[key] = old
+
+
+@pytest.fixture(scope="session")
+def quick_study(tmp_path_factory) -> dict:
+    """One complete quick study (``study run --quick``) with its report, shared by the
+    modules that read it (tests/test_report.py, tests/test_report_sentences.py)."""
+    import contextlib
+    import io
+
+    from suspension_study.study.cli import main
+
+    root = tmp_path_factory.mktemp("study") / "study"
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(["run", "--quick", "--out", str(root)])
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else 1
+    return {"root": root, "code": int(code), "out": out.getvalue(), "err": err.getvalue()}

@@ -45,9 +45,9 @@ STEP_FOLDERS = (
     "compare-tuned-bump",
     "linear",
 )
-#: The steps after montecarlo (step 11) and their numbers; the report is step 14.
-SENSOR_STEPS = {"sensors-compare": 12, "sensors-linear": 13}
-N_STEPS = 14
+#: The steps after montecarlo (step 11) and their numbers; the report is step 15.
+SENSOR_STEPS = {"sensors-compare": 12, "sensors-linear": 13, "tradeoff": 14}
+N_STEPS = 15
 
 #: Caption fragments of the figures every complete quick study must have, with counts.
 FIGURES = {
@@ -92,11 +92,9 @@ def run_main(argv: list[str]) -> tuple[int, str, str]:
 
 
 @pytest.fixture(scope="module")
-def study(tmp_path_factory) -> dict:
-    """A complete quick study with its report."""
-    root = tmp_path_factory.mktemp("study") / "study"
-    code, out, err = run_main(["run", "--quick", "--out", str(root)])
-    return {"root": root, "code": code, "out": out, "err": err}
+def study(quick_study) -> dict:
+    """A complete quick study with its report (tests/conftest.py: one per session)."""
+    return quick_study
 
 
 def has_montecarlo() -> bool:
@@ -262,6 +260,8 @@ def test_second_run_reuses_steps_also_after_moving_the_folder(study, tmp_path):
     for name in [*STEP_FOLDERS, *SENSOR_STEPS]:
         assert f"reuse {name} (inputs unchanged" in out, out
     assert "running" not in out
+    # every step cached: the ETA says so and is zero from the first line (issue 28)
+    assert re.search(rf"step 1/{N_STEPS}, \d+:\d\d elapsed, ETA 0:00 \({N_STEPS} cached\)", out)
     # nothing changed: the report is reused too, and never rebuilt half
     reuse = f"[{N_STEPS}/{N_STEPS}] reuse report (its result files and code are unchanged)"
     assert reuse in out, out
@@ -280,7 +280,7 @@ def test_second_run_reuses_steps_also_after_moving_the_folder(study, tmp_path):
             "0.8",
             "--skip",
             "force,optimize,compare-tuned,compare-nominal-sine,compare-nominal-iso8608,"
-            "linear,montecarlo,sensors,report",
+            "linear,montecarlo,sensors,tradeoff,report",
         ]
     )
     assert "compare-nominal-step: running ..." in out
