@@ -45,6 +45,8 @@ from suspension_study.study import cli
 from suspension_study.study.force_tracking import run_force_tracking
 from suspension_study.study.runs import RunSettings, run_controller
 
+from tests import fdcheck
+
 PAPER = get_params("paper")
 PARAM_SET_NAMES = tuple(PARAMETER_SETS)  # ('paper', 'alleyne1995')
 TS = 1e-3
@@ -230,9 +232,8 @@ def test_update_is_steepest_descent_step(m, n, seed):
 
     - AD: 1e-12. The two are the same mathematical quantity evaluated in different
       operation orders, so they differ by rounding only (measured 1.05e-14).
-    - FD: 1e-6. Central differences with h = 1e-6 have truncation error h^2/6 |e'''|
-      (~1e-11 here, |e'''| grows like 1/sigma^3) and rounding error ~eps |e| / h ~ 1e-10;
-      1e-6 is a comfortable bound above both (measured 2.0e-10).
+    - FD: the central differences' own error, measured at each point from the steps h,
+      2h and h/2 (h = 1e-6; tests/fdcheck.py), times 3.
     """
     rng = np.random.default_rng(seed)
     _, u_fun = fuzzy_functions(m, n)
@@ -254,14 +255,8 @@ def test_update_is_steepest_descent_step(m, n, seed):
             f, _ = ts_numpy(x, *split_theta(th, m, n))
             return 0.5 * (f - d) ** 2
 
-        h = 1e-6
-        grad_fd = np.empty_like(theta)
-        for k in range(theta.size):
-            tp, tm = theta.copy(), theta.copy()
-            tp[k] += h
-            tm[k] -= h
-            grad_fd[k] = (e_num(tp) - e_num(tm)) / (2 * h)
-        assert np.max(np.abs(step - (-rate * grad_fd))) <= 1e-6 * scale
+        grad_fd, err = fdcheck.with_error(e_num, theta, np.full(theta.size, 1e-6))
+        fdcheck.assert_matches(-step / rate, grad_fd.ravel(), err.ravel())
 
 
 def test_update_projections_hold_for_a_big_step():

@@ -23,6 +23,8 @@ from suspension_study.models.margins_symbolic import (
 from suspension_study.models.parameters import get_params
 from suspension_study.models.smooth import CLIP_WIDTH, smooth_clip
 
+from tests import fdcheck
+
 PARAMS = get_params("paper")
 
 #: Gain points (changes from the nominal gains) with well-damped closed loops (zeta > 0.1),
@@ -95,45 +97,27 @@ def test_margin_gradients_match_central_differences(name, gains):
     """Exact Jacobian (AD through the loop matrices, eigenvector formula for the poles)
     against central differences, with a bound taken from the differences' own error.
 
-    Each entry is differenced at the relative steps h, 2h and h/2 (h = 1e-5). The central
-    difference D(h) has a truncation error O(h^2), which D(h) - D(2h) measures (three times
-    it), and a rounding error O(eps |f|/h), which D(h) - D(h/2) measures (the damping row,
-    from eigenvalues, is rounding-limited: its error grows as h shrinks). So the error of
-    D(h) is below ``err = max(|D(h) - D(2h)|, |D(h) - D(h/2)|)`` and the test asks
-    |AD - D(h)| <= 3 err + 1e-12 of the row's largest entry (the floor for entries whose
-    three differences agree to the last digit). ``err`` itself must stay below 1e-3 of the
-    row's largest entry, so that the bound still tells a right Jacobian from a wrong one
-    (a missing transpose or conjugate gives errors of O(1) of that entry).
+    Each entry is differenced at the relative steps h, 2h and h/2 (h = 1e-5) and judged by
+    the measured truncation and rounding error of D(h) (tests/fdcheck.py; the damping row,
+    from eigenvalues, is rounding-limited: its error grows as h shrinks). The measured
+    error itself must stay below 1e-3 of the row's largest entry, so that the bound still
+    tells a right Jacobian from a wrong one (a missing transpose or conjugate gives errors
+    of O(1) of that entry).
     """
     loop, g, me, fun = _functions(name)
     jac = ca.Function("j", [g], [ca.jacobian(me.constraints, g)])
     gv = loop.controller.gain_vector(gains)
     j_ad = np.array(jac(gv))
-
-    def central(rel: float) -> np.ndarray:
-        d = np.zeros_like(j_ad)
-        for i in range(gv.size):
-            # relative step: the compensation's leakage gain is 6.6e-10 m/(s Pa), where an
-            # absolute step would change the loop by orders of magnitude
-            h = rel * (abs(gv[i]) if gv[i] != 0 else 1.0)
-            up, dn = gv.copy(), gv.copy()
-            up[i] += h
-            dn[i] -= h
-            d[:, i] = (np.array(fun(up)[0]).ravel() - np.array(fun(dn)[0]).ravel()) / (2 * h)
-        return d
-
-    d_h, d_2h, d_half = central(1e-5), central(2e-5), central(5e-6)
+    # relative steps: the compensation's leakage gain is 6.6e-10 m/(s Pa), where an absolute
+    # step would change the loop by orders of magnitude
+    h = 1e-5 * np.where(gv != 0, np.abs(gv), 1.0)
+    d_h, err = fdcheck.with_error(lambda x: np.array(fun(x)[0]).ravel(), gv, h)
     # the tuning differentiates with respect to the tunable gains only; the designed,
     # non-tunable compensation constants (ff_leak = 6.6e-10 with a derivative ~1e14 times
     # larger than the others) are left out
     cols = [i for i, s in enumerate(loop.controller.gains) if s.tunable]
-    j_ad, d_h, d_2h, d_half = (m[:, cols] for m in (j_ad, d_h, d_2h, d_half))
-    err = np.maximum(np.abs(d_h - d_2h), np.abs(d_h - d_half))
-    scale = np.max(np.abs(d_h), axis=1, keepdims=True)
-    assert np.all(scale > 0)
-    assert np.max(err / scale) < 1e-3, "the central differences are too coarse to judge by"
-    bound = 3 * err + 1e-12 * scale
-    assert np.all(np.abs(j_ad - d_h) <= bound), np.max(np.abs(j_ad - d_h) / bound)
+    assert np.all(np.max(np.abs(d_h[:, cols]), axis=1) > 0)
+    fdcheck.assert_matches(j_ad[:, cols], d_h[:, cols], err[:, cols])
 
 
 def test_unstable_loop_violates_damping():

@@ -24,6 +24,8 @@ from suspension_study.optimizers.result import FEAS_TOL
 from suspension_study.study.cli import main
 from suspension_study.study.output import claim_out
 
+from tests import fdcheck
+
 PARAMS = get_params("paper")
 
 
@@ -45,13 +47,14 @@ def _problem(name: str, duration: float = 1.0, tune: tuple[str, ...] | None = No
 
 @pytest.mark.parametrize("name", ["skyhook", "af-afc"])
 def test_ad_gradient_matches_central_differences(name):
-    """Cost and constraint Jacobian from CasADi AD vs central finite differences.
+    """Cost and constraint Jacobian from CasADi AD vs central finite differences, judged by
+    the differences' own error (tests/fdcheck.py: steps h, 2h and h/2).
 
-    Tolerance 1e-4 relative (issue 4). Step h = 1e-6 in the scaled variables: truncation
-    ~h^2 f'''/6 ~ 1e-12 and rounding ~eps |f|/h ~ 1e-10. The clipped signals (valve current,
-    fuzzy inputs, projections) make the functions piecewise smooth, and a difference that
-    straddles a kink is wrong by O(1): at the af-afc start, h = 1e-5 straddles one in H
-    (8 % error on one lift-off entry) while h = 1e-6 does not (measured 1e-8).
+    Step h = 1e-6 in the scaled variables. The clipped signals (valve current, fuzzy inputs,
+    projections) make the functions piecewise smooth, and a difference that straddles a
+    kink is wrong by O(1): at the af-afc start, h = 1e-5 straddles one in H (8 % error on
+    one lift-off entry) while h = 1e-6 does not; such a straddle shows as a large measured
+    error (D(2h) far from D(h)) and fails the "too coarse" check instead of passing.
     """
     prob, loop, passive = _problem(name)
     parts = build_nlp(prob, loop, passive)
@@ -61,16 +64,8 @@ def test_ad_gradient_matches_central_differences(name):
     )
     z0 = prob.start_z()
     j_ad = np.array(jac(z0))
-    h = 1e-6
-    j_fd = np.column_stack(
-        [
-            (np.array(f(z0 + h * e)).ravel() - np.array(f(z0 - h * e)).ravel()) / (2 * h)
-            for e in np.eye(z0.size)
-        ]
-    )
-    scale = np.max(np.abs(j_ad), axis=1, keepdims=True)
-    rel = np.max(np.abs(j_fd - j_ad) / np.where(scale > 0, scale, 1.0))
-    assert rel < 1e-4, rel
+    d_h, err = fdcheck.with_error(lambda z: np.array(f(z)).ravel(), z0, np.full(z0.size, 1e-6))
+    fdcheck.assert_matches(j_ad, d_h, err)
 
 
 def _start_is_feasible(prob, loop, passive) -> bool:

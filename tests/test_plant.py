@@ -201,7 +201,9 @@ def hydraulic_rhs(params, i_v: float):
     return rhs
 
 
-def reference_force_loop(params, t: np.ndarray, ref: np.ndarray, gains: dict) -> dict:
+def reference_force_loop(
+    params, t: np.ndarray, ref: np.ndarray, gains: dict, rtol: float = 1e-10
+) -> dict:
     """Hybrid reference: discrete PI (held over each sample) + Radau between samples.
 
     PI as documented in models/controllers.py: command saturated to +-f_max,
@@ -226,7 +228,7 @@ def reference_force_loop(params, t: np.ndarray, ref: np.ndarray, gains: dict) ->
     ts = t[1] - t[0]
     rhs0 = hydraulic_rhs(params, 0.0)  # accelerations do not depend on the valve current
     # atol per state: 1e-12 m, 1e-11 m/s, 1e-3 Pa, 1e-13 m (about 1e-9 of each signal's size)
-    atol = np.array([1e-12, 1e-11, 1e-12, 1e-11, 1e-3, 1e-13])
+    atol = np.array([1e-12, 1e-11, 1e-12, 1e-11, 1e-3, 1e-13]) * (rtol / 1e-10)
     s = np.zeros(6)
     q = 0.0
     rows = []
@@ -249,7 +251,7 @@ def reference_force_loop(params, t: np.ndarray, ref: np.ndarray, gains: dict) ->
         q = min(max(q + ki * ts * e_n, -1.0), 1.0)
         rows.append((s[0], f_a, i_v))
         sol = solve_ivp(
-            hydraulic_rhs(params, i_v), (t[k], t[k + 1]), s, method="Radau", rtol=1e-10, atol=atol
+            hydraulic_rhs(params, i_v), (t[k], t[k + 1]), s, method="Radau", rtol=rtol, atol=atol
         )
         assert sol.success, sol.message
         s = sol.y[:, -1]
@@ -268,36 +270,11 @@ def force_command(kind: str, t: np.ndarray) -> np.ndarray:
     )
 
 
-#: Relative RMS bound per (parameter set, command, signal), about 3-4x the value measured
-#: when the test was written (casadi 3.6, scipy 1.16 Radau rtol 1e-10), so a model or PI
-#: difference far below the old single 1e-4 bound is caught. The realistic bug this must
-#: catch: the PI integrator updated before it is used (q <- q + Ki Ts e_n, then
-#: u_n = Kp e_n + q) changes the force by a relative 5.9e-5 on the paper sine, which passed
-#: 1e-4; here it fails the sine bounds by four orders of magnitude.
-FORCE_LOOP_TOL = {
-    # measured: force 2.5e-9, zs 2.0e-9 (RK4 h = 0.25 ms error on a smooth command)
-    ("paper", "sine"): {"force": 1e-8, "zs": 1e-8},
-    # measured: force 2.3e-5 (RK4 error after the -2000 N command jump, falls with more
-    # sub-steps, see the docstring), zs 2.4e-7
-    ("paper", "saturating"): {"force": 5e-5, "zs": 1e-6},
-    # measured: force 3.6e-8, zs 4.1e-10
-    ("alleyne1995", "sine"): {"force": 1e-7, "zs": 2e-9},
-    # measured: force 2.7e-7, zs 1.2e-9
-    ("alleyne1995", "saturating"): {"force": 1e-6, "zs": 5e-9},
-}
-
-
-#: The same for the designed loop with the load-flow compensation (measured values in the
-#: comments, bound about 3x).
-#: The compensation is written again in the reference from docs/MODEL.md, so a wrong sign or
-#: constant in it (a 1 % error of ff_flow changes the force by ~1e-3 relative) fails by
-#: orders of magnitude.
-DESIGNED_LOOP_TOL = {
-    ("paper", "sine"): {"force": 2e-9, "zs": 1e-8},  # measured 4.4e-10, 2.0e-9
-    ("paper", "saturating"): {"force": 1e-7, "zs": 3e-9},  # measured 3.9e-8, 6.9e-10
-    ("alleyne1995", "sine"): {"force": 6e-8, "zs": 3e-10},  # measured 2.0e-8, 6.8e-11
-    ("alleyne1995", "saturating"): {"force": 3e-7, "zs": 1e-9},  # measured 9.1e-8, 2.4e-10
-}
+#: The reference's own error, relative RMS: its Radau tolerance rtol = 1e-10 with a factor 10
+#: for the accumulation over the run. Measured when written: the reference at rtol = 1e-9
+#: differs from the one at 1e-10 by at most 1.0e-9 on the force (the paper's saturating
+#: case; 1e-13 to 1.4e-10 in the others), so the 1e-10 reference is within about 1e-10.
+REFERENCE_ERROR = 10 * 1e-10
 
 
 @pytest.mark.parametrize("design", ["paper-loop", "designed"])
@@ -306,13 +283,19 @@ DESIGNED_LOOP_TOL = {
 def test_force_loop_matches_radau_reference(set_name: str, kind: str, design: str) -> None:
     """'force-tracking' closed loop (RK4, 4 sub-steps) == Python hybrid reference (Radau).
 
-    0.5 s, zero road, 1 kHz control. Tolerance: relative RMS error of force and zs below
-    the per-case bound of :data:`FORCE_LOOP_TOL` (3-4x the measured value). Measured: sine
-    2.5e-9 (paper) / 3.6e-8 (alleyne1995) on the force; saturating 2.3e-5 (paper) / 2.7e-7
-    on the force, below 2.4e-7 on zs. The paper's 2.3e-5 is RK4 error of the simulator
-    after the -2000 N command jump at 0.3 s (the valve swings through x_v = 0 at full
-    current): it falls to 5.5e-6 / 2.0e-6 / 3.8e-7 with 8 / 16 / 32 sub-steps, so it is
-    discretisation error, not a model difference.
+    0.5 s, zero road, 1 kHz control. The two differ by the simulator's RK4 error and the
+    reference's own error; both are bounded here, not pinned: the RK4 error of the 4-sub-step
+    run is below ``|y(4) - y(8)|`` times 1 / (1 - 2^-p) for a method of order p, which is at
+    most 3 for p >= 0.6 (RK4 is of order 4 on the smooth parts; around the valve's swing
+    through x_v = 0 after the paper's -2000 N command jump it converges like order 2:
+    2.3e-5, 5.5e-6, 2.0e-6 with 4, 8, 16 sub-steps), and the reference's error is
+    :data:`REFERENCE_ERROR`. The test asks the relative RMS error of force and zs to stay
+    below ``3 |y(4) - y(8)| + REFERENCE_ERROR`` (measured: the error equals |y(4) - y(8)| to
+    within 40 %, from 6.8e-11 to 2.3e-5). The realistic bug this must catch: the PI
+    integrator updated before it is used (q <- q + Ki Ts e_n, then u_n = Kp e_n + q)
+    changes the force by a relative 5.9e-5 on the paper sine, where the bound is 8e-9; a
+    wrong sign or constant in the compensation (a 1 % error of ff_flow changes the force by
+    ~1e-3 relative) fails by orders of magnitude.
     """
     params = get_params(set_name)
     road = make_road("step", 0.5, DT, height=0.0)  # zero road
@@ -325,6 +308,7 @@ def test_force_loop_matches_radau_reference(set_name: str, kind: str, design: st
         gains["K_ff"] = loop.controller.default_gains()["K_ff"]
         assert gains["K_ff"] > 0
     res = simulate(loop, road, params, gains, ref=ref)
+    finer = simulate(make_loop("force-tracking", params, n_sub=8), road, params, gains, ref=ref)
     expected = reference_force_loop(params, road.t, ref, gains)
 
     if kind == "saturating" and design == "paper-loop":  # the PI's saturations are exercised
@@ -334,10 +318,8 @@ def test_force_loop_matches_radau_reference(set_name: str, kind: str, design: st
         np.testing.assert_allclose(res["force_cmd"].max(), gains["f_max"], rtol=1e-12)
     for name in ("force", "zs"):
         err = rel_rms(res[name], expected[name])
-        tol = (FORCE_LOOP_TOL if design == "paper-loop" else DESIGNED_LOOP_TOL)[(set_name, kind)][
-            name
-        ]
-        assert err < tol, f"{set_name} {kind} {name}: relative RMS error {err:.3g} >= {tol:g}"
+        tol = 3 * rel_rms(res[name], finer[name]) + REFERENCE_ERROR
+        assert err < tol, f"{set_name} {kind} {name}: relative RMS error {err:.3g} >= {tol:.3g}"
 
 
 # ------------------------------------------------------------------ smooth vs exact valve
