@@ -423,7 +423,7 @@ def test_cli_linear_all_writes_files(tmp_path, capsys):
     assert cli.main(["linear", "--controller", "all", "--points", "60", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     for name in CONTROLLER_NAMES:
-        assert f"{name} (paper, at initial)" in text
+        assert f"{name}: linearised at rest (the initial state: static equilibrium" in text
     assert text.count("verdict:") == 5
     for f in ("poles.csv", "margins.json", "bode.csv", "bode.png", "poles.png", "manifest.json"):
         assert (out / f).is_file(), f
@@ -450,7 +450,8 @@ def test_cli_linear_at_end_of_road(tmp_path, capsys):
     margins = json.loads((out / "margins.json").read_text())
     op = margins["af"]["operating_point"]
     assert op["at"] == "end-of:step" and op["residual"] < lin.EQUILIBRIUM_TOL
-    assert "af (paper, at end-of:step)" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "af: linearised at the learning states reached at the end of the step road" in text
 
 
 # --------------------------------------------------------------------------- batched summaries

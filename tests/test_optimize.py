@@ -576,20 +576,26 @@ def test_progress_line_interprets_an_iteration():
     assert "(infeasible" in p.line(3, 1.02, 0.5) and "2.0 % worse than passive" in p.line(
         3, 1.02, 0.5
     )
+    assert p.line(3, 0.92, 0.0).startswith("   skyhook iter   3")  # which tuning it is
 
 
-def test_tuning_side_by_side_in_processes_gives_the_same_results():
+def test_tuning_side_by_side_in_processes_gives_the_same_results(capfd):
     """tune_many with two worker processes returns, per controller, exactly the gains and
-    costs of the serial run (each job is the same deterministic tune_one call)."""
+    costs of the serial run (each job is the same deterministic tune_one call), and every
+    iteration line the two interleave names its controller (issue 28)."""
     from suspension_study.study.runs import RunSettings
     from suspension_study.study.tuning import SolverOptions, TuningConfig, tune_many
 
     settings = RunSettings(params=PARAMS)
     cfg = TuningConfig(duration=0.8)
-    opts = SolverOptions(max_iter=3, quiet=True, margin_plants=0)
+    opts = SolverOptions(max_iter=3, quiet=False, margin_plants=0)
     names = ["skyhook", "lqr"]
     serial = {n: r for n, r, _, _ in tune_many(names, settings, cfg, opts, workers=1)}
+    capfd.readouterr()
     parallel = {n: r for n, r, _, _ in tune_many(names, settings, cfg, opts, workers=2)}
+    lines = [x for x in capfd.readouterr().out.splitlines() if " iter " in x]
+    assert lines and all(x.split()[0] in names for x in lines), lines[:5]
+    assert {x.split()[0] for x in lines} == set(names)
     assert set(parallel) == set(names)
     for n in names:
         assert parallel[n].gains == serial[n].gains
