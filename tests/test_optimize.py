@@ -24,6 +24,8 @@ from suspension_study.optimizers.result import FEAS_TOL
 from suspension_study.study.cli import main
 from suspension_study.study.output import claim_out
 
+from tests import fdcheck
+
 PARAMS = get_params("paper")
 
 
@@ -45,13 +47,14 @@ def _problem(name: str, duration: float = 1.0, tune: tuple[str, ...] | None = No
 
 @pytest.mark.parametrize("name", ["skyhook", "af-afc"])
 def test_ad_gradient_matches_central_differences(name):
-    """Cost and constraint Jacobian from CasADi AD vs central finite differences.
+    """Cost and constraint Jacobian from CasADi AD vs central finite differences, judged by
+    the differences' own error (tests/fdcheck.py: steps h, 2h and h/2).
 
-    Tolerance 1e-4 relative (issue 4). Step h = 1e-6 in the scaled variables: truncation
-    ~h^2 f'''/6 ~ 1e-12 and rounding ~eps |f|/h ~ 1e-10. The clipped signals (valve current,
-    fuzzy inputs, projections) make the functions piecewise smooth, and a difference that
-    straddles a kink is wrong by O(1): at the af-afc start, h = 1e-5 straddles one in H
-    (8 % error on one lift-off entry) while h = 1e-6 does not (measured 1e-8).
+    Step h = 1e-6 in the scaled variables. The clipped signals (valve current, fuzzy inputs,
+    projections) make the functions piecewise smooth, and a difference that straddles a
+    kink is wrong by O(1): at the af-afc start, h = 1e-5 straddles one in H (8 % error on
+    one lift-off entry) while h = 1e-6 does not; such a straddle shows as a large measured
+    error (D(2h) far from D(h)) and fails the "too coarse" check instead of passing.
     """
     prob, loop, passive = _problem(name)
     parts = build_nlp(prob, loop, passive)
@@ -61,16 +64,8 @@ def test_ad_gradient_matches_central_differences(name):
     )
     z0 = prob.start_z()
     j_ad = np.array(jac(z0))
-    h = 1e-6
-    j_fd = np.column_stack(
-        [
-            (np.array(f(z0 + h * e)).ravel() - np.array(f(z0 - h * e)).ravel()) / (2 * h)
-            for e in np.eye(z0.size)
-        ]
-    )
-    scale = np.max(np.abs(j_ad), axis=1, keepdims=True)
-    rel = np.max(np.abs(j_fd - j_ad) / np.where(scale > 0, scale, 1.0))
-    assert rel < 1e-4, rel
+    d_h, err = fdcheck.with_error(lambda z: np.array(f(z)).ravel(), z0, np.full(z0.size, 1e-6))
+    fdcheck.assert_matches(j_ad, d_h, err)
 
 
 def _start_is_feasible(prob, loop, passive) -> bool:
@@ -581,20 +576,26 @@ def test_progress_line_interprets_an_iteration():
     assert "(infeasible" in p.line(3, 1.02, 0.5) and "2.0 % worse than passive" in p.line(
         3, 1.02, 0.5
     )
+    assert p.line(3, 0.92, 0.0).startswith("   skyhook iter   3")  # which tuning it is
 
 
-def test_tuning_side_by_side_in_processes_gives_the_same_results():
+def test_tuning_side_by_side_in_processes_gives_the_same_results(capfd):
     """tune_many with two worker processes returns, per controller, exactly the gains and
-    costs of the serial run (each job is the same deterministic tune_one call)."""
+    costs of the serial run (each job is the same deterministic tune_one call), and every
+    iteration line the two interleave names its controller (issue 28)."""
     from suspension_study.study.runs import RunSettings
     from suspension_study.study.tuning import SolverOptions, TuningConfig, tune_many
 
     settings = RunSettings(params=PARAMS)
     cfg = TuningConfig(duration=0.8)
-    opts = SolverOptions(max_iter=3, quiet=True, margin_plants=0)
+    opts = SolverOptions(max_iter=3, quiet=False, margin_plants=0)
     names = ["skyhook", "lqr"]
     serial = {n: r for n, r, _, _ in tune_many(names, settings, cfg, opts, workers=1)}
+    capfd.readouterr()
     parallel = {n: r for n, r, _, _ in tune_many(names, settings, cfg, opts, workers=2)}
+    lines = [x for x in capfd.readouterr().out.splitlines() if " iter " in x]
+    assert lines and all(x.split()[0] in names for x in lines), lines[:5]
+    assert {x.split()[0] for x in lines} == set(names)
     assert set(parallel) == set(names)
     for n in names:
         assert parallel[n].gains == serial[n].gains
