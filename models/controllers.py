@@ -74,6 +74,10 @@ class GainSpec:
         Whether the value must be >= 0.
     scale : {'log', 'linear'}
         How the optimiser scales this decision variable.
+    derived : bool
+        An entry computed from other gains by the controller's :class:`Derivation` (the
+        matrices of a designed state-space law): part of the gain vector, never given by a
+        user, never tuned directly nor written to a gains file.
     """
 
     name: str
@@ -86,6 +90,153 @@ class GainSpec:
     positive: bool = False
     nonnegative: bool = True
     scale: str = "log"
+    derived: bool = False
+
+
+class Derivation:
+    """How a controller's derived gains follow from its design gains.
+
+    A designed law (the H-infinity controller's realisation, the LQG's Kalman filter) is a
+    set of numbers computed from a few design gains by a numerical design (``hinfsyn``, a
+    Riccati equation), not by an expression CasADi can differentiate. The numbers are entries
+    of the gain vector like any gain (the step stays a Function of a symbolic ``g``); this
+    object computes them, numerically (:meth:`values`) and, for tuning, as a CasADi
+    Function of the design gains being tuned with a central-difference Jacobian
+    (:meth:`function`).
+
+    Subclasses implement :meth:`values` and set :attr:`fd_step` (justified by their design's
+    noise and smoothness).
+
+    Attributes
+    ----------
+    inputs : tuple of str
+        The design gains the derived entries depend on.
+    outputs : tuple of str
+        The derived gains, in the order :meth:`values` returns them.
+    """
+
+    #: Central-difference step per input, relative to ``max(|value|, fd_floor)``.
+    fd_step: float = 1e-4
+    #: Absolute floor of the finite-difference scale (inputs near zero).
+    fd_floor: float = 1e-3
+
+    def __init__(self, inputs: tuple[str, ...], outputs: tuple[str, ...]) -> None:
+        self.inputs = tuple(inputs)
+        self.outputs = tuple(outputs)
+        self._functions: dict[tuple, ca.Function] = {}
+        self._jacobians: dict[tuple, np.ndarray] = {}
+
+    def values(self, design: np.ndarray) -> np.ndarray:
+        """The derived entries (order :attr:`outputs`) for the design gains ``design``."""
+        raise NotImplementedError
+
+    def align(self, values: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        """``values`` in the coordinates of ``reference`` (the finite differences need one
+        realisation of nearby designs); identity unless a subclass realises in coordinates
+        that may flip."""
+        return values
+
+    def jacobian(self, design: np.ndarray, free: tuple[int, ...] | None = None) -> np.ndarray:
+        """Central differences of :meth:`values` with respect to the inputs ``free`` (all by
+        default): ``len(outputs) x len(free)``; the last few are cached."""
+        design = np.asarray(design, float)
+        free = tuple(range(len(self.inputs))) if free is None else tuple(free)
+        key = (design.tobytes(), free)
+        hit = self._jacobians.get(key)
+        if hit is not None:
+            return hit
+        base = self.values(design)
+        jac = np.zeros((len(self.outputs), len(free)))
+        for col, j in enumerate(free):
+            h = self.fd_step * max(abs(design[j]), self.fd_floor)
+            up, down = design.copy(), design.copy()
+            up[j] += h
+            down[j] -= h
+            vu = self.align(self.values(up), base)
+            vd = self.align(self.values(down), base)
+            jac[:, col] = (vu - vd) / (2 * h)
+        if len(self._jacobians) > 8:
+            self._jacobians.clear()
+        self._jacobians[key] = jac
+        return jac
+
+    def function(self, free: tuple[int, ...], fixed: np.ndarray) -> ca.Function:
+        """``design[free] -> derived`` as a CasADi Function, the other inputs at ``fixed``.
+
+        A :class:`casadi.Callback` whose Jacobian is :meth:`jacobian` (central differences);
+        built once per ``(free, fixed)`` and kept alive by this object.
+        """
+        fixed = np.asarray(fixed, float)
+        key = (tuple(free), fixed.tobytes())
+        if key not in self._functions:
+            self._functions[key] = _DerivationCallback(self, tuple(free), fixed)
+        return self._functions[key]
+
+
+class _DerivationCallback(ca.Callback):
+    """A :class:`Derivation` as a CasADi Function of its free inputs (FD Jacobian)."""
+
+    def __init__(self, derivation: Derivation, free: tuple[int, ...], fixed: np.ndarray) -> None:
+        ca.Callback.__init__(self)
+        self.derivation = derivation
+        self.free = free
+        self.fixed = fixed
+        self._jac: ca.Callback | None = None
+        self.construct(f"derive_{id(self):x}", {})
+
+    def full(self, z) -> np.ndarray:
+        """The full input vector from the free entries ``z``."""
+        x = self.fixed.copy()
+        x[list(self.free)] = np.array(z, dtype=float).ravel()
+        return x
+
+    def get_n_in(self) -> int:
+        return 1
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(len(self.free), 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(len(self.derivation.outputs), 1)
+
+    def eval(self, arg):
+        return [ca.DM(self.derivation.values(self.full(arg[0])))]
+
+    def has_jacobian(self) -> bool:
+        return True
+
+    def get_jacobian(self, name, inames, onames, opts):
+        self._jac = _DerivationJacobian(self, name, opts)
+        return self._jac
+
+
+class _DerivationJacobian(ca.Callback):
+    """``(free inputs, derived) -> d derived / d free`` by central differences."""
+
+    def __init__(self, parent: _DerivationCallback, name: str, opts: dict) -> None:
+        ca.Callback.__init__(self)
+        self.parent = parent
+        self.construct(name, opts)
+
+    def get_n_in(self) -> int:
+        return 2
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_sparsity_in(self, i):
+        n = len(self.parent.free) if i == 0 else len(self.parent.derivation.outputs)
+        return ca.Sparsity.dense(n, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(len(self.parent.derivation.outputs), len(self.parent.free))
+
+    def eval(self, arg):
+        x = self.parent.full(arg[0])
+        return [ca.DM(self.parent.derivation.jacobian(x, self.parent.free))]
 
 
 def default_design(ts: float = 1e-3, params: PlantParams | None = None) -> ForceLoopDesign:
@@ -217,11 +368,44 @@ class Controller:
     step: ca.Function | None
     sample_time: float
     info: dict = field(default_factory=dict)
+    derivation: Derivation | None = None
 
     @property
     def gain_names(self) -> tuple[str, ...]:
-        """Names of the gain vector entries, in order."""
+        """Names of the gain vector entries, in order (derived entries included)."""
         return tuple(s.name for s in self.gains)
+
+    @property
+    def user_gains(self) -> tuple[GainSpec, ...]:
+        """The gains a user sets (every gain but the derived entries)."""
+        return tuple(s for s in self.gains if not s.derived)
+
+    def derived_values(self, values: dict[str, float]) -> dict[str, float]:
+        """The derived entries for the user gains ``values`` (empty without a derivation)."""
+        if self.derivation is None:
+            return {}
+        design = np.array([float(values[n]) for n in self.derivation.inputs])
+        out = self.derivation.values(design)
+        return dict(zip(self.derivation.outputs, map(float, out), strict=True))
+
+    def symbolic_gain_vector(self, values: dict) -> ca.MX:
+        """The gain vector from user gains that may be CasADi symbols (tuning).
+
+        Derived entries follow through :meth:`Derivation.function` when one of its inputs is
+        a symbol, as numbers otherwise.
+        """
+        values = dict(values)
+        if self.derivation is not None:
+            ins = [values[n] for n in self.derivation.inputs]
+            free = tuple(i for i, v in enumerate(ins) if not isinstance(v, numbers.Real))
+            if not free:
+                values.update(self.derived_values(values))
+            else:
+                fixed = np.array([0.0 if i in free else float(v) for i, v in enumerate(ins)])
+                fun = self.derivation.function(free, fixed)
+                out = fun(ca.vertcat(*[ins[i] for i in free]))
+                values.update({n: out[i] for i, n in enumerate(self.derivation.outputs)})
+        return ca.vertcat(*[values[n] for n in self.gain_names])
 
     @property
     def nxc(self) -> int:
@@ -229,13 +413,22 @@ class Controller:
         return len(self.state_names)
 
     def default_gains(self) -> dict[str, float]:
-        """Nominal gains by name."""
-        return {s.name: float(s.default) for s in self.gains}
+        """Nominal gains by name (the user gains; derived entries follow from them)."""
+        return {s.name: float(s.default) for s in self.user_gains}
 
     def gain_vector(self, gains: dict[str, float] | None = None) -> np.ndarray:
-        """Gain vector from defaults updated by ``gains`` (validated)."""
+        """Gain vector from defaults updated by ``gains`` (validated).
+
+        Derived entries are computed from the user gains; ``gains`` may hold them (a gain
+        vector turned into a dict and back) only with the values they follow from.
+        """
         values = self.default_gains()
+        given_derived = {}
+        derived_names = {s.name for s in self.gains if s.derived}
         for k, v in (gains or {}).items():
+            if k in derived_names:
+                given_derived[k] = v
+                continue
             if k not in values:
                 allowed = ", ".join(values) or "none"
                 raise ControllerError(
@@ -251,6 +444,17 @@ class Controller:
                 raise ControllerError(f"{k}: gain must be > 0{unit}, got {v}")
             if spec[k].nonnegative and v < 0:
                 raise ControllerError(f"{k}: gain must be >= 0{unit}, got {v}")
+        if derived_names:
+            derived = self.derived_values(values)
+            for k, v in given_derived.items():
+                ok = isinstance(v, numbers.Real) and not isinstance(v, bool)
+                if not ok or not np.isclose(float(v), derived[k], rtol=1e-9, atol=1e-12):
+                    inputs = ", ".join(self.derivation.inputs) if self.derivation else ""
+                    raise ControllerError(
+                        f"{k}: a derived entry of controller {self.name!r}, computed from "
+                        f"{inputs}; set those instead"
+                    )
+            values.update(derived)
         return np.array([float(values[s.name]) for s in self.gains])
 
 
@@ -312,7 +516,9 @@ def force_loop(force_cmd, y, q_int, g, ts):
     return i_v, q_next, f_cmd
 
 
-def _build(name, specs, state_names, x0, extra_names, outer, ts, info=None) -> Controller:
+def _build(
+    name, specs, state_names, x0, extra_names, outer, ts, info=None, derivation=None
+) -> Controller:
     """Assemble a controller from an outer law ``outer(xc, y, ref, g) -> (f_cmd, xc_next, extra)``.
 
     The last controller state is always the PI integrator ``q_pi``.
@@ -344,6 +550,7 @@ def _build(name, specs, state_names, x0, extra_names, outer, ts, info=None) -> C
         step=step,
         sample_time=ts,
         info=info or {},
+        derivation=derivation,
     )
 
 

@@ -277,10 +277,25 @@ def colour_of(name: str, default: str | None = None) -> str | None:
     return e.colour if e is not None else default
 
 
+def _hinf(params: PlantParams, ts: float, design: str = "balanced") -> c.Controller:
+    from suspension_study.models.hinf import NAMED_DESIGNS, hinf
+
+    name = "hinf" if design == "balanced" else f"hinf-{design}"
+    return hinf(params, ts, NAMED_DESIGNS[design], name)
+
+
 def _lqr(params: PlantParams, ts: float, lqr_weights: dict | None = None) -> c.Controller:
     design = lqr_design(params, lqr_weights)
     info = {"weights": design.weights, "designed_on": params.name}
     return c.lqr(design.K, ts, info=info, design=design_force_loop(params, ts))
+
+
+def _lqg(params: PlantParams, ts: float, lqr_weights: dict | None = None) -> c.Controller:
+    from suspension_study.models.lqg import lqg
+
+    design = lqr_design(params, lqr_weights)
+    info = {"weights": design.weights, "designed_on": params.name}
+    return lqg(design.K, params, ts, design_force_loop(params, ts), info)
 
 
 #: Signals the force loop reads (PI on the force, load-flow compensation on the relative
@@ -289,6 +304,7 @@ FORCE_LOOP_MEASURES = ("force", "susp_vel", "body_acc", "wheel_acc", "p_L")
 _AF1 = ("body_disp",)  # AF1's error is r - zs: the absolute body displacement
 _AF2 = ("body_acc", "susp_defl", "susp_vel", "force")
 _LQR = ("susp_defl", "body_vel", "tyre_defl", "susp_vel")  # zu_dot = body_vel - susp_vel
+_OUTPUT_FEEDBACK = ("susp_defl", "body_acc")  # what the H-infinity controller and the LQG read
 
 
 def _m(*groups: tuple[str, ...]) -> tuple[str, ...]:
@@ -331,6 +347,44 @@ def _builtin() -> None:
         options=("lqr_weights",),
         depends_on_plant=True,
         measures=_m(_LQR, FORCE_LOOP_MEASURES),
+    )
+    register_controller(
+        "hinf",
+        _hinf,
+        label="H∞",
+        colour="#8c564b",
+        summary="H-infinity output feedback from suspension deflection and body acceleration "
+        "(hinfsyn, balanced comfort-handling weights)",
+        export_stem="hinf_controller",
+        headline_rank=1,
+        depends_on_plant=True,
+        measures=_m(_OUTPUT_FEEDBACK, FORCE_LOOP_MEASURES),
+    )
+    for design in ("comfort", "handling"):
+        register_controller(
+            f"hinf-{design}",
+            lambda params, ts, design=design: _hinf(params, ts, design),
+            label=f"H∞ ({design})",
+            colour="#c49c94" if design == "comfort" else "#5c3a33",
+            summary=f"The H-infinity controller with the {design} weighting (rho fixed)",
+            export_stem=f"hinf_{design}_controller",
+            compared=False,
+            tunable=False,
+            depends_on_plant=True,
+            measures=_m(_OUTPUT_FEEDBACK, FORCE_LOOP_MEASURES),
+        )
+    register_controller(
+        "lqg",
+        _lqg,
+        label="LQG",
+        colour="#17becf",
+        summary="The LQR's gains behind a Kalman filter on suspension deflection and body "
+        "acceleration",
+        export_stem="lqg_controller",
+        headline_rank=1,
+        options=("lqr_weights",),
+        depends_on_plant=True,
+        measures=_m(_OUTPUT_FEEDBACK, FORCE_LOOP_MEASURES),
     )
     register_controller(
         "af",

@@ -185,12 +185,12 @@ class TuningProblem:
     def __post_init__(self) -> None:
         if not self.decisions:
             raise TuningError(f"tune: controller {self.controller.name!r} has nothing to tune")
-        names = set(self.controller.gain_names)
+        user = tuple(s.name for s in self.controller.user_gains)  # derived entries follow
         for d in self.decisions:
-            if d.name not in names:
+            if d.name not in user:
                 raise TuningError(
                     f"{d.name}: unknown gain for {self.controller.name!r} "
-                    f"(allowed: {', '.join(self.controller.gain_names)})"
+                    f"(allowed: {', '.join(user)})"
                 )
             if not (np.isfinite(d.lower) and np.isfinite(d.upper)) or d.lower >= d.upper:
                 raise TuningError(
@@ -337,7 +337,9 @@ def build_nlp(
     g_values = dict(problem.fixed_gains)
     for i, d in enumerate(problem.decisions):
         g_values[d.name] = d.from_z(z[i])
-    g = ca.vertcat(*[g_values[n] for n in loop.controller.gain_names], loop.sensors.vector())
+    # derived entries (a designed realisation) follow the decisions through the controller's
+    # Derivation: a Function with a finite-difference Jacobian (models.controllers)
+    g = ca.vertcat(loop.controller.symbolic_gain_vector(g_values), loop.sensors.vector())
     names = loop.output_names
     i_acc, i_susp = names.index("zs_ddot"), names.index("susp_defl")
     i_tyre, i_force = names.index("tyre_defl"), names.index("force")
