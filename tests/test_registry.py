@@ -86,15 +86,33 @@ def test_registration_is_checked_and_undone(outside):
 
 def test_builtin_tables_read_from_the_registry():
     """The tables that used to be written per module, unchanged in content and order."""
-    assert registry.compared_names() == ("passive", "skyhook", "lqr", "af", "af-afc")
-    assert registry.headline_order() == ("af-afc", "lqr", "af", "skyhook", "passive")
-    assert registry.export_compared_names() == ("skyhook", "lqr", "af", "af-afc")
+    assert registry.compared_names() == (
+        "passive",
+        "skyhook",
+        "lqr",
+        "hinf",
+        "lqg",
+        "af",
+        "af-afc",
+    )
+    assert registry.headline_order() == (
+        "af-afc",
+        "lqr",
+        "hinf",
+        "lqg",
+        "af",
+        "skyhook",
+        "passive",
+    )
+    assert registry.export_compared_names() == ("skyhook", "lqr", "hinf", "lqg", "af", "af-afc")
     assert registry.monte_carlo_pairs() == (
         ("af-afc", "lqr"),
         ("af-afc", "af"),
         ("af-afc", "passive"),
     )
-    assert registry.tunable_names() == ("skyhook", "lqr", "af", "af-afc")
+    assert registry.tunable_names() == ("skyhook", "lqr", "hinf", "lqg", "af", "af-afc")
+    assert not registry.entry("hinf").full_state and not registry.entry("lqg").full_state
+    assert registry.entry("lqr").full_state
     assert registry.label_of("force-tracking") == "the PI force loop"
 
 
