@@ -130,6 +130,10 @@ class Derivation:
         """The derived entries (order :attr:`outputs`) for the design gains ``design``."""
         raise NotImplementedError
 
+    def describe(self, design: np.ndarray) -> dict:
+        """A JSON-able record of the design at ``design`` (what the report shows)."""
+        return {}
+
     def align(self, values: np.ndarray, reference: np.ndarray) -> np.ndarray:
         """``values`` in the coordinates of ``reference`` (the finite differences need one
         realisation of nearby designs); identity unless a subclass realises in coordinates

@@ -553,12 +553,37 @@ class HinfDerivation(c.Derivation):
         self.ts = float(ts)
         self.n = n
 
-    def values(self, values: np.ndarray) -> np.ndarray:
+    def _design(self, values: np.ndarray) -> HinfDesign:
         v = dict(zip(self.inputs, map(float, values), strict=True))
-        d = design(self.params, self.ts, v, {k: v[k] for k in FORCE_LOOP_NAMES})
+        return design(self.params, self.ts, v, {k: v[k] for k in FORCE_LOOP_NAMES})
+
+    def values(self, values: np.ndarray) -> np.ndarray:
+        d = self._design(values)
         if d.order != self.n:
             raise HinfError(f"weights: the design has {d.order} states, not {self.n}")
         return state_space.pack(*d.discrete)
+
+    def describe(self, design: np.ndarray) -> dict:
+        """The design's gammas, order and checks (:func:`design_record`), and the same for
+        the named designs (:data:`NAMED_DESIGNS`, nominal gains) with their disk margins."""
+        from suspension_study.models.catalog import make_controller, make_loop
+        from suspension_study.models.linearize import loop_margins
+
+        v = dict(zip(self.inputs, map(float, design), strict=True))
+        out = design_record(self.params, self.ts, v)
+        named = {}
+        for label, rho in NAMED_DESIGNS.items():
+            name = "hinf" if label == "balanced" else f"hinf-{label}"
+            c = make_controller(name, self.params, self.ts)
+            nominal = c.default_gains()
+            rec = design_record(self.params, self.ts, nominal)
+            loops = loop_margins(make_loop(name, self.params, self.ts), self.params)
+            rec["disk_margin"] = {k: float(m["disk_margin"]) for k, m in loops.items()}
+            rec["controller"] = name
+            rec["rho"] = rho
+            named[label] = rec
+        out["named_designs"] = named
+        return out
 
 
 def hinf(
@@ -704,3 +729,74 @@ def closed_loop_gamma(
             best, f_best = float(ss[j]), float(ff[j])
         lo, hi = ff[max(j - 1, 0)], ff[min(j + 1, ff.size - 1)]
     return best, f_best, d
+
+
+def response_errors(d: HinfDesign, n_freq: int = 5000) -> dict[str, float]:
+    """Largest relative error of the discrete controller's frequency response against the
+    continuous design's, per channel and frequency, on ``n_freq`` log-spaced frequencies from
+    1e-3 Hz to a tenth of the sampling rate; for the realisation used (``fit``) and for
+    Tustin's method (``tustin``, for comparison)."""
+    f = np.logspace(-3, math.log10(0.1 / d.ts), n_freq)
+    s = 2j * math.pi * f
+    z = np.exp(s * d.ts)
+
+    def resp(k, x):
+        a, b, c_, dd = k
+        n = a.shape[0]
+        r = np.linalg.solve(
+            x[:, None, None] * np.eye(n) - a, np.broadcast_to(b, (x.size, *b.shape))
+        )
+        return (c_ @ r)[:, 0, :] + dd[0]
+
+    kc = resp(d.continuous, s)
+    # Tustin: s = (2/Ts)(z - 1)/(z + 1), the continuous response at the warped frequency
+    warped = (2 / d.ts) * (z - 1) / (z + 1)
+    out = {
+        "fit": float(np.max(np.abs(resp(d.discrete, z) - kc) / np.abs(kc))),
+        "tustin": float(np.max(np.abs(resp(d.continuous, warped) - kc) / np.abs(kc))),
+    }
+    return out
+
+
+def design_record(params: PlantParams, ts: float, values: dict[str, float]) -> dict:
+    """JSON-able record of the H-infinity design at the gains ``values`` with its checks.
+
+    ``gamma_opt``, ``gamma``, ``gamma_achieved`` (1); ``gamma_discrete``: the swept norm of
+    the implemented discrete loop (:func:`closed_loop_gamma`) at ``gamma_peak_hz`` (Hz),
+    ``gamma_check`` = gamma_discrete/gamma_achieved - 1; ``response_error_fit`` and
+    ``response_error_tustin`` (:func:`response_errors`, below a tenth of the sampling rate);
+    ``order``; ``hsv_ratio`` (smallest over largest Hankel singular value of the continuous
+    controller); ``design_s`` (wall time of one design from scratch: plant, generalised plant
+    and the gamma bisection without a start guess, s); the weights.
+    """
+    import time
+
+    import control
+
+    w = {k: float(values[k]) for k in DESIGN_GAINS}
+    fg = {k: float(values[k]) for k in FORCE_LOOP_NAMES}
+    t0 = time.perf_counter()
+    plant = outer_plant.continuous(outer_plant.discrete(params, ts, fg))
+    p = _scaled(generalised_plant(plant, w))
+    g_opt = gamma_optimum(p)
+    elapsed = time.perf_counter() - t0
+    d = design(params, ts, w, fg)
+    gamma_d, f_peak, _ = closed_loop_gamma(params, ts, values)
+    err = response_errors(d)
+    hsv = control.hsvd(control.ss(*d.continuous))
+    return {
+        "kind": "hinf",
+        "weights": w,
+        "gamma_opt": d.gamma_opt,
+        "gamma": d.gamma,
+        "gamma_achieved": d.gamma_achieved,
+        "gamma_discrete": gamma_d,
+        "gamma_peak_hz": f_peak,
+        "gamma_check": gamma_d / d.gamma_achieved - 1,
+        "response_error_fit": err["fit"],
+        "response_error_tustin": err["tustin"],
+        "order": d.order,
+        "hsv_ratio": float(hsv[-1] / hsv[0]),
+        "design_s": elapsed,
+        "gamma_opt_from_scratch": g_opt,
+    }

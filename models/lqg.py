@@ -182,6 +182,26 @@ class LqgDerivation(c.Derivation):
         )
         return np.concatenate([a.ravel(), b.ravel(), cm.ravel(), gain.ravel()])
 
+    def describe(self, design: np.ndarray) -> dict:
+        """Noise levels and the estimator's poles (``|z|`` slowest and fastest, Hz)."""
+        v = dict(zip(self.inputs, map(float, design), strict=True))
+        a, _, cm, gain = kalman_filter(
+            self.params,
+            self.ts,
+            {k: v[k] for k in FORCE_LOOP_NAMES},
+            {k: v[k] for k in FILTER_GAINS},
+        )
+        z = np.linalg.eigvals(a - a @ gain @ cm)
+        s = np.log(z.astype(complex)) / self.ts
+        return {
+            "kind": "lqg",
+            "noise": {k: v[k] for k in FILTER_GAINS},
+            "order": N_STATES,
+            "estimator_max_abs_pole": float(np.max(np.abs(z))),
+            "estimator_slowest_hz": float(np.min(np.abs(s)) / (2 * math.pi)),
+            "estimator_fastest_hz": float(np.max(np.abs(s)) / (2 * math.pi)),
+        }
+
 
 def lqg(
     k_gain: np.ndarray,

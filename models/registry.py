@@ -72,6 +72,10 @@ class ControllerEntry:
     measures : tuple of str or None
         The physical signals (:data:`models.sensors.SENSOR_SIGNALS`) the controller reads;
         ``None``: not declared (taken as full-state).
+    realises : str or None
+        The full-state controller whose law this one implements from measured signals with
+        an estimator (the LQG realises the LQR): the report shows how much of that
+        controller's result survives.
     """
 
     name: str
@@ -88,6 +92,7 @@ class ControllerEntry:
     depends_on_plant: bool = False
     reproduction: bool = False
     measures: tuple[str, ...] | None = None
+    realises: str | None = None
 
     @property
     def full_state(self) -> bool:
@@ -123,6 +128,7 @@ def register_controller(
     depends_on_plant: bool = False,
     reproduction: bool = False,
     measures: tuple[str, ...] | None = None,
+    realises: str | None = None,
 ) -> ControllerEntry:
     """Add a controller to the registry.
 
@@ -138,7 +144,7 @@ def register_controller(
     summary : str, optional
         One-line description (default: the first line of the factory's docstring).
     export_stem, compared, tunable, headline_rank, mc_references, options, depends_on_plant
-    reproduction, measures
+    reproduction, measures, realises
         See :class:`ControllerEntry`.
 
     Returns
@@ -148,8 +154,8 @@ def register_controller(
     Raises
     ------
     ControllerError
-        For an empty or already registered name, a factory that is not callable or an
-        unknown Monte Carlo reference.
+        For an empty or already registered name, a factory that is not callable, an
+        unknown Monte Carlo reference or an unknown ``realises``.
     """
     if not isinstance(name, str) or not name:
         raise c.ControllerError(f"name: must be a non-empty string, got {name!r}")
@@ -162,6 +168,10 @@ def register_controller(
             raise c.ControllerError(
                 f"mc_references: unknown controller {ref!r} (allowed: {', '.join(_REGISTRY)})"
             )
+    if realises is not None and realises not in _REGISTRY:
+        raise c.ControllerError(
+            f"realises: unknown controller {realises!r} (allowed: {', '.join(_REGISTRY)})"
+        )
     if measures is not None:
         measures = check_signals(tuple(measures))
     entry = ControllerEntry(
@@ -179,6 +189,7 @@ def register_controller(
         depends_on_plant=depends_on_plant,
         reproduction=reproduction,
         measures=measures,
+        realises=realises,
     )
     _REGISTRY[name] = entry
     return entry
@@ -258,6 +269,11 @@ def headline_order() -> tuple[str, ...]:
     """Compared controllers in the order of the report's headline comparison."""
     names = compared_names()
     return tuple(sorted(names, key=lambda n: (_REGISTRY[n].headline_rank, names.index(n))))
+
+
+def realisations() -> tuple[tuple[str, str], ...]:
+    """(full-state controller, the controller that realises it with an estimator) pairs."""
+    return tuple((e.realises, n) for n, e in _REGISTRY.items() if e.realises is not None)
 
 
 def monte_carlo_pairs() -> tuple[tuple[str, str], ...]:
@@ -357,6 +373,7 @@ def _builtin() -> None:
         "(hinfsyn, balanced comfort-handling weights)",
         export_stem="hinf_controller",
         headline_rank=1,
+        mc_references=("lqr", "passive"),
         depends_on_plant=True,
         measures=_m(_OUTPUT_FEEDBACK, FORCE_LOOP_MEASURES),
     )
@@ -382,9 +399,11 @@ def _builtin() -> None:
         "acceleration",
         export_stem="lqg_controller",
         headline_rank=1,
+        mc_references=("lqr", "passive"),
         options=("lqr_weights",),
         depends_on_plant=True,
         measures=_m(_OUTPUT_FEEDBACK, FORCE_LOOP_MEASURES),
+        realises="lqr",
     )
     register_controller(
         "af",

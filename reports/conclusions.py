@@ -15,7 +15,9 @@ Rules (module constants, stated in the report):
 - effectively off: a tuned gain below :data:`OFF_RATIO` of its nominal value (a loop
   whose output scale was driven to almost zero);
 - outside the model's range: ``max_pressure_ratio`` > 1, a load pressure beyond the supply
-  pressure, which the valve flow law does not describe.
+  pressure, which the valve flow law does not describe;
+- as good: an implementable controller (reads only signals a sensor gives, not passive) whose
+  value is within :data:`AS_GOOD_TOL` (relative) of the best full-state controller's.
 """
 
 from __future__ import annotations
@@ -44,6 +46,10 @@ BEST_METRICS: tuple[str, ...] = (
 )
 #: Ipopt statuses that count as converged.
 CONVERGED: frozenset[str] = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level"})
+#: An implementable controller within this fraction of the best full-state one is "as good".
+AS_GOOD_TOL: float = 0.02
+#: Metrics the full-state against implementable comparison is made on.
+GAP_METRICS: tuple[str, ...] = ("rms_body_acc", "iso2631_awk")
 #: m' the paper reports on the sine road (Fig. 9: fluctuating about 50 kg), kg.
 PAPER_MASS_ESTIMATE_KG: float = 50.0
 
@@ -767,3 +773,107 @@ def sensor_finding(study: Study) -> str:
     if any(e.full_state for e in effects):
         text += " (* full-state: reads a signal no sensor gives, taken exact)"
     return text + "."
+
+
+# ------------------------------------------------------------------ full state and estimators
+
+
+@dataclass
+class FullStateGap:
+    """The best implementable controller against the best full-state one on one road.
+
+    ``gap_pct`` = 100 (implementable - full-state)/full-state (negative: the implementable one
+    is lower); ``verdict`` 'as good' (within :data:`AS_GOOD_TOL`), 'better' or 'worse'.
+    """
+
+    road: str
+    metric: str
+    tuned: bool
+    full_state: str
+    full_value: float
+    implementable: str
+    implementable_value: float
+    passive: float
+    gap_pct: float
+    verdict: str
+
+
+@dataclass
+class Survival:
+    """How much of a full-state controller's gain over passive its realisation keeps.
+
+    ``realised_by`` is '' when no controller realises it (:attr:`registry.ControllerEntry
+    .realises`); gains in % against passive; ``survives_pct`` = 100 realised gain / full-state
+    gain (NaN when the full-state controller does not beat passive).
+    """
+
+    road: str
+    metric: str
+    tuned: bool
+    full_state: str
+    full_gain_pct: float
+    realised_by: str = ""
+    realised_gain_pct: float = math.nan
+    survives_pct: float = math.nan
+
+
+def _classes(cm: Any) -> tuple[list[str], list[str]]:
+    """(full-state, implementable) active controllers of a comparison run."""
+    names = [c for c in _compared(cm.metrics) if c != "passive"]
+    return [c for c in names if _full_state(cm, c)], [c for c in names if not _full_state(cm, c)]
+
+
+def full_state_present(study: Study) -> list[str]:
+    """The compared full-state controllers that appear in the study's comparisons."""
+    present = {c for cm in study.comparisons for c in cm.metrics}
+    return [c for c in registry.compared_names() if c in present and registry.entry(c).full_state]
+
+
+def full_state_gap(study: Study, metrics: tuple[str, ...] = GAP_METRICS) -> list[FullStateGap]:
+    """Per road of the headline comparisons and metric: best implementable vs best full-state."""
+    comps, tuned = headline_comparisons(study)
+    out = []
+    for cm in comps:
+        full, impl = _classes(cm)
+        for metric in metrics:
+            fv = {
+                c: float(cm.metrics[c][metric]) for c in full if finite(cm.metrics[c].get(metric))
+            }
+            iv = {
+                c: float(cm.metrics[c][metric]) for c in impl if finite(cm.metrics[c].get(metric))
+            }
+            if not fv or not iv:
+                continue
+            bf, bi = min(fv, key=fv.get), min(iv, key=iv.get)
+            gap = 100 * (iv[bi] - fv[bf]) / fv[bf] if fv[bf] else math.nan
+            verdict = (
+                "as good" if abs(gap) <= 100 * AS_GOOD_TOL else ("better" if gap < 0 else "worse")
+            )
+            passive = float(cm.metrics.get("passive", {}).get(metric, math.nan))
+            out.append(
+                FullStateGap(
+                    cm.road_name, metric, tuned, bf, fv[bf], bi, iv[bi], passive, gap, verdict
+                )
+            )
+    return out
+
+
+def estimator_survival(study: Study, metric: str = "rms_body_acc") -> list[Survival]:
+    """Per road and full-state controller: its gain over passive and its realisation's."""
+    comps, tuned = headline_comparisons(study)
+    realised = dict(registry.realisations())
+    out = []
+    for cm in comps:
+        ref = cm.metrics.get("passive", {})
+        full, _ = _classes(cm)
+        for c in full:
+            g_full = _gain_pct(cm.metrics[c], ref, metric)
+            row = Survival(cm.road_name, metric, tuned, c, g_full)
+            r = realised.get(c)
+            if r is not None and r in cm.metrics:
+                row.realised_by = r
+                row.realised_gain_pct = _gain_pct(cm.metrics[r], ref, metric)
+                if finite(g_full) and g_full > 0 and finite(row.realised_gain_pct):
+                    row.survives_pct = 100 * row.realised_gain_pct / g_full
+            out.append(row)
+    return out

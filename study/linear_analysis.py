@@ -109,6 +109,9 @@ class LinearAnalysis:
         Long-format frequency responses.
     operating_point : dict
         How the operating point was chosen, its residual, and signals there.
+    design : dict
+        For a designed law (H-infinity, LQG): its record with the checks
+        (:meth:`models.controllers.Derivation.describe`); empty otherwise.
     """
 
     name: str
@@ -117,6 +120,7 @@ class LinearAnalysis:
     margins: dict
     bode: pd.DataFrame
     operating_point: dict
+    design: dict = field(default_factory=dict)
 
     @property
     def verdict(self) -> str:
@@ -134,6 +138,7 @@ class LinearAnalysis:
             "frozen_states": len(self.model.frozen),
             "operating_point": self.operating_point,
             "loops": self.margins,
+            **({"design": self.design} if self.design else {}),
         }
 
 
@@ -249,7 +254,45 @@ def analyse_controller(
     op = model.operating_point()
     info["signals"] = {n: v for n, v in op["outputs"].items() if n in OP_OUTPUTS}
     info["states"] = op["states"]
-    return LinearAnalysis(name, model, eigen_table(model), margins, bode, info)
+    design = {}
+    der = loop.controller.derivation
+    if der is not None:
+        values = {**loop.controller.default_gains(), **(gains or {})}
+        design = der.describe(np.array([float(values[k]) for k in der.inputs]))
+        design["scatter"] = scatter_stability(loop, settings, gains)
+    return LinearAnalysis(name, model, eigen_table(model), margins, bode, info, design)
+
+
+#: Plants of the scattered-stability record: the study's Monte Carlo points (default scatter,
+#: its default sampler and seed, n = 500).
+SCATTER_N = 500
+
+
+def scatter_stability(loop, settings: RunSettings, gains: dict | None) -> dict[str, Any]:
+    """Stability and disk margins of ``loop`` at the Monte Carlo's plants (linearised at rest).
+
+    Returns
+    -------
+    dict
+        ``n``, ``sampler``, ``seed``, ``stable`` (count), ``disk_margin_ok`` (stable with both
+        disk margins >= 0.3, count), ``min_disk_margin`` (1).
+    """
+    from suspension_study.models.linearize import stability_summaries
+    from suspension_study.study.montecarlo.sampling import draw_samples, load_scatter
+
+    samples = draw_samples(load_scatter(None, settings.params), SCATTER_N, "random", 0)
+    g = loop.gain_vector(gains, {n: 0.0 for n in loop.sensors.param_names if n.endswith(".bias")})
+    res = stability_summaries(loop, samples.P, g)
+    dm = np.where(np.isfinite(res.disk_margin), res.disk_margin, 0.0)
+    return {
+        "n": len(samples.P),
+        "sampler": "random",
+        "seed": 0,
+        "scatter": "default",
+        "stable": int(np.sum(res.stable)),
+        "disk_margin_ok": int(np.sum(res.stable & (dm >= 0.3))),
+        "min_disk_margin": float(np.min(dm)),
+    }
 
 
 def run_linear(spec: LinearSpec, settings: RunSettings) -> LinearStudy:

@@ -176,21 +176,19 @@ def test_nominal_closed_loop_stable_with_disk_margins_above_0_3(name):
 
 
 def test_monte_carlo_stability_of_hinf_and_lqg():
-    """Stable, with both disk margins >= 0.3, on >= 99 % of 200 plants drawn as in the study's
-    Monte Carlo (its default scatter, Latin hypercube, seed 0): the linearised loop at each
-    sampled plant with the nominal design (the controller designed on the nominal plant)."""
-    from suspension_study.models.linearize import stability_summary
+    """Stable, with both disk margins >= 0.3, on >= 99 % of the 500 plants of the study's
+    Monte Carlo (its default scatter, ``n = 500``, random sampling, seed 0: the same plants): the linearised
+    loop at each sampled plant with the nominal design (designed on the nominal plant). The
+    batched stability summaries equal the per-sample ones to rounding (their own test)."""
+    from suspension_study.models.linearize import stability_summaries
     from suspension_study.study.montecarlo.sampling import draw_samples, load_scatter
 
-    samples = draw_samples(load_scatter(None, PARAMS), 200, "lhs", 0)
-    for name in ("hinf", "lqg"):
+    samples = draw_samples(load_scatter(None, PARAMS), 500, "random", 0)
+    for name in (*NAMED, "lqg"):
         loop = make_loop(name, PARAMS, TS)
-        g = loop.gain_vector()
-        ok = 0
-        for p in samples.P:
-            s = stability_summary(loop, p, g)
-            ok += bool(s["stable"]) and s["disk_margin"] >= 0.3
-        assert ok >= 0.99 * len(samples.P), (name, ok)
+        res = stability_summaries(loop, samples.P, loop.gain_vector())
+        ok = res.stable & (res.disk_margin >= 0.3)
+        assert np.sum(ok) >= 0.99 * len(samples.P), (name, int(np.sum(ok)))
 
 
 def test_comfort_and_handling_designs_move_in_opposite_directions():

@@ -106,6 +106,10 @@ def test_builtin_tables_read_from_the_registry():
     )
     assert registry.export_compared_names() == ("skyhook", "lqr", "hinf", "lqg", "af", "af-afc")
     assert registry.monte_carlo_pairs() == (
+        ("hinf", "lqr"),
+        ("hinf", "passive"),
+        ("lqg", "lqr"),
+        ("lqg", "passive"),
         ("af-afc", "lqr"),
         ("af-afc", "af"),
         ("af-afc", "passive"),
@@ -113,6 +117,7 @@ def test_builtin_tables_read_from_the_registry():
     assert registry.tunable_names() == ("skyhook", "lqr", "hinf", "lqg", "af", "af-afc")
     assert not registry.entry("hinf").full_state and not registry.entry("lqg").full_state
     assert registry.entry("lqr").full_state
+    assert registry.realisations() == (("lqr", "lqg"),)
     assert registry.label_of("force-tracking") == "the PI force loop"
 
 

@@ -192,6 +192,81 @@ def margins_table(study: Study) -> str:
     )
 
 
+def full_state_finding(study: Study) -> str:
+    """One sentence per road: is an implementable controller as good as a full-state one."""
+    gaps = [g for g in cc.full_state_gap(study) if g.metric == "rms_body_acc"]
+    if not gaps:
+        return ""
+    parts = []
+    for g in gaps:
+        word = {
+            "as good": "as good as",
+            "better": "better than",
+            "worse": "worse than",
+        }[g.verdict]
+        parts.append(
+            f"on the {esc(g.road)} the best implementable controller, "
+            f"{esc(name_of(g.implementable))} ({fmt(g.implementable_value, 3)} m/s²), is "
+            f"<b>{word}</b> the best full-state one, {esc(name_of(g.full_state))} "
+            f"({fmt(g.full_value, 3)} m/s², {fmt_pct(g.gap_pct)})"
+        )
+    surv = [s for s in cc.estimator_survival(study) if s.realised_by and finite(s.survives_pct)]
+    text = (
+        "Full-state against implementable (RMS body acceleration; as good = within "
+        f"{fmt(100 * cc.AS_GOOD_TOL)} %): " + "; ".join(parts) + "."
+    )
+    if surv:
+        text += " Of the full-state controllers' gains over passive, the realisations keep " + (
+            "; ".join(
+                f"{esc(name_of(s.realised_by))} {fmt(s.survives_pct, 3)} % of "
+                f"{esc(name_of(s.full_state))}'s on the {esc(s.road)}"
+                for s in surv
+            )
+            + "."
+        )
+    return text
+
+
+def full_state_table(study: Study) -> str:
+    """Each full-state controller, its realisation with an estimator, the best implementable."""
+    rows = []
+    gaps = {(g.road, g.metric): g for g in cc.full_state_gap(study)}
+    for s in cc.estimator_survival(study):
+        g = gaps.get((s.road, s.metric))
+        rows.append(
+            [
+                s.road,
+                Raw(f"{esc(name_of(s.full_state))}*"),
+                fmt(s.full_gain_pct, 3),
+                name_of(s.realised_by) if s.realised_by else "none built",
+                fmt(s.realised_gain_pct, 3) if s.realised_by else "-",
+                fmt(s.survives_pct, 3) if finite(s.survives_pct) else "-",
+                f"{name_of(g.implementable)} ({fmt(g.gap_pct, 3)})" if g else "-",
+            ]
+        )
+    if not rows:
+        return ""
+    return table(
+        [
+            "road",
+            "full-state controller",
+            "its gain over passive [%]",
+            "realised with an estimator by",
+            "realisation's gain [%]",
+            "gain kept [%]",
+            "best implementable (vs best full-state) [%]",
+        ],
+        rows,
+        caption="How much of each full-state controller's RMS body acceleration gain over "
+        "passive survives with a realisable estimator (the LQG is the LQR's gains behind a "
+        "Kalman filter on suspension deflection and body acceleration; AF and AF-AFC read the "
+        "absolute body displacement, which no estimator recovers from the car's sensors "
+        "without the road height), and the best implementable controller against the best "
+        "full-state one. * full-state: reads a signal no sensor gives, taken exact.",
+        cls="small wrap",
+    )
+
+
 def caveats(study: Study, ctx: ReportContext) -> list[str]:
     """Caveats generated from the numbers (HTML list items)."""
     out = []
@@ -274,12 +349,15 @@ def _assumptions(study: Study, ctx: ReportContext) -> list[str]:
                     + esc(", ".join(fixed))
                     + " and i_max stay at their nominal values."
                 )
-    present = {c for cm in study.comparisons for c in cm.metrics}
-    if "lqr" in present:
+    full = cc.full_state_present(study)
+    if full:
         out.append(
-            "LQR feeds back the four plant states (body and wheel displacement and velocity) "
-            "as if measured exactly; skyhook uses the absolute body velocity. Neither has a "
-            "sensor model here, which favours them against the AF controllers' measurements."
+            "Full-state controllers ("
+            + esc(", ".join(name_of(c) for c in full))
+            + ") read a signal no sensor of a car gives (the tyre deflection, the absolute "
+            "body displacement) and get it exactly, which favours them; the H∞ controller "
+            "and the LQG read only the suspension deflection and the body acceleration "
+            "through the sensor model."
         )
     if study.linear is not None:
         out.append(

@@ -45,6 +45,7 @@ def _linear(study: Study, ctx: ReportContext, figs: Figures) -> str:
             )
         )
     out.append(margins_table(study))
+    out.append(designs_html(lin.margins))
     out.append(_control_views(study, figs))
     if lin.bode is not None and not lin.bode.empty:
         bode = lin.bode
@@ -129,5 +130,87 @@ def _control_views(study: Study, figs: Figures) -> str:
                 "plants scattered as in the Monte Carlo (its first samples; thin lines) over "
                 "the nominal plant (black), same controller design and gains.",
             )
+        )
+    return "".join(out)
+
+
+def _pct(v) -> str:
+    return fmt(100 * v, 3) if finite(v) else "-"
+
+
+def designs_html(margins: dict) -> str:
+    """The H-infinity designs (gammas, order, the checks) and the LQG's filter, from the
+    ``design`` records of margins.json (empty without them)."""
+    out = []
+    hinf = margins.get("hinf", {}).get("design") if isinstance(margins.get("hinf"), dict) else None
+    if hinf:
+        rows = []
+        entries = [("as analysed (hinf)", hinf, margins["hinf"].get("loops", {}))]
+        for label, rec in (hinf.get("named_designs") or {}).items():
+            entries.append((f"{label} ({rec.get('controller')})", rec, None))
+        for label, rec, loops in entries:
+            dm = rec.get("disk_margin") or {
+                k: v.get("disk_margin") for k, v in (loops or {}).items()
+            }
+            w = rec.get("weights", {})
+            rows.append(
+                [
+                    label,
+                    fmt(w.get("rho"), 3),
+                    rec.get("order"),
+                    fmt(rec.get("gamma_opt"), 4),
+                    fmt(rec.get("gamma"), 4),
+                    fmt(rec.get("gamma_achieved"), 4),
+                    f"{fmt(rec.get('gamma_discrete'), 4)} at {fmt(rec.get('gamma_peak_hz'), 3)}",
+                    _pct(rec.get("gamma_check")),
+                    f"{_pct(rec.get('response_error_fit'))} / "
+                    f"{_pct(rec.get('response_error_tustin'))}",
+                    f"{fmt(dm.get('force_loop'), 3)} / {fmt(dm.get('outer_loop'), 3)}",
+                    fmt(rec.get("design_s"), 2),
+                ]
+            )
+        w = hinf.get("weights", {})
+        out.append(
+            table(
+                [
+                    "H∞ design",
+                    "ρ [1]",
+                    "order",
+                    "γ_opt [1]",
+                    "γ design [1]",
+                    "γ achieved [1]",
+                    "γ of the discrete loop [1] at [Hz]",
+                    "γ check [%]",
+                    "response error fit / Tustin [%]",
+                    "disk margin force / outer [1]",
+                    "design time [s]",
+                ],
+                rows,
+                caption="H∞ designs (hinfsyn, SLICOT SB10AD, on the linearised plant with the "
+                "force loop; weights in docs/MODEL.md sec. 5b: acceleration reference "
+                f"{fmt(w.get('acc_ref'))} m/s², rattle space {fmt(w.get('travel_ref'))} m, "
+                f"tyre deflection {fmt(w.get('tyre_ref'))} m, force-loop uncertainty "
+                f"{fmt(w.get('unc_low'))} rising to {fmt(w.get('unc_high'))} through "
+                f"{fmt(w.get('unc_hz'))} Hz). γ achieved: the continuous design's closed-loop "
+                "norm; γ of the discrete loop: the weighted norm swept on the toolkit's "
+                "linearisation of the implemented discrete loop (its peak frequency); γ check: "
+                "their relative difference (bound 2 %); response error: the largest relative "
+                "error of the discrete controller's frequency response below a tenth of the "
+                "sampling rate (bound 1 %), of the realisation used and of Tustin's method.",
+                cls="small wrap",
+            )
+        )
+    lqg = margins.get("lqg", {}).get("design") if isinstance(margins.get("lqg"), dict) else None
+    if lqg:
+        n = lqg.get("noise", {})
+        out.append(
+            "<p>LQG: the LQR's gains behind a steady-state Kalman filter on suspension "
+            f"deflection and body acceleration ({lqg.get('order')} estimated states); noise "
+            f"assumed: road velocity {fmt(n.get('kf_road'), 3)} m/s and force-command error "
+            f"{fmt(n.get('kf_force'), 3)} N per sample, sensors {fmt(n.get('kf_noise_sd'), 3)} m "
+            f"and {fmt(n.get('kf_noise_acc'), 3)} m/s²; estimator poles from "
+            f"{fmt(lqg.get('estimator_slowest_hz'), 3)} to "
+            f"{fmt(lqg.get('estimator_fastest_hz'), 3)} Hz (largest |z| "
+            f"{fmt(lqg.get('estimator_max_abs_pole'), 6)}).</p>"
         )
     return "".join(out)

@@ -126,7 +126,11 @@ def _summary(study: Study, ctx: ReportContext, figs: Figures) -> str:
     for text in (cc.sensor_finding(study), cc.power_finding(study)):
         if text:
             findings.append(esc(text))
+    gap = hc.full_state_finding(study)
+    if gap:
+        findings.append(gap)
     out.append(hc.best_table(study))
+    out.append(hc.full_state_table(study))
     out.append(hc.margins_table(study))
     cav = hc.caveats(study, ctx)
     if cav:
