@@ -50,8 +50,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from scipy.integrate import solve_ivp
+from suspension_study.models import registry
 from suspension_study.models.catalog import make_loop
-from suspension_study.models.controllers import CONTROLLER_NAMES
 from suspension_study.models.metrics import ride_metrics
 from suspension_study.models.parameters import PlantParams, get_params, params_from_vector
 from suspension_study.models.plant import EPS_P, EPS_XV
@@ -171,7 +171,7 @@ def ivp_sample(task: tuple[int, np.ndarray]) -> list[dict]:
     """Every controller and scenario of one sample (one pool task)."""
     i, p_vec = task
     rows = []
-    for c in CONTROLLER_NAMES:
+    for c in registry.compared_names():
         for s, road in _roads().items():
             rows.append({"sample": i, "controller": c, "scenario": s, **ivp_run(c, road, p_vec)})
     return rows

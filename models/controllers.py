@@ -47,9 +47,6 @@ from suspension_study.models.smooth import smooth_clip
 #: Measurements available to every controller (plant outputs plus the road displacement).
 MEAS_NAMES: tuple[str, ...] = (*PLANT_OUTPUTS, "z_r")
 
-#: Names of all controllers, in report order.
-CONTROLLER_NAMES: tuple[str, ...] = ("passive", "skyhook", "lqr", "af", "af-afc")
-
 
 class ControllerError(ValueError):
     """A controller name or gain value a user gave is not allowed (one-line message)."""

@@ -31,7 +31,6 @@ from scipy.integrate import cumulative_trapezoid
 from suspension_study.models import fuzzy, registry
 from suspension_study.models.catalog import make_controller, make_loop
 from suspension_study.models.controllers import (
-    CONTROLLER_NAMES,
     MEAS_NAMES,
     ControllerError,
     af,
@@ -538,7 +537,7 @@ def _matrix_cases():
     return [
         pytest.param(c, r, p, id=f"{c}-{r}-{p}")
         for p in PARAM_SET_NAMES
-        for c in CONTROLLER_NAMES
+        for c in registry.compared_names()
         for r in ROAD_NAMES
     ]
 
@@ -762,7 +761,7 @@ def test_cli_compare(tmp_path, capsys):
     assert set(metrics) == set(registry.comparison_names())
     keys = set(metrics["passive"])
     assert {"rms_body_acc", "iso2631_awk", "peak_susp_defl"} <= keys
-    for name in CONTROLLER_NAMES:
+    for name in registry.compared_names():
         assert set(metrics[name]) == keys
         assert all(isinstance(v, float) and math.isfinite(v) for v in metrics[name].values())
         df = pd.read_parquet(out / name / "timeseries.parquet")

@@ -108,7 +108,7 @@ def test_python_control_hinfsyn_reports_a_gamma_its_controller_misses():
     and the closed loop of the controller it returns has a larger norm than that gamma."""
     d = _design("hinf-comfort")
     p = hinf._scaled(d.generalised)
-    k, cl, gam, _ = control.hinfsyn(control.ss(*p), 2, 1)
+    _, cl, gam, _ = control.hinfsyn(control.ss(*p), 2, 1)
     assert gam < d.gamma_opt
     assert control.linfnorm(cl)[0] > 1.01 * gam
 
@@ -177,9 +177,10 @@ def test_nominal_closed_loop_stable_with_disk_margins_above_0_3(name):
 
 def test_monte_carlo_stability_of_hinf_and_lqg():
     """Stable, with both disk margins >= 0.3, on >= 99 % of the 500 plants of the study's
-    Monte Carlo (its default scatter, ``n = 500``, random sampling, seed 0: the same plants): the linearised
-    loop at each sampled plant with the nominal design (designed on the nominal plant). The
-    batched stability summaries equal the per-sample ones to rounding (their own test)."""
+    Monte Carlo (its default scatter, ``n = 500``, random sampling, seed 0: the same plants):
+    the linearised loop at each sampled plant with the nominal design (designed on the
+    nominal plant). The batched stability summaries equal the per-sample ones to rounding
+    (their own test)."""
     from suspension_study.models.linearize import stability_summaries
     from suspension_study.study.montecarlo.sampling import draw_samples, load_scatter
 
@@ -264,5 +265,5 @@ def test_derived_gains_cannot_be_set_by_hand():
     full = dict(zip(c.gain_names, g, strict=True))
     assert np.array_equal(c.gain_vector(full), g)
     full["hinf.A_0_0"] += 1.0
-    with pytest.raises(ControllerError, match="derived entry .* computed from rho"):
+    with pytest.raises(ControllerError, match=r"derived entry .* computed from rho"):
         c.gain_vector(full)

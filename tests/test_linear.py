@@ -16,8 +16,8 @@ import pandas as pd
 import pytest
 import scipy.linalg
 from suspension_study.models import linearize as lin
+from suspension_study.models import registry
 from suspension_study.models.catalog import make_loop
-from suspension_study.models.controllers import CONTROLLER_NAMES
 from suspension_study.models.force_loop import PAPER_FORCE_LOOP
 from suspension_study.models.parameters import get_params
 from suspension_study.models.plant import EPS_P, P_SCALE, X_SCALE, hydraulic_quarter_car
@@ -193,7 +193,7 @@ def sine_errors_db(name, gains, freqs=FREQS, settle=8.0):
     return {k: v[0] for k, v in sine_errors(name, gains, freqs, settle).items()}
 
 
-@pytest.mark.parametrize("name", CONTROLLER_NAMES)
+@pytest.mark.parametrize("name", registry.compared_names())
 def test_linear_response_matches_nonlinear_simulation_in_amplitude_and_phase(name):
     """1 mm road sines at 0.5-20 Hz; learning frozen in the simulation as in the model.
 
@@ -422,21 +422,21 @@ def test_cli_linear_all_writes_files(tmp_path, capsys):
     out = tmp_path / "lin"
     assert cli.main(["linear", "--controller", "all", "--points", "60", "--out", str(out)]) == 0
     text = capsys.readouterr().out
-    for name in CONTROLLER_NAMES:
+    for name in registry.compared_names():
         assert f"{name} (paper, at initial)" in text
-    assert text.count("verdict:") == 5
+    assert text.count("verdict:") == len(registry.compared_names())
     for f in ("poles.csv", "margins.json", "bode.csv", "bode.png", "poles.png", "manifest.json"):
         assert (out / f).is_file(), f
     bode = pd.read_csv(out / "bode.csv")
     assert list(bode.columns) == ["controller", "path", "freq_hz", "mag", "mag_db", "phase_deg"]
     assert set(bode["path"]) == set(lin.PATHS)
-    assert set(bode["controller"]) == set(CONTROLLER_NAMES)
-    assert len(bode) == 5 * 4 * 60
+    assert set(bode["controller"]) == set(registry.compared_names())
+    assert len(bode) == len(registry.compared_names()) * 4 * 60
     poles = pd.read_csv(out / "poles.csv")
-    assert set(poles["controller"]) == set(CONTROLLER_NAMES)
+    assert set(poles["controller"]) == set(registry.compared_names())
     margins = json.loads((out / "margins.json").read_text())
     assert margins["passive"]["loops"] == {}
-    for name in ("skyhook", "lqr", "af", "af-afc"):
+    for name in registry.compared_names()[1:]:
         assert set(margins[name]["loops"]) == {"force_loop", "outer_loop"}
         assert isinstance(margins[name]["stable"], bool)
     manifest = json.loads((out / "manifest.json").read_text())
@@ -469,7 +469,7 @@ def _batch_samples(loop, n: int = 12):
     return P, G
 
 
-@pytest.mark.parametrize("name", CONTROLLER_NAMES)
+@pytest.mark.parametrize("name", registry.compared_names())
 def test_batched_stability_summaries_equal_the_per_sample_path(name):
     """stability_summaries of a fixed sample set == stability_summary sample by sample.
 

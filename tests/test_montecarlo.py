@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from suspension_study.models import registry
 from suspension_study.models.catalog import make_loop
-from suspension_study.models.controllers import CONTROLLER_NAMES
 from suspension_study.models.metrics import ride_metrics
 from suspension_study.models.parameters import PARAM_NAMES, get_params, params_from_vector
 from suspension_study.models.roads import make_road
@@ -556,7 +556,7 @@ def test_lin_stable_column_equals_models_linearize(reference: mc.MonteCarloResul
     df = reference.samples
     smp = draw_samples(default_scatter(NOMINAL), 6, "random", 3)
     checked = 0
-    for c in CONTROLLER_NAMES:
+    for c in registry.compared_names():
         loop = make_loop(c, NOMINAL)
         for i in range(smp.P.shape[0]):
             model = lin.linearize(loop, smp.P[i])
@@ -790,16 +790,16 @@ def test_jit_run_equals_simulate(tmp_path: Path) -> None:
     """
     from suspension_study.study.runs import metrics_of
 
-    spec = make_spec(n=4, jit=True, controllers=CONTROLLER_NAMES, duration=2.0)
+    spec = make_spec(n=4, jit=True, controllers=registry.compared_names(), duration=2.0)
     res = run(spec, tmp_path / "j")
     df = res.samples
-    assert len(df) == 4 * 5 * 3
+    assert len(df) == 4 * len(registry.compared_names()) * 3
     assert (df["status"] != "failed").all()
     smp = draw_samples(spec.scatter, 4, "random", spec.seed)
     for s in DEFAULT_SCENARIOS:
         sc = SCENARIOS[s]
         road = make_road(sc.road, 2.0, 1e-3, **sc.settings)
-        for c in CONTROLLER_NAMES:
+        for c in registry.compared_names():
             loop = make_loop(c, NOMINAL)
             for i in range(4):
                 params = params_from_vector(smp.P[i])
