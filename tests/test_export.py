@@ -24,7 +24,7 @@ from suspension_study.models.parameters import get_params
 from suspension_study.study import export as ex
 from suspension_study.study.cli import main
 
-CONTROLLERS = ("lqr", "skyhook", "af", "af-afc")
+CONTROLLERS = ("lqr", "skyhook", "hinf", "lqg", "af", "af-afc")
 STEPS = 300  # 0.3 s at 1 kHz: three road periods, enough for the learning to move
 COMPILER = ex.find_compiler()
 #: Functions of <math.h> the generated code may call (anything else is a dependency).
@@ -52,6 +52,12 @@ c_sky = 3000.0
 
 [lqr.gains]
 Kp = 1.5
+
+[hinf.gains]
+rho = 0.2
+
+[lqg.gains]
+Kp = 0.3
 """
 
 

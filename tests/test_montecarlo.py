@@ -63,7 +63,7 @@ def run(spec: mc.MonteCarloSpec, out: Path, **kw) -> mc.MonteCarloResult:
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory) -> mc.MonteCarloResult:
-    """Five controllers, three scenarios, six samples, in this process."""
+    """Every compared controller, three scenarios, six samples, in this process."""
     return run(make_spec(), tmp_path_factory.mktemp("mc") / "ref")
 
 
@@ -320,7 +320,7 @@ def test_reference_run_outputs(reference: mc.MonteCarloResult) -> None:
     ):  # fmt: skip
         assert (out / name).is_file(), name
     df = pd.read_parquet(out / "samples.parquet")
-    assert len(df) == 6 * 5 * 3
+    assert len(df) == 6 * len(registry.compared_names()) * 3
     assert not df.duplicated(["sample", "controller", "scenario"]).any()
     for col in (
         "m_s",
@@ -566,7 +566,7 @@ def test_lin_stable_column_equals_models_linearize(reference: mc.MonteCarloResul
                 assert bool(r["lin_stable"]) == model.is_stable, (c, i)
                 assert r["lin_max_abs_pole"] == pytest.approx(model.max_abs_pole, rel=1e-9)
                 checked += 1
-    assert checked == 6 * 5 * 3
+    assert checked == 6 * len(registry.compared_names()) * 3
 
 
 def test_scattered_road_is_synthesised_per_sample(tmp_path: Path) -> None:
@@ -782,7 +782,7 @@ def test_ctrl_c_then_resume(tmp_path: Path, capsys) -> None:
 def test_jit_run_equals_simulate(tmp_path: Path) -> None:
     """A JIT-compiled Monte Carlo run == study simulate (virtual machine) per sample.
 
-    Four samples, five controllers, three scenarios, 2 s: every metric of every row against
+    Four samples, every compared controller, three scenarios, 2 s: every metric of every row against
     models.simulator.simulate of the same loop, road and sampled parameter vector, with
     CasADi's virtual machine. Tolerance 1e-9 relative (C compiler -O vs the VM: rounding
     only). Catches a JIT rollout fed the wrong sample, gains or road: the scatter moves the
