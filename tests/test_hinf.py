@@ -267,3 +267,26 @@ def test_derived_gains_cannot_be_set_by_hand():
     full["hinf.A_0_0"] += 1.0
     with pytest.raises(ControllerError, match=r"derived entry .* computed from rho"):
         c.gain_vector(full)
+
+
+def test_lqg_force_noise_is_the_smallest_that_recovers_the_lqr_margin():
+    """The rule behind kf_force = 300 N (docs/MODEL.md sec. 5b): of 10, 30, 100, 300 and
+    1000 N of force-command noise in the filter, 300 is the smallest whose outer-loop disk
+    margin (python-control's disk_margins, 600 frequencies) is within 10 % of the full-state
+    LQR's at the nominal plant; without it (0 N) the outer loop is fragile (disk margin
+    < 0.3)."""
+    from suspension_study.models.linearize import margin_grid
+
+    assert lqg.KF_FORCE == 300.0
+    grid = margin_grid(TS, 600)
+    lqr = loop_margins(make_loop("lqr", PARAMS, TS), PARAMS, freq_hz=grid)
+    lqr_dm = lqr["outer_loop"]["disk_margin"]
+    loop = make_loop("lqg", PARAMS, TS)
+
+    def outer(kf):
+        m = loop_margins(loop, PARAMS, {"kf_force": kf}, freq_hz=grid)
+        return m["outer_loop"]["disk_margin"]
+
+    assert outer(0.0) < 0.3
+    within = [kf for kf in (10.0, 30.0, 100.0, 300.0, 1000.0) if outer(kf) >= 0.9 * lqr_dm]
+    assert within and within[0] == 300.0, within
