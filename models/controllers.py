@@ -123,6 +123,11 @@ class Derivation:
         self._functions: dict[tuple, ca.Function] = {}
         self._jacobians: dict[tuple, np.ndarray] = {}
 
+    def __getstate__(self) -> dict:
+        # the CasADi Callbacks (and the cached Jacobians) stay in the process that made them:
+        # a pickled controller (spawned or Dask workers) rebuilds them when it tunes
+        return {**self.__dict__, "_functions": {}, "_jacobians": {}}
+
     def values(self, design: np.ndarray) -> np.ndarray:
         """The derived entries (order :attr:`outputs`) for the design gains ``design``."""
         raise NotImplementedError

@@ -77,8 +77,9 @@ F_UNC = 300.0
 #: Corners of the ride-band weight W_ride = 0.5 (s/w1 + 1)/((s/w2 + 1)(s/w3 + 1)), Hz: a
 #: second-order fit of the ISO 2631-1 Wk magnitude (within 25 % from 0.5 to 40 Hz).
 RIDE_CORNERS_HZ = (2.0, 5.0, 12.0)
-#: Relative tolerance of the gamma bisection.
-GAMMA_RTOL = 1e-7
+#: Relative tolerance of the gamma bisection (1e-10: the realisation moves with gamma, and the
+#: tuning's finite differences need it still at 1e-10 of its size, :class:`HinfDerivation`).
+GAMMA_RTOL = 1e-10
 #: Weight of the discretisation fit above a tenth of the sampling rate (relative error).
 FIT_OUTSIDE = 0.01
 #: Internal signal scales of the synthesis (conditioning only): force command kN, deflection
@@ -365,6 +366,18 @@ def _hinf_norm(a, b, c_, d) -> float:
     return float(control.linfnorm(control.ss(a, b, c_, d))[0])
 
 
+def one_blas_thread():
+    """A context running BLAS/LAPACK on one thread (threadpoolctl).
+
+    slycot bundles its own OpenBLAS, which by default starts a thread per core: on the
+    11-state problems here a call of SB10AD took 187 ms with two threads on a loaded 2-core
+    machine against 5 ms on one (measured), and the bisection makes about 35 of them.
+    """
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1, user_api="blas")
+
+
 def suboptimal(p: tuple, gamma: float):
     """SB10AD's central controller at ``gamma`` with its closed loop, or None.
 
@@ -389,7 +402,7 @@ def suboptimal(p: tuple, gamma: float):
     return k, cl, np.asarray(out[9], float)
 
 
-def gamma_optimum(p: tuple, guess: float | None = None, rtol: float = GAMMA_RTOL) -> float:
+def gamma_optimum(p: tuple, guess: float | None = None, rtol: float | None = None) -> float:
     """Smallest gamma with a verified controller, by bisection (module docstring).
 
     Raises
@@ -397,6 +410,7 @@ def gamma_optimum(p: tuple, guess: float | None = None, rtol: float = GAMMA_RTOL
     HinfError
         If no gamma up to 1e6 gives a controller.
     """
+    rtol = GAMMA_RTOL if rtol is None else rtol
     hi = 1.05 * guess if guess else 1.0
     for _ in range(40):
         if suboptimal(p, hi) is not None:
@@ -494,19 +508,21 @@ def design(
     p_si = generalised_plant(plant, w)
     p = _scaled(p_si)
     guess_key = key[:3]
-    g_opt = gamma_optimum(p, _GAMMA_GUESS.get(guess_key))
+    with one_blas_thread():
+        g_opt = gamma_optimum(p, _GAMMA_GUESS.get(guess_key))
+        gamma = w["backoff"] * g_opt
+        sol = suboptimal(p, gamma)
+        achieved = _hinf_norm(*sol[1]) if sol is not None else math.nan
     _GAMMA_GUESS[guess_key] = g_opt
-    gamma = w["backoff"] * g_opt
-    sol = suboptimal(p, gamma)
     if sol is None:  # cannot happen above a verified gamma, but never trust it silently
         raise HinfError(f"backoff: no controller at gamma = {gamma:.6g}")
-    k_s, cl, rcond = sol
+    k_s, _, rcond = sol
     k = _unscaled_controller(k_s)
     out = HinfDesign(
         weights=w,
         gamma_opt=g_opt,
         gamma=gamma,
-        gamma_achieved=_hinf_norm(*cl),
+        gamma_achieved=achieved,
         continuous=k,
         discrete=frequency_matched(k, ts),
         ts=float(ts),
@@ -536,15 +552,17 @@ FORCE_LOOP_NAMES: tuple[str, ...] = (
 class HinfDerivation(c.Derivation):
     """The discrete realisation from the design and force-loop gains (:func:`design`).
 
-    Finite-difference step: 1e-2 of each input's value (``rho`` 0.3: 3e-3). The realisation
-    carries the gamma bisection's noise (gamma to a relative 1e-7; measured, the realisation
-    moves by about 1e-6 of its size, so a difference quotient over a relative step h has an
-    error of about 1e-6/h), and the truncation error of central differences grows as h^2
-    (measured 8e-5 at h = 1e-2 against h = 3e-3): 1e-2 keeps both near 1e-4
-    (tests/test_hinf.py compares the derivative at h, h/2 and 2h).
+    Finite-difference step: 3e-4 of each input's value (``rho`` 0.3: 9e-5). The truncation
+    error of central differences grows as h^2, and it matters more than its size suggests:
+    the tuning's constraints are sensitive to the realisation's slow poles, onto which the
+    error projects (at h = 1e-2 the outer-loop disk margin's derivative was 5 % off, at 1e-3
+    0.05 %). The noise of a difference quotient is the gamma bisection's (the realisation
+    moves with gamma, known to a relative 1e-10), about 1e-10/h. At 3e-4 the tuning
+    derivative of every constraint is within 1e-4 of central differences of the whole problem
+    (measured 2e-5 to 7e-5, tests/test_hinf.py).
     """
 
-    fd_step = 1e-2
+    fd_step = 3e-4
 
     def __init__(self, params: PlantParams, ts: float, n: int) -> None:
         outputs = state_space.matrix_names("hinf", n, INPUTS)
@@ -778,12 +796,14 @@ def design_record(params: PlantParams, ts: float, values: dict[str, float]) -> d
     t0 = time.perf_counter()
     plant = outer_plant.continuous(outer_plant.discrete(params, ts, fg))
     p = _scaled(generalised_plant(plant, w))
-    g_opt = gamma_optimum(p)
+    with one_blas_thread():
+        g_opt = gamma_optimum(p)
     elapsed = time.perf_counter() - t0
     d = design(params, ts, w, fg)
     gamma_d, f_peak, _ = closed_loop_gamma(params, ts, values)
     err = response_errors(d)
-    hsv = control.hsvd(control.ss(*d.continuous))
+    with one_blas_thread():
+        hsv = control.hsvd(control.ss(*d.continuous))
     return {
         "kind": "hinf",
         "weights": w,

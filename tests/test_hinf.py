@@ -90,7 +90,7 @@ def test_relative_coordinates_have_the_absolute_plant_response():
 def test_gamma_bisection_is_verified_and_tight():
     """gamma_opt: SLICOT SB10AD's central controller exists, stabilises and achieves its gamma
     (closed-loop norm by python-control's linfnorm, SLICOT AB13DD) just above gamma_opt and
-    fails just below (0.1 % either side: the bisection's tolerance is 1e-7)."""
+    fails just below (0.1 % either side: the bisection's tolerance is 1e-10)."""
     d = _design("hinf")
     p = hinf._scaled(d.generalised)
     above = hinf.suboptimal(p, d.gamma_opt * 1.001)
@@ -210,9 +210,9 @@ def test_comfort_and_handling_designs_move_in_opposite_directions():
 
 def test_hinf_derivation_derivative_is_consistent_across_steps():
     """The tuning's derivative of the realisation with respect to rho: central differences at
-    the documented step h = 1e-2 relative agree with those at h/2 and 2h within 1e-3 of the
-    derivative's size (measured: truncation 8e-5 at 1e-2, noise of the gamma bisection
-    about 1e-6/h), so the step is inside the plateau where both errors are small."""
+    the documented step h = 3e-4 relative agree with those at h/2 and 2h within 1e-4 of the
+    derivative's size (truncation grows as h^2, the gamma bisection's noise as 1e-10/h: the
+    step sits where both are small), and the Callback's Jacobian is that difference."""
     c = make_controller("hinf", PARAMS, TS)
     der = c.derivation
     x = np.array([c.default_gains()[n] for n in der.inputs])
@@ -227,7 +227,7 @@ def test_hinf_derivation_derivative_is_consistent_across_steps():
     size = np.linalg.norm(estimates[1])
     assert size > 0
     for e in (estimates[0], estimates[2]):
-        assert np.linalg.norm(e - estimates[1]) <= 1e-3 * size
+        assert np.linalg.norm(e - estimates[1]) <= 1e-4 * size
     assert np.allclose(der.jacobian(x, (j,))[:, 0], estimates[1], rtol=0, atol=1e-12 * size)
 
 
@@ -290,3 +290,40 @@ def test_lqg_force_noise_is_the_smallest_that_recovers_the_lqr_margin():
     assert outer(0.0) < 0.3
     within = [kf for kf in (10.0, 30.0, 100.0, 300.0, 1000.0) if outer(kf) >= 0.9 * lqr_dm]
     assert within and within[0] == 300.0, within
+
+
+def test_tuning_derivative_through_the_design_matches_central_differences():
+    """The tuning problem's Jacobian in rho (cost and every constraint, through the
+    finite-difference Callback of the realisation) against central differences of the whole
+    problem, judged by the differences' own error (as tests/test_margins.py does): each row
+    at the steps h, 2h and h/2 in rho (h = 3e-3), ``err = max(|D(h) - D(2h)|, |D(h) -
+    D(h/2)|)``; the Callback's own step error adds 1e-3 of the row (measured 2e-5 to 7e-5 at
+    its step 3e-4; 5 % on the outer-loop disk margin at 1e-2, where the realisation's
+    truncation error reaches the slow controller poles). Catches a Jacobian that is not
+    chained through the design (zero, the wrong sign, a wrong step) or mixes entries."""
+    import casadi as ca
+    from suspension_study.optimizers.problem import Decision, Scenario, TuningProblem, build_nlp
+
+    loop = make_loop("hinf", PARAMS, TS)
+    c = loop.controller
+    spec = {s.name: s for s in c.gains}["rho"]
+    dec = (Decision("rho", spec.lower, spec.upper, spec.default, spec.scale),)
+    fixed = {k: v for k, v in c.default_gains().items() if k != "rho"}
+    scen = (Scenario("iso", make_road("iso8608", 0.5, TS, seed=1, fade=0.1)),)
+    prob = TuningProblem(c, dec, fixed, scen, (PARAMS,))
+    parts = build_nlp(prob, loop, make_loop("passive", PARAMS, TS))
+    out = ca.vertcat(parts.cost, parts.constraints)
+    f = ca.Function("f", [parts.z], [out])
+    j_ad = np.array(ca.Function("j", [parts.z], [ca.jacobian(out, parts.z)])(prob.start_z()))
+    z0 = prob.start_z()
+    h_z = 3e-3 / (spec.upper - spec.lower)  # linear scaling: z = (rho - lower)/(upper - lower)
+
+    def central(h):
+        return (np.array(f(z0 + h)).ravel() - np.array(f(z0 - h)).ravel()) / (2 * h)
+
+    d_h, d_2h, d_half = central(h_z), central(2 * h_z), central(h_z / 2)
+    err = np.maximum(np.abs(d_h - d_2h), np.abs(d_h - d_half))
+    scale = np.abs(d_h)
+    assert np.max(np.abs(j_ad[:, 0])) > 0
+    bound = 3 * err + 1e-3 * scale + 1e-12 * np.max(scale)
+    assert np.all(np.abs(j_ad[:, 0] - d_h) <= bound), np.max(np.abs(j_ad[:, 0] - d_h) / bound)
