@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from suspension_study.models import registry
 from suspension_study.study.cli import main
 from suspension_study.study.errors import UserError
 
@@ -128,7 +129,7 @@ def test_export_writes_the_command_lines_files(tmp_path):
     for f in ("skyhook_controller.c", "skyhook_controller.h", "inputs.csv", "reference.csv"):
         assert (tmp_path / "api" / f).read_bytes() == (tmp_path / "cli" / f).read_bytes(), f
     assert res.check is None and res.stem == "skyhook_controller"
-    assert list(res.to_pandas()["controller"]) == ["skyhook", "lqr", "af", "af-afc"]
+    assert list(res.to_pandas()["controller"]) == list(registry.export_compared_names())
     with pytest.raises(UserError, match=r"^out: .* exists and is not empty"):
         ss.export(spec, tmp_path / "api")
 
