@@ -467,6 +467,7 @@ def frequency_matched(k: tuple, ts: float, outside: float = FIT_OUTSIDE) -> tupl
 
 _DESIGNS: dict[tuple, HinfDesign] = {}
 _GAMMA_GUESS: dict[tuple, float] = {}
+_RECORDS: dict[tuple, dict] = {}
 
 
 def design(
@@ -583,20 +584,23 @@ class HinfDerivation(c.Derivation):
 
     def describe(self, design: np.ndarray) -> dict:
         """The design's gammas, order and checks (:func:`design_record`), and the same for
-        the named designs (:data:`NAMED_DESIGNS`, nominal gains) with their disk margins."""
-        from suspension_study.models.catalog import make_controller, make_loop
-        from suspension_study.models.linearize import loop_margins
+        the named designs (:data:`NAMED_DESIGNS`, nominal gains) with their disk margins
+        (:func:`models.linearize.fast_margins`, 600 frequencies, as the Monte Carlo's)."""
+        from suspension_study.models.catalog import make_loop
+        from suspension_study.models.linearize import fast_margins, loop_transfers, margin_grid
 
         v = dict(zip(self.inputs, map(float, design), strict=True))
         out = design_record(self.params, self.ts, v)
         named = {}
+        grid = margin_grid(self.ts, 600)
         for label, rho in NAMED_DESIGNS.items():
             name = "hinf" if label == "balanced" else f"hinf-{label}"
-            c = make_controller(name, self.params, self.ts)
-            nominal = c.default_gains()
-            rec = design_record(self.params, self.ts, nominal)
-            loops = loop_margins(make_loop(name, self.params, self.ts), self.params)
-            rec["disk_margin"] = {k: float(m["disk_margin"]) for k, m in loops.items()}
+            loop = make_loop(name, self.params, self.ts)
+            rec = design_record(self.params, self.ts, loop.controller.default_gains())
+            loops = loop_transfers(loop, self.params)
+            rec["disk_margin"] = {
+                k: float(fast_margins(lt, grid)["disk_margin"]) for k, lt in loops.items()
+            }
             rec["controller"] = name
             rec["rho"] = rho
             named[label] = rec
@@ -727,12 +731,24 @@ def closed_loop_gamma(
     dd[3, 1] -= 1.0  # u = force_cmd - offset
     cc = c_[rows]
 
+    # modal form: (zI - A)^-1 B = V diag(1/(z - lambda)) V^-1 B, O(n^2) per frequency (a
+    # solve per frequency where the eigenvectors are ill-conditioned)
+    lam, vec = np.linalg.eig(a)
+    modal = np.linalg.cond(vec) < 1e8
+    if modal:
+        cv, vb = cc @ vec, np.linalg.solve(vec, b)
+
     def sigma(f):
         z = np.exp(2j * math.pi * f * ts)
-        n = a.shape[0]
-        x = np.linalg.solve(z[:, None, None] * np.eye(n) - a, np.broadcast_to(b, (f.size, n, 4)))
-        h = weighted_response(d, cc @ x + dd, f, ts)
-        return np.linalg.svd(h, compute_uv=False)[:, 0]
+        if modal:
+            g = np.einsum("ok,fk,ki->foi", cv, 1.0 / (z[:, None] - lam[None, :]), vb) + dd
+        else:
+            n = a.shape[0]
+            x = np.linalg.solve(
+                z[:, None, None] * np.eye(n) - a, np.broadcast_to(b, (f.size, n, 4))
+            )
+            g = cc @ x + dd
+        return np.linalg.svd(weighted_response(d, g, f, ts), compute_uv=False)[:, 0]
 
     f = np.logspace(-3, math.log10(0.9999 * 0.5 / ts), n_freq)
     s = sigma(f)
@@ -793,6 +809,11 @@ def design_record(params: PlantParams, ts: float, values: dict[str, float]) -> d
 
     w = {k: float(values[k]) for k in DESIGN_GAINS}
     fg = {k: float(values[k]) for k in FORCE_LOOP_NAMES}
+    key = (params.to_vector().tobytes(), params.i_max, float(ts), tuple(w.items()),
+           tuple(sorted(fg.items())))  # fmt: skip
+    hit = _RECORDS.get(key)
+    if hit is not None:
+        return dict(hit)
     t0 = time.perf_counter()
     plant = outer_plant.continuous(outer_plant.discrete(params, ts, fg))
     p = _scaled(generalised_plant(plant, w))
@@ -804,7 +825,7 @@ def design_record(params: PlantParams, ts: float, values: dict[str, float]) -> d
     err = response_errors(d)
     with one_blas_thread():
         hsv = control.hsvd(control.ss(*d.continuous))
-    return {
+    out = {
         "kind": "hinf",
         "weights": w,
         "gamma_opt": d.gamma_opt,
@@ -820,3 +841,5 @@ def design_record(params: PlantParams, ts: float, values: dict[str, float]) -> d
         "design_s": elapsed,
         "gamma_opt_from_scratch": g_opt,
     }
+    _RECORDS[key] = out
+    return dict(out)

@@ -42,6 +42,7 @@ import scipy.linalg
 from suspension_study.models import controllers as c
 from suspension_study.models import outer_plant
 from suspension_study.models.force_loop import ForceLoopDesign
+from suspension_study.models.hinf import one_blas_thread
 from suspension_study.models.parameters import PlantParams
 from suspension_study.models.sensors import DEFAULT
 from suspension_study.models.smooth import smooth_clip
@@ -152,8 +153,9 @@ def kalman_filter(
     cm = c_all[rows]
     q = g_v @ g_v.T * noise["kf_road"] ** 2 + b_f @ b_f.T * noise["kf_force"] ** 2
     r = np.diag([noise["kf_noise_sd"] ** 2, noise["kf_noise_acc"] ** 2])
-    p = scipy.linalg.solve_discrete_are(a.T, cm.T, q, r)
-    gain = p @ cm.T @ np.linalg.inv(cm @ p @ cm.T + r)
+    with one_blas_thread():  # a 7-state Riccati equation: threads only cost here
+        p = scipy.linalg.solve_discrete_are(a.T, cm.T, q, r)
+        gain = p @ cm.T @ np.linalg.inv(cm @ p @ cm.T + r)
     return a, b_f[:, 0], cm, gain
 
 

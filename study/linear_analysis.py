@@ -277,12 +277,14 @@ def scatter_stability(loop, settings: RunSettings, gains: dict | None) -> dict[s
         ``n``, ``sampler``, ``seed``, ``stable`` (count), ``disk_margin_ok`` (stable with both
         disk margins >= 0.3, count), ``min_disk_margin`` (1).
     """
+    from suspension_study.models.hinf import one_blas_thread
     from suspension_study.models.linearize import stability_summaries
     from suspension_study.study.montecarlo.sampling import draw_samples, load_scatter
 
     samples = draw_samples(load_scatter(None, settings.params), SCATTER_N, "random", 0)
     g = loop.gain_vector(gains, {n: 0.0 for n in loop.sensors.param_names if n.endswith(".bias")})
-    res = stability_summaries(loop, samples.P, g)
+    with one_blas_thread():  # 500 small eigenproblems: threads only cost here
+        res = stability_summaries(loop, samples.P, g)
     dm = np.where(np.isfinite(res.disk_margin), res.disk_margin, 0.0)
     return {
         "n": len(samples.P),
