@@ -21,17 +21,18 @@ Generalised plant (continuous, SI units; ``rho`` moves along the comfort-handlin
 
 with ``W_unc(s) = unc_low (s/w_u + 1)/(s/(w_u unc_high/unc_low) + 1)``, ``w_u = 2 pi
 unc_hz``: the relative error of the force loop's response that the controller must tolerate,
-``unc_low`` at low frequency (the Monte Carlo scatter of the actuator parameters moves the
-force loop's gain by about that much) rising through ``unc_hz`` (where the force loop rolls off
-and its valve lag and hydraulic stiffness dominate) to ``unc_high``. ``w_unc -> z_unc`` is the
+``unc_low`` at low frequency (the Monte Carlo scatters the actuator's alpha, beta, gamma and
+tau by up to 20 %) rising through ``unc_hz`` (where the force loop rolls off and its valve lag
+and hydraulic stiffness dominate) to ``unc_high``. ``w_unc -> z_unc`` is the
 input complementary sensitivity: ``gamma < 1`` there is robust stability against that
 uncertainty. The weights are gains of the controller (:data:`DESIGN_GAINS`); ``rho`` is the one
 ``study optimize`` tunes.
 
 Gamma iteration. ``SB10AD``'s own bisection (python-control's ``hinfsyn`` calls it with the
 default job) stops where the central controller stops stabilising, which on this plant is
-below the true optimum: it returned controllers whose closed loop has an H-infinity norm
-several times the gamma reported (measured, tests/test_hinf.py). Here gamma is found by
+below the true optimum: the controller it returns has a closed loop whose H-infinity norm is
+above the gamma it reports (tests/test_hinf.py, slow tier; benchmarks/bench_hinf.py prints
+both). Here gamma is found by
 bisection on the verified criterion "SB10AD's suboptimal controller at gamma (job 4) exists,
 stabilises, and its closed loop's norm (SLICOT ``AB13DD``) is <= gamma", to a relative
 :data:`GAMMA_RTOL`; the controller is then the central one at ``backoff * gamma_opt``
@@ -39,11 +40,13 @@ stabilises, and its closed loop's norm (SLICOT ``AB13DD``) is <= gamma", to a re
 and ill-conditioned Riccati solutions).
 
 Realisation and discretisation. The controller has the order of the generalised plant (11:
-7 of the plant with the force loop, 1 road, 2 ride band, 1 uncertainty weight); every mode
-counts (the smallest Hankel singular value is above 1e-5 of the largest), so it is not reduced.
-Its coordinates are those of the generalised plant, which the design parameters do not change
-(``rho`` scales output rows only), so the realisation is a smooth function of them: the
-tuning differentiates it by central differences (:class:`HinfDerivation`). It is discretised at
+7 of the plant with the force loop, 1 road, 2 ride band, 1 uncertainty weight). It is not
+reduced: its smallest Hankel singular value over the largest (in the report) says a state or
+two could go, but 11 states cost little in the loop and in C (``study export``), and the
+generalised plant's coordinates, which the design parameters do not change (``rho`` scales
+output rows only), keep the realisation a smooth function of them: the tuning differentiates
+it by central differences (:class:`HinfDerivation`); a balanced realisation's states may
+swap or flip sign from one design to the next. It is discretised at
 the control period with its poles mapped exactly, ``Ak = expm(A_c Ts)``, ``Ck = C_c``, and the
 numerator (``Bk``, ``Dk``) chosen by weighted least squares so that the discrete frequency
 response matches the continuous one: relative error weighted 1 up to a tenth of the sampling

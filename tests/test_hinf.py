@@ -327,3 +327,14 @@ def test_tuning_derivative_through_the_design_matches_central_differences():
     assert np.max(np.abs(j_ad[:, 0])) > 0
     bound = 3 * err + 1e-3 * scale + 1e-12 * np.max(scale)
     assert np.all(np.abs(j_ad[:, 0] - d_h) <= bound), np.max(np.abs(j_ad[:, 0] - d_h) / bound)
+
+
+def test_ride_weight_follows_iso2631_wk():
+    """The ride-band weight of the design (second order) is within 25 % of the ISO 2631-1 Wk
+    magnitude of models.metrics (the standard's weighting, itself tested against the
+    standard's table) from 0.5 to 40 Hz, the band of the design's body acceleration."""
+    from suspension_study.models.metrics import wk_magnitude
+
+    f = np.logspace(math.log10(0.5), math.log10(40.0), 400)
+    w = np.abs(hinf._weight_response(hinf._ride_weight(), 2j * np.pi * f))
+    assert np.max(np.abs(w / wk_magnitude(f) - 1)) <= 0.25
