@@ -877,3 +877,83 @@ def estimator_survival(study: Study, metric: str = "rms_body_acc") -> list[Survi
                     row.survives_pct = 100 * row.realised_gain_pct / g_full
             out.append(row)
     return out
+
+
+# ------------------------------------------------------------------ designed laws (H∞, LQG)
+
+
+@dataclass
+class HinfRow:
+    """One H∞ design of the linear analysis with its checks (margins.json ``design``).
+
+    Gammas are dimensionless; ``gamma_check`` and the response errors are relative (1);
+    ``disk_margin`` maps loop -> disk margin (1); ``scatter`` is the record of the Monte
+    Carlo's plants (counts) or empty.
+    """
+
+    label: str
+    controller: str
+    rho: float
+    order: int
+    gamma_opt: float
+    gamma: float
+    gamma_achieved: float
+    gamma_discrete: float
+    gamma_peak_hz: float
+    gamma_check: float
+    response_error_fit: float
+    response_error_tustin: float
+    hsv_ratio: float
+    design_s: float
+    disk_margin: dict[str, float] = field(default_factory=dict)
+    scatter: dict[str, Any] = field(default_factory=dict)
+
+
+def _hinf_row(label: str, controller: str, rec: Mapping[str, Any], dm: Mapping) -> HinfRow:
+    f = {k: float(rec.get(k, math.nan)) for k in (
+        "gamma_opt", "gamma", "gamma_achieved", "gamma_discrete", "gamma_peak_hz",
+        "gamma_check", "response_error_fit", "response_error_tustin", "hsv_ratio", "design_s",
+    )}  # fmt: skip
+    return HinfRow(
+        label,
+        controller,
+        float(rec.get("weights", {}).get("rho", math.nan)),
+        int(rec.get("order", 0) or 0),
+        **f,
+        disk_margin={k: float(v) for k, v in dm.items() if finite(v)},
+        scatter=dict(rec.get("scatter") or {}),
+    )
+
+
+def hinf_designs(study: Study) -> list[HinfRow]:
+    """The analysed H∞ controller and the named designs, from the linear analysis."""
+    lin = study.linear
+    entry = lin.margins.get("hinf") if lin is not None else None
+    if not isinstance(entry, dict) or not entry.get("design"):
+        return []
+    rec = entry["design"]
+    loops = {k: v.get("disk_margin") for k, v in (entry.get("loops") or {}).items()}
+    out = [_hinf_row("as analysed", "hinf", rec, loops)]
+    for label, named in (rec.get("named_designs") or {}).items():
+        out.append(
+            _hinf_row(label, str(named.get("controller", "")), named, named.get("disk_margin", {}))
+        )
+    return out
+
+
+def hinf_weights(study: Study) -> dict[str, float]:
+    """The weights of the analysed H∞ design (empty without one)."""
+    lin = study.linear
+    entry = lin.margins.get("hinf") if lin is not None else None
+    if not isinstance(entry, dict):
+        return {}
+    return dict((entry.get("design") or {}).get("weights") or {})
+
+
+def lqg_filter(study: Study) -> dict[str, Any]:
+    """The LQG's filter record of the linear analysis (empty without one)."""
+    lin = study.linear
+    entry = lin.margins.get("lqg") if lin is not None else None
+    if not isinstance(entry, dict):
+        return {}
+    return dict(entry.get("design") or {})

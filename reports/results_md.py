@@ -306,6 +306,63 @@ def _sensor_table(study: Study) -> str:
     return text + (f"\n\n{finding}" if finding else "")
 
 
+def _full_state_table(study: Study) -> str:
+    rows = []
+    gaps = {(g.road, g.metric): g for g in cc.full_state_gap(study)}
+    for s in cc.estimator_survival(study):
+        g = gaps.get((s.road, s.metric))
+        rows.append(
+            [
+                s.road,
+                f"{registry.label_of(s.full_state)}*",
+                _fmt(s.full_gain_pct, 3),
+                registry.label_of(s.realised_by) if s.realised_by else "none built",
+                _fmt(s.realised_gain_pct, 3) if s.realised_by else "-",
+                _fmt(s.survives_pct, 3),
+                f"{registry.label_of(g.implementable)} ({_fmt(g.gap_pct, 3)}, {g.verdict})"
+                if g
+                else "-",
+            ]
+        )
+    if not rows:
+        return "No comparison with full-state and implementable controllers in this run."
+    return (
+        md_table(
+            [
+                "road",
+                "full-state controller",
+                "its gain over passive [%]",
+                "realised with an estimator by",
+                "realisation's gain [%]",
+                "gain kept [%]",
+                "best implementable vs best full-state [%]",
+            ],
+            rows,
+        )
+        + f"\n\nRMS body acceleration; as good = within {100 * cc.AS_GOOD_TOL:g} %. "
+        + FULL_STATE_NOTE
+    )
+
+
+def _designs_table(study: Study) -> str:
+    from suspension_study.reports.html.linear import (
+        HINF_HEADER,
+        hinf_caption,
+        hinf_rows,
+        lqg_sentence,
+    )
+
+    rows = cc.hinf_designs(study)
+    out = []
+    if rows:
+        out.append(md_table(HINF_HEADER, hinf_rows(rows)))
+        out.append(hinf_caption(cc.hinf_weights(study)))
+    rec = cc.lqg_filter(study)
+    if rec:
+        out.append(lqg_sentence(rec))
+    return "\n\n".join(out) or "No linear analysis of the H∞ controller or the LQG in this run."
+
+
 def results_markdown(
     study: Study,
     gain_specs: Mapping[str, list],
@@ -349,6 +406,8 @@ def results_markdown(
         ("Force loop", _force_table(study)),
         ("The paper's claims: design as printed against the corrected design", _paper_table(study)),
         ("Tuned results", _tuned_table(study, gain_specs)),
+        ("Full-state against implementable controllers", _full_state_table(study)),
+        ("H∞ designs and the LQG's filter", _designs_table(study)),
         ("Monte Carlo stability and limit exceedance", _mc_table(study)),
         ("Hydraulic power", _power_table(study)),
         ("Ideal against default sensors", _sensor_table(study)),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from suspension_study.reports import conclusions as cc
 from suspension_study.reports.html.common import Figures, ReportContext, esc, fmt, name_of, table
 from suspension_study.reports.html.conclusions import margins_table
 from suspension_study.reports.loader import Study, finite
@@ -45,7 +46,7 @@ def _linear(study: Study, ctx: ReportContext, figs: Figures) -> str:
             )
         )
     out.append(margins_table(study))
-    out.append(designs_html(lin.margins))
+    out.append(designs_html(study))
     out.append(_control_views(study, figs))
     if lin.bode is not None and not lin.bode.empty:
         bode = lin.bode
@@ -138,79 +139,104 @@ def _pct(v) -> str:
     return fmt(100 * v, 3) if finite(v) else "-"
 
 
-def designs_html(margins: dict) -> str:
-    """The H-infinity designs (gammas, order, the checks) and the LQG's filter, from the
-    ``design`` records of margins.json (empty without them)."""
+#: Header of the H∞ design table (the report's and docs/RESULTS.md's).
+HINF_HEADER = (
+    "H∞ design",
+    "ρ [1]",
+    "order",
+    "smallest / largest HSV [1]",
+    "γ_opt [1]",
+    "γ design [1]",
+    "γ achieved [1]",
+    "γ of the discrete loop [1] at [Hz]",
+    "γ check [%]",
+    "response error fit / Tustin [%]",
+    "disk margin force / outer [1]",
+    "design time [s]",
+    "MC plants: stable / DM >= 0.3 [count]",
+)
+
+
+def hinf_rows(rows: list) -> list[list[str]]:
+    """Cells of :data:`HINF_HEADER` from :func:`reports.conclusions.hinf_designs`."""
     out = []
-    hinf = margins.get("hinf", {}).get("design") if isinstance(margins.get("hinf"), dict) else None
-    if hinf:
-        rows = []
-        entries = [("as analysed (hinf)", hinf, margins["hinf"].get("loops", {}))]
-        for label, rec in (hinf.get("named_designs") or {}).items():
-            entries.append((f"{label} ({rec.get('controller')})", rec, None))
-        for label, rec, loops in entries:
-            dm = rec.get("disk_margin") or {
-                k: v.get("disk_margin") for k, v in (loops or {}).items()
-            }
-            w = rec.get("weights", {})
-            rows.append(
-                [
-                    label,
-                    fmt(w.get("rho"), 3),
-                    rec.get("order"),
-                    fmt(rec.get("gamma_opt"), 4),
-                    fmt(rec.get("gamma"), 4),
-                    fmt(rec.get("gamma_achieved"), 4),
-                    f"{fmt(rec.get('gamma_discrete'), 4)} at {fmt(rec.get('gamma_peak_hz'), 3)}",
-                    _pct(rec.get("gamma_check")),
-                    f"{_pct(rec.get('response_error_fit'))} / "
-                    f"{_pct(rec.get('response_error_tustin'))}",
-                    f"{fmt(dm.get('force_loop'), 3)} / {fmt(dm.get('outer_loop'), 3)}",
-                    fmt(rec.get("design_s"), 2),
-                ]
-            )
-        w = hinf.get("weights", {})
+    for r in rows:
+        sc = r.scatter
+        out.append(
+            [
+                f"{r.label} ({name_of(r.controller)})",
+                fmt(r.rho, 3),
+                str(r.order),
+                fmt(r.hsv_ratio, 2),
+                fmt(r.gamma_opt, 4),
+                fmt(r.gamma, 4),
+                fmt(r.gamma_achieved, 4),
+                f"{fmt(r.gamma_discrete, 4)} at {fmt(r.gamma_peak_hz, 3)}",
+                _pct(r.gamma_check),
+                f"{_pct(r.response_error_fit)} / {_pct(r.response_error_tustin)}",
+                f"{fmt(r.disk_margin.get('force_loop'), 3)} / "
+                f"{fmt(r.disk_margin.get('outer_loop'), 3)}",
+                fmt(r.design_s, 2),
+                f"{sc['stable']} / {sc['disk_margin_ok']} of {sc['n']}" if sc else "-",
+            ]
+        )
+    return out
+
+
+def hinf_caption(w: dict) -> str:
+    """Caption of the H∞ design table with the weights of the analysed design."""
+    return (
+        "H∞ designs (hinfsyn, SLICOT SB10AD, on the linearised plant with the force loop; "
+        "weights in docs/MODEL.md sec. 5b: acceleration reference "
+        f"{fmt(w.get('acc_ref'))} m/s², rattle space {fmt(w.get('travel_ref'))} m, tyre "
+        f"deflection {fmt(w.get('tyre_ref'))} m, force-loop uncertainty {fmt(w.get('unc_low'))} "
+        f"rising to {fmt(w.get('unc_high'))} through {fmt(w.get('unc_hz'))} Hz). γ achieved: "
+        "the continuous design's closed-loop norm; γ of the discrete loop: the weighted norm "
+        "swept on the toolkit's linearisation of the implemented discrete loop (its peak "
+        "frequency); γ check: their relative difference (bound 2 %); response error: the "
+        "largest relative error of the discrete controller's frequency response below a tenth "
+        "of the sampling rate (bound 1 %), of the realisation used and of Tustin's method; MC "
+        "plants: the Monte Carlo's plants (default scatter, random, seed 0) linearised at rest "
+        "with the analysed gains; HSV: Hankel singular values of the continuous controller "
+        "(how much a reduced order would lose)."
+    )
+
+
+def lqg_sentence(rec: dict) -> str:
+    """The LQG's filter in one sentence (plain text)."""
+    n = rec.get("noise", {})
+    sc = rec.get("scatter") or {}
+    text = (
+        "LQG: the LQR's gains behind a steady-state Kalman filter on suspension deflection and "
+        f"body acceleration ({rec.get('order')} estimated states); noise assumed: road "
+        f"velocity {fmt(n.get('kf_road'), 3)} m/s and force-command error "
+        f"{fmt(n.get('kf_force'), 3)} N per sample, sensors {fmt(n.get('kf_noise_sd'), 3)} m "
+        f"and {fmt(n.get('kf_noise_acc'), 3)} m/s²; estimator poles from "
+        f"{fmt(rec.get('estimator_slowest_hz'), 3)} to {fmt(rec.get('estimator_fastest_hz'), 3)}"
+        f" Hz (largest |z| {fmt(rec.get('estimator_max_abs_pole'), 6)})"
+    )
+    if sc:
+        text += (
+            f"; at the Monte Carlo's {sc['n']} plants stable in {sc['stable']}, with both disk "
+            f"margins >= 0.3 in {sc['disk_margin_ok']}"
+        )
+    return text + "."
+
+
+def designs_html(study: Study) -> str:
+    """The H∞ designs (gammas, order, the checks) and the LQG's filter (empty without)."""
+    out = []
+    rows = cc.hinf_designs(study)
+    if rows:
         out.append(
             table(
-                [
-                    "H∞ design",
-                    "ρ [1]",
-                    "order",
-                    "γ_opt [1]",
-                    "γ design [1]",
-                    "γ achieved [1]",
-                    "γ of the discrete loop [1] at [Hz]",
-                    "γ check [%]",
-                    "response error fit / Tustin [%]",
-                    "disk margin force / outer [1]",
-                    "design time [s]",
-                ],
-                rows,
-                caption="H∞ designs (hinfsyn, SLICOT SB10AD, on the linearised plant with the "
-                "force loop; weights in docs/MODEL.md sec. 5b: acceleration reference "
-                f"{fmt(w.get('acc_ref'))} m/s², rattle space {fmt(w.get('travel_ref'))} m, "
-                f"tyre deflection {fmt(w.get('tyre_ref'))} m, force-loop uncertainty "
-                f"{fmt(w.get('unc_low'))} rising to {fmt(w.get('unc_high'))} through "
-                f"{fmt(w.get('unc_hz'))} Hz). γ achieved: the continuous design's closed-loop "
-                "norm; γ of the discrete loop: the weighted norm swept on the toolkit's "
-                "linearisation of the implemented discrete loop (its peak frequency); γ check: "
-                "their relative difference (bound 2 %); response error: the largest relative "
-                "error of the discrete controller's frequency response below a tenth of the "
-                "sampling rate (bound 1 %), of the realisation used and of Tustin's method.",
+                list(HINF_HEADER),
+                hinf_rows(rows),
+                caption=hinf_caption(cc.hinf_weights(study)),
                 cls="small wrap",
             )
         )
-    lqg = margins.get("lqg", {}).get("design") if isinstance(margins.get("lqg"), dict) else None
-    if lqg:
-        n = lqg.get("noise", {})
-        out.append(
-            "<p>LQG: the LQR's gains behind a steady-state Kalman filter on suspension "
-            f"deflection and body acceleration ({lqg.get('order')} estimated states); noise "
-            f"assumed: road velocity {fmt(n.get('kf_road'), 3)} m/s and force-command error "
-            f"{fmt(n.get('kf_force'), 3)} N per sample, sensors {fmt(n.get('kf_noise_sd'), 3)} m "
-            f"and {fmt(n.get('kf_noise_acc'), 3)} m/s²; estimator poles from "
-            f"{fmt(lqg.get('estimator_slowest_hz'), 3)} to "
-            f"{fmt(lqg.get('estimator_fastest_hz'), 3)} Hz (largest |z| "
-            f"{fmt(lqg.get('estimator_max_abs_pole'), 6)}).</p>"
-        )
+    rec = cc.lqg_filter(study)
+    if rec:
+        out.append(f"<p>{esc(lqg_sentence(rec))}</p>")
     return "".join(out)
