@@ -155,6 +155,30 @@ def _ids(text: str) -> list[str]:
     return re.findall(r'\bid="([^"]+)"', text)
 
 
+def test_implementable_controllers_in_every_comparison_table_with_their_checks(study):
+    """The H∞ controller and the LQG are in every table that lists the compared controllers
+    (any table naming both skyhook and LQR), the H∞ design table gives the gamma and
+    discretisation checks of margins.json, and the summary says whether an implementable
+    controller is as good as a full-state one."""
+    import html as html_lib
+
+    text = (study["root"] / "report" / "report.html").read_text()
+    tables = [
+        html_lib.unescape(re.sub(r"<[^>]+>", " ", t))
+        for t in re.findall(r"<table.*?</table>", text, flags=re.S)
+    ]
+    listing = [t for t in tables if "skyhook" in t and "LQR" in t]
+    assert len(listing) >= 10
+    for t in listing:
+        assert "H∞" in t and "LQG" in t, t[:200]
+    design = json.loads((study["root"] / "linear" / "margins.json").read_text())["hinf"]["design"]
+    hinf_table = next(t for t in tables if "γ of the discrete loop" in t)
+    assert f"{100 * design['gamma_check']:.3g}" in hinf_table
+    assert f"{100 * design['response_error_fit']:.3g}" in hinf_table
+    assert "Full-state against implementable" in text
+    assert "gain kept [%]" in text
+
+
 def test_pdf_has_text_of_every_section(study):
     pypdf = pytest.importorskip("pypdf")
     reader = pypdf.PdfReader(str(study["root"] / "report" / "report.pdf"))
