@@ -157,7 +157,9 @@ def _ids(text: str) -> list[str]:
 
 def test_implementable_controllers_in_every_comparison_table_with_their_checks(study):
     """The H∞ controller and the LQG are in every table that lists the compared controllers
-    (any table naming both skyhook and LQR), the H∞ design table gives the gamma and
+    (any table naming both skyhook and LQR but the full-state one, which lists the full-state
+    controllers with their realisations and the best implementable), the H∞ design table
+    gives the gamma and
     discretisation checks of margins.json, and the summary says whether an implementable
     controller is as good as a full-state one."""
     import html as html_lib
@@ -167,7 +169,11 @@ def test_implementable_controllers_in_every_comparison_table_with_their_checks(s
         html_lib.unescape(re.sub(r"<[^>]+>", " ", t))
         for t in re.findall(r"<table.*?</table>", text, flags=re.S)
     ]
-    listing = [t for t in tables if "skyhook" in t and "LQR" in t]
+    listing = [
+        t
+        for t in tables
+        if "skyhook" in t and "LQR" in t and "How much of each full-state" not in t
+    ]
     assert len(listing) >= 10
     for t in listing:
         assert "H∞" in t and "LQG" in t, t[:200]
