@@ -175,12 +175,14 @@ def test_nominal_closed_loop_stable_with_disk_margins_above_0_3(name):
     assert linearize(loop, PARAMS).is_stable
 
 
+@pytest.mark.slow
 def test_monte_carlo_stability_of_hinf_and_lqg():
     """Stable, with both disk margins >= 0.3, on >= 99 % of the 500 plants of the study's
     Monte Carlo (its default scatter, ``n = 500``, random sampling, seed 0: the same plants):
     the linearised loop at each sampled plant with the nominal design (designed on the
     nominal plant). The batched stability summaries equal the per-sample ones to rounding
-    (their own test)."""
+    (their own test). Slow tier: the default tier checks the same count for the study's
+    tuned hinf and lqg from the linear step's record (tests/test_report.py)."""
     from suspension_study.models.linearize import stability_summaries
     from suspension_study.study.montecarlo.sampling import draw_samples, load_scatter
 
