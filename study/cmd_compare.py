@@ -39,7 +39,7 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
     p = sub.add_parser(
         "compare",
         parents=parents,
-        help="run passive, skyhook, lqr, af and af-afc on one road and compare",
+        help="run passive, skyhook, lqr, hinf, lqg, af and af-afc on one road and compare",
         description="Run the controllers on the same road and parameters; print the metrics "
         "with % change against passive; write metrics.json ({controller: {metric: value}}), "
         "<controller>/timeseries.parquet, response.png (Figs 10-11), mass.png (Fig. 9), "
@@ -50,7 +50,8 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
         "--controllers",
         default=",".join(registry.comparison_names()),
         metavar="LIST",
-        help=f"comma-separated controllers (default {','.join(registry.comparison_names())})",
+        help=f"comma-separated controllers (default {','.join(registry.comparison_names())}; "
+        "any registered one, e.g. hinf-comfort, hinf-handling)",
     )
     out_options(p)
     p.set_defaults(func=run)
@@ -63,11 +64,11 @@ def pct_change(value: float, ref: float) -> float:
 
 def run(args: argparse.Namespace) -> int:
     names = [n.strip() for n in args.controllers.split(",") if n.strip()]
-    unknown = [n for n in names if n not in registry.comparison_names()]
+    unknown = [n for n in names if n not in registry.all_names()]
     if unknown or not names:
         raise UserError(
             f"controllers: unknown controller {unknown[0] if unknown else '(none)'!r} "
-            f"(allowed: {', '.join(registry.comparison_names())})"
+            f"(allowed: {', '.join(registry.all_names())})"
         )
     settings = settings_from_args(args)
     road = road_from_args(args)
