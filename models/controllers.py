@@ -114,6 +114,8 @@ class Derivation:
 
     #: Central-difference step per input, relative to ``max(|value|, fd_floor)``.
     fd_step: float = 1e-4
+    #: Order of the central difference: 2 (two points) or 4 (four points, error O(h^4)).
+    fd_order: int = 2
     #: Absolute floor of the finite-difference scale (inputs near zero).
     fd_floor: float = 1e-3
 
@@ -144,7 +146,8 @@ class Derivation:
 
     def jacobian(self, design: np.ndarray, free: tuple[int, ...] | None = None) -> np.ndarray:
         """Central differences of :meth:`values` with respect to the inputs ``free`` (all by
-        default): ``len(outputs) x len(free)``; the last few are cached."""
+        default), of order :attr:`fd_order`: ``len(outputs) x len(free)``; the last few are
+        cached."""
         design = np.asarray(design, float)
         free = tuple(range(len(self.inputs))) if free is None else tuple(free)
         key = (design.tobytes(), free)
@@ -153,14 +156,19 @@ class Derivation:
             return hit
         base = self.values(design)
         jac = np.zeros((len(self.outputs), len(free)))
+
+        def at(j: int, step: float) -> np.ndarray:
+            x = design.copy()
+            x[j] += step
+            return self.align(self.values(x), base)
+
         for col, j in enumerate(free):
             h = self.fd_step * max(abs(design[j]), self.fd_floor)
-            up, down = design.copy(), design.copy()
-            up[j] += h
-            down[j] -= h
-            vu = self.align(self.values(up), base)
-            vd = self.align(self.values(down), base)
-            jac[:, col] = (vu - vd) / (2 * h)
+            d1 = (at(j, h) - at(j, -h)) / (2 * h)
+            if self.fd_order == 4:
+                d2 = (at(j, 2 * h) - at(j, -2 * h)) / (4 * h)
+                d1 = (4 * d1 - d2) / 3  # Richardson: the h^2 terms cancel
+            jac[:, col] = d1
         if len(self._jacobians) > 8:
             self._jacobians.clear()
         self._jacobians[key] = jac

@@ -11,7 +11,7 @@ zero-order-hold equivalent it is.
 Generalised plant (continuous, SI units; ``rho`` moves along the comfort-handling direction)::
 
     road        z_r = W_r d,             W_r = V_ROAD/(s + 2 pi F_ROAD)      (m per unit d)
-    actuator    f   = u + F_UNC w_unc    (the command the force loop receives, N)
+    actuator    f   = H(s) (u + F_UNC w_unc)   (the command the force loop receives, N)
     z_acc = (1 - rho)/acc_ref * W_ride(s) zs_ddot     ride band (ISO 2631-1 Wk, 2nd order fit)
     z_sd  = susp_defl / travel_ref                    against the rattle space
     z_td  = rho * tyre_defl / tyre_ref                road holding
@@ -19,7 +19,15 @@ Generalised plant (continuous, SI units; ``rho`` moves along the comfort-handlin
                                                       input uncertainty, unc_low -> unc_high
     y     = [susp_defl + noise_sd n_1, zs_ddot + noise_acc n_2]
 
-with ``W_unc(s) = unc_low (s/w_u + 1)/(s/(w_u unc_high/unc_low) + 1)``, ``w_u = 2 pi
+and ``H(s) = (1 - s Ts/4)/(1 + s Ts/4)``, the first-order Pade approximation of the half
+period of delay the sampled controller adds (its measurements are sampled, its command held:
+the discrete plant is the ZOH equivalent of the continuous one, whose response is the
+continuous plant's delayed by Ts/2 below Nyquist). Without it the implemented loop's swept
+norm differed from the design's gamma by 3 % with a tuned, faster force loop (the peak then
+sits in the uncertainty channel near 70 Hz, where half a period is 13 deg); with it the two
+agree within 0.05 % (measured, tests/test_hinf.py).
+
+``W_unc(s) = unc_low (s/w_u + 1)/(s/(w_u unc_high/unc_low) + 1)``, ``w_u = 2 pi
 unc_hz``: the relative error of the force loop's response that the controller must tolerate,
 ``unc_low`` at low frequency (the Monte Carlo scatters the actuator's alpha, beta, gamma and
 tau by up to 20 %) rising through ``unc_hz`` (where the force loop rolls off and its valve lag
@@ -39,10 +47,10 @@ stabilises, and its closed loop's norm (SLICOT ``AB13DD``) is <= gamma", to a re
 (default 1.1: near the optimum the central controller has poles far beyond the sampling rate
 and ill-conditioned Riccati solutions).
 
-Realisation and discretisation. The controller has the order of the generalised plant (11:
-7 of the plant with the force loop, 1 road, 2 ride band, 1 uncertainty weight). It is not
-reduced: its smallest Hankel singular value over the largest (in the report) says a state or
-two could go, but 11 states cost little in the loop and in C (``study export``), and the
+Realisation and discretisation. The controller has the order of the generalised plant (12:
+7 of the plant with the force loop, 1 road, 2 ride band, 1 uncertainty weight, 1 hold). It is
+not reduced: its smallest Hankel singular value over the largest (in the report) says a state
+or two could go, but 12 states cost little in the loop and in C (``study export``), and the
 generalised plant's coordinates, which the design parameters do not change (``rho`` scales
 output rows only), keep the realisation a smooth function of them: the tuning differentiates
 it by central differences (:class:`HinfDerivation`); a balanced realisation's states may
@@ -80,8 +88,13 @@ F_UNC = 300.0
 #: Corners of the ride-band weight W_ride = 0.5 (s/w1 + 1)/((s/w2 + 1)(s/w3 + 1)), Hz: a
 #: second-order fit of the ISO 2631-1 Wk magnitude (within 25 % from 0.5 to 40 Hz).
 RIDE_CORNERS_HZ = (2.0, 5.0, 12.0)
-#: Relative tolerance of the gamma bisection (1e-10: the realisation moves with gamma, and the
-#: tuning's finite differences need it still at 1e-10 of its size, :class:`HinfDerivation`).
+#: Unit of the hold state (the delayed command) in the synthesis. SB10AD solves its Riccati
+#: equations unbalanced, and with the hold's fast pole (4/Ts) their conditioning depends on
+#: it: 1 gave reciprocal condition numbers of 6e-14 and a realisation noisy at 1e-3 from one
+#: design to the next; from 1e5 to 1e7 they are 2e-6 to 8e-6, as without the hold (measured).
+HOLD_SCALE = 1.0e6
+#: Relative tolerance of the gamma bisection (the realisation moves with gamma; below 1e-10
+#: SB10AD's rounding decides, :class:`HinfDerivation`).
 GAMMA_RTOL = 1e-10
 #: Weight of the discretisation fit above a tenth of the sampling rate (relative error).
 FIT_OUTSIDE = 0.01
@@ -279,7 +292,9 @@ def _unc_weight(low: float, high: float, hz: float):
     return _weight_ss(low * np.array([1 / w, 1.0]), np.array([low / (w * high), 1.0]))
 
 
-def generalised_plant(plant: outer_plant.OuterPlant, w: dict) -> tuple[np.ndarray, ...]:
+def generalised_plant(
+    plant: outer_plant.OuterPlant, w: dict, ts_hold: float
+) -> tuple[np.ndarray, ...]:
     """The generalised plant of the module docstring (continuous, SI units).
 
     Parameters
@@ -288,11 +303,13 @@ def generalised_plant(plant: outer_plant.OuterPlant, w: dict) -> tuple[np.ndarra
         The continuous plant with the force loop (:func:`models.outer_plant.continuous`).
     w : dict
         The design gains (:data:`DESIGN_GAINS`).
+    ts_hold : float
+        The control period whose hold the design models (the Pade delay H(s)), s.
 
     Returns
     -------
     A, B, C, D : numpy.ndarray
-        States ``[plant (7), road (1), ride band (2), uncertainty (1)]``; inputs
+        States ``[plant (7), road (1), ride band (2), uncertainty (1), hold (1)]``; inputs
         ``[d, w_unc, n_sd, n_acc, u]``; outputs ``[z_acc, z_sd, z_td, z_unc, y_sd, y_acc]``.
     """
     if plant.dt != 0:
@@ -303,14 +320,16 @@ def generalised_plant(plant: outer_plant.OuterPlant, w: dict) -> tuple[np.ndarra
     aw, bw, cw, dw = _ride_weight()
     au, bu, cu, du = _unc_weight(w["unc_low"], w["unc_high"], w["unc_hz"])
     nw, nu = aw.shape[0], au.shape[0]
-    n = np_ + 1 + nw + nu
-    ir, iw, iu = np_, np_ + 1, np_ + 1 + nw
+    n = np_ + 1 + nw + nu + 1
+    ir, iw, iu, ih = np_, np_ + 1, np_ + 1 + nw, np_ + 1 + nw + nu
+    tau = ts_hold / 4  # first-order Pade of the hold's half-period delay: (1 - s tau)/(1 + s tau)
     # the plant's inputs in terms of [X; d, w_unc, n_sd, n_acc, u]: z_r = x_r,
-    # f_cmd = u + F_UNC w_unc, noise = weight * n
+    # f_cmd = hold(u + F_UNC w_unc) = 2 x_h - (u + F_UNC w_unc), noise = weight * n
     in_x = np.zeros((4, n))
     in_x[i_r, ir] = 1.0
+    in_x[i_f, ih] = 2.0 * HOLD_SCALE
     in_w = np.zeros((4, 5))
-    in_w[i_f, 1], in_w[i_f, 4] = F_UNC, 1.0
+    in_w[i_f, 1], in_w[i_f, 4] = -F_UNC, -1.0
     in_w[i_nsd, 2] = w["noise_sd"]
     in_w[i_nacc, 3] = w["noise_acc"]
 
@@ -332,8 +351,10 @@ def generalised_plant(plant: outer_plant.OuterPlant, w: dict) -> tuple[np.ndarra
     a[iw:iu, iw:iu] = aw
     a[iw:iu, :] += bw @ acc_x[None, :]
     b[iw:iu, :] += bw @ acc_in[None, :]
-    a[iu:, iu:] = au
-    b[iu:, 4] = bu[:, 0]
+    a[iu:ih, iu:ih] = au
+    b[iu:ih, 4] = bu[:, 0]
+    a[ih, ih] = -1.0 / tau
+    b[ih, 1], b[ih, 4] = F_UNC / (tau * HOLD_SCALE), 1.0 / (tau * HOLD_SCALE)
     k_acc = (1 - w["rho"]) / w["acc_ref"]
     c = np.zeros((6, n))
     d = np.zeros((6, 5))
@@ -342,18 +363,22 @@ def generalised_plant(plant: outer_plant.OuterPlant, w: dict) -> tuple[np.ndarra
     d[0] = k_acc * dw[0, 0] * acc_in
     c[1], d[1] = sd_x / w["travel_ref"], sd_in / w["travel_ref"]
     c[2], d[2] = w["rho"] * td_x / w["tyre_ref"], w["rho"] * td_in / w["tyre_ref"]
-    c[3, iu:] = cu[0] / F_UNC
+    c[3, iu:ih] = cu[0] / F_UNC
     d[3, 4] = du[0, 0] / F_UNC
     c[4], d[4] = ysd_x, ysd_in
     c[5], d[5] = yacc_x, yacc_in
     return a, b, c, d
 
 
-def _scaled(p: tuple) -> tuple:
-    """The generalised plant with u in kN and y in cm, m/s^2 (conditioning of SB10AD)."""
+def _scaled(p: tuple, states: np.ndarray | None = None) -> tuple:
+    """The generalised plant with u in kN and y in cm, m/s^2, and the states scaled by
+    ``states`` (``x = diag(states) x_scaled``; conditioning of SB10AD)."""
     a, b, c_, d = p
     si = np.diag([1.0, 1.0, 1.0, 1.0, _U_SCALE])
     so = np.diag([1.0, 1.0, 1.0, 1.0, 1 / _Y_SCALE[0], 1 / _Y_SCALE[1]])
+    if states is not None:
+        t, ti = np.diag(states), np.diag(1.0 / states)
+        a, b, c_ = ti @ a @ t, ti @ b, c_ @ t
     return a, b @ si, so @ c_, so @ d @ si
 
 
@@ -509,7 +534,7 @@ def design(
     if hit is not None:
         return hit
     plant = outer_plant.continuous(outer_plant.discrete(params, ts, fg))
-    p_si = generalised_plant(plant, w)
+    p_si = generalised_plant(plant, w, ts)
     p = _scaled(p_si)
     guess_key = key[:3]
     with one_blas_thread():
@@ -556,17 +581,20 @@ FORCE_LOOP_NAMES: tuple[str, ...] = (
 class HinfDerivation(c.Derivation):
     """The discrete realisation from the design and force-loop gains (:func:`design`).
 
-    Finite-difference step: 3e-4 of each input's value (``rho`` 0.3: 9e-5). The truncation
-    error of central differences grows as h^2, and it matters more than its size suggests:
-    the tuning's constraints are sensitive to the realisation's slow poles, onto which the
-    error projects (at h = 1e-2 the outer-loop disk margin's derivative was 5 % off, at 1e-3
-    0.05 %). The noise of a difference quotient is the gamma bisection's (the realisation
-    moves with gamma, known to a relative 1e-10), about 1e-10/h. At 3e-4 the tuning
-    derivative of every constraint is within 1e-4 of central differences of the whole problem
-    (measured 2e-5 to 7e-5, tests/test_hinf.py).
+    Derivative: four-point central differences (Richardson, error O(h^4)) with a step of
+    3e-3 of each input's value (``rho`` 0.3: 9e-4). Two errors bound the step. Truncation:
+    the tuning's constraints are sensitive to the controller's slow poles, onto which a
+    difference's truncation error projects (with two-point differences at 1e-2 the outer-loop
+    disk margin's derivative was 5 % off). Noise: the realisation carries SB10AD's rounding
+    and the gamma bisection's resolution, which make it noisy at about 1e-8 of its size
+    (measured: gamma_opt moves in the eighth digit with the state scaling alone), so a
+    difference over a relative step h errs by about 1e-8/h. At 3e-3 the tuning derivative of
+    every constraint is within 2e-4 of central differences of the whole problem, the level of
+    those differences' own spread (tests/test_hinf.py).
     """
 
-    fd_step = 3e-4
+    fd_step = 3e-3
+    fd_order = 4
 
     def __init__(self, params: PlantParams, ts: float, n: int) -> None:
         outputs = state_space.matrix_names("hinf", n, INPUTS)
@@ -819,7 +847,7 @@ def design_record(params: PlantParams, ts: float, values: dict[str, float]) -> d
         return dict(hit)
     t0 = time.perf_counter()
     plant = outer_plant.continuous(outer_plant.discrete(params, ts, fg))
-    p = _scaled(generalised_plant(plant, w))
+    p = _scaled(generalised_plant(plant, w, ts))
     with one_blas_thread():
         g_opt = gamma_optimum(p)
     elapsed = time.perf_counter() - t0

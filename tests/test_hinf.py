@@ -113,19 +113,28 @@ def test_python_control_hinfsyn_reports_a_gamma_its_controller_misses():
     assert control.linfnorm(cl)[0] > 1.01 * gam
 
 
-@pytest.mark.parametrize("name", NAMED)
-def test_gamma_equals_the_swept_norm_of_the_discrete_closed_loop(name):
+#: A force loop 2.5 times as stiff as designed: the study's tuning of hinf moved Kp there.
+STIFF_FORCE_LOOP = {"Kp": 0.612, "Ki": 0.796}
+
+
+@pytest.mark.parametrize(
+    ("name", "extra"),
+    [(n, {}) for n in NAMED] + [("hinf", STIFF_FORCE_LOOP)],
+    ids=[*NAMED, "hinf-stiff-force-loop"],
+)
+def test_gamma_equals_the_swept_norm_of_the_discrete_closed_loop(name, extra):
     """The issue's gamma check: gamma achieved by the continuous design (SLICOT AB13DD on its
     closed loop) equals the H-infinity norm of the implemented loop, swept densely from the
     toolkit's linearisation of the discrete closed loop (hold, RK4 plant, interpolated road,
     the discretised controller) and weighted with the design's weights, within 2 %.
 
-    The 2 % is the issue's: it bounds what the zero-order hold (half a period of delay, 3 deg
-    at the 9 Hz peak) and the discretisation (< 1 %, next test) may change. Measured: 0.01 to
-    0.8 %.
+    The 2 % is the issue's: it bounds what the hold (which the design models by a Pade
+    approximation of its half-period delay) and the discretisation (< 1 %, next test) may
+    change. Measured: below 0.05 %, also with a force loop 2.5 times as stiff (the study's
+    tuned Kp), whose peak sits near 70 Hz, where without the hold model it was 3 %.
     """
     c = make_controller(name, PARAMS, TS)
-    gamma, f_peak, d = hinf.closed_loop_gamma(PARAMS, TS, c.default_gains())
+    gamma, f_peak, d = hinf.closed_loop_gamma(PARAMS, TS, {**c.default_gains(), **extra})
     assert abs(gamma / d.gamma_achieved - 1) <= 0.02, (gamma, d.gamma_achieved, f_peak)
     # the continuous design's closed loop formed here (not SB10AD's), normed by AB13DD
     a, b, cc, dd = d.generalised
@@ -158,7 +167,7 @@ def test_discrete_realisation_has_the_continuous_response_below_fs_over_10(name)
     assert err <= 0.01, err
     ht = control.c2d(kc, TS, "tustin").frequency_response(w).complex
     assert np.max(np.abs(ht - hc) / np.abs(hc)) > 0.03
-    assert d.order == 11 and kd.nstates == 11
+    assert d.order == 12 and kd.nstates == 12
 
 
 @pytest.mark.parametrize("name", (*NAMED, "lqg"))
@@ -211,25 +220,32 @@ def test_comfort_and_handling_designs_move_in_opposite_directions():
 
 
 def test_hinf_derivation_derivative_is_consistent_across_steps():
-    """The tuning's derivative of the realisation with respect to rho: central differences at
-    the documented step h = 3e-4 relative agree with those at h/2 and 2h within 1e-4 of the
-    derivative's size (truncation grows as h^2, the gamma bisection's noise as 1e-10/h: the
-    step sits where both are small), and the Callback's Jacobian is that difference."""
+    """The tuning's derivative of the realisation with respect to rho: the four-point
+    differences at the documented step h = 3e-3 relative agree with those at h/2 and 2h
+    within 2e-4 of the derivative's size (measured 2.5e-5 and 5e-6; truncation O(h^4), noise
+    about 1e-8/h of the realisation's size: the step sits where both are small), and the
+    Callback's Jacobian is that difference."""
     c = make_controller("hinf", PARAMS, TS)
     der = c.derivation
     x = np.array([c.default_gains()[n] for n in der.inputs])
     j = der.inputs.index("rho")
-    estimates = []
-    for scale in (0.5, 1.0, 2.0):
-        h = scale * der.fd_step * abs(x[j])
-        up, down = x.copy(), x.copy()
-        up[j] += h
-        down[j] -= h
-        estimates.append((der.values(up) - der.values(down)) / (2 * h))
+
+    def four_point(h):
+        def at(step):
+            y = x.copy()
+            y[j] += step
+            return der.values(y)
+
+        d1 = (at(h) - at(-h)) / (2 * h)
+        d2 = (at(2 * h) - at(-2 * h)) / (4 * h)
+        return (4 * d1 - d2) / 3
+
+    base = der.fd_step * abs(x[j])
+    estimates = [four_point(scale * base) for scale in (0.5, 1.0, 2.0)]
     size = np.linalg.norm(estimates[1])
     assert size > 0
     for e in (estimates[0], estimates[2]):
-        assert np.linalg.norm(e - estimates[1]) <= 1e-4 * size
+        assert np.linalg.norm(e - estimates[1]) <= 2e-4 * size
     assert np.allclose(der.jacobian(x, (j,))[:, 0], estimates[1], rtol=0, atol=1e-12 * size)
 
 
@@ -299,10 +315,11 @@ def test_tuning_derivative_through_the_design_matches_central_differences():
     finite-difference Callback of the realisation) against central differences of the whole
     problem, judged by the differences' own error (as tests/test_margins.py does): each row
     at the steps h, 2h and h/2 in rho (h = 3e-3), ``err = max(|D(h) - D(2h)|, |D(h) -
-    D(h/2)|)``; the Callback's own step error adds 1e-3 of the row (measured 2e-5 to 7e-5 at
-    its step 3e-4; 5 % on the outer-loop disk margin at 1e-2, where the realisation's
-    truncation error reaches the slow controller poles). Catches a Jacobian that is not
-    chained through the design (zero, the wrong sign, a wrong step) or mixes entries."""
+    D(h/2)|)``; the Callback's own step error adds 1e-3 of the row (measured 1e-5 to 2e-4 at
+    its step; 5 % on the outer-loop disk margin with two-point differences at 1e-2, where the
+    realisation's truncation error reaches the slow controller poles). Catches a Jacobian that
+    is not chained through the design (zero, the wrong sign, a wrong step) or mixes
+    entries."""
     import casadi as ca
     from suspension_study.optimizers.problem import Decision, Scenario, TuningProblem, build_nlp
 
