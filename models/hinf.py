@@ -33,8 +33,9 @@ unc_hz``: the relative error of the force loop's response that the controller mu
 tau by up to 20 %) rising through ``unc_hz`` (where the force loop rolls off and its valve lag
 and hydraulic stiffness dominate) to ``unc_high``. ``w_unc -> z_unc`` is the
 input complementary sensitivity: ``gamma < 1`` there is robust stability against that
-uncertainty. The weights are gains of the controller (:data:`DESIGN_GAINS`); ``rho`` is the one
-``study optimize`` tunes.
+uncertainty. The weights are gains of the controller (:data:`DESIGN_GAINS`); ``rho`` and
+``travel_ref`` are the ones ``study optimize`` tunes (with the force loop's Kp, Ki, as for every
+controller); ``--tune`` can add any other.
 
 Gamma iteration. ``SB10AD``'s own bisection (python-control's ``hinfsyn`` calls it with the
 default job) stops where the central controller stops stabilising, which on this plant is
@@ -107,7 +108,9 @@ NAMED_DESIGNS: dict[str, float] = {"comfort": 0.1, "balanced": 0.3, "handling": 
 
 
 def design_specs(rho: float = NAMED_DESIGNS["balanced"]) -> list[c.GainSpec]:
-    """The design gains (weights) of the H-infinity controller, ``rho`` tunable."""
+    """The design gains (weights) of the H-infinity controller; ``rho`` and ``travel_ref``
+    tunable (the comfort-handling direction and how much travel the design may spend; the
+    tuning's peak-travel constraint, not the weight, then bounds the travel)."""
     return [
         c.GainSpec(
             "rho",
@@ -133,9 +136,8 @@ def design_specs(rho: float = NAMED_DESIGNS["balanced"]) -> list[c.GainSpec]:
             0.03,
             "m",
             "H-inf: suspension travel reference (rattle space)",
-            1e-3,
+            3e-3,
             1.0,
-            tunable=False,
             positive=True,
         ),
         c.GainSpec(
