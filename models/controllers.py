@@ -101,8 +101,9 @@ class Derivation:
     Function of the design gains being tuned with a central-difference Jacobian
     (:meth:`function`).
 
-    Subclasses implement :meth:`values` and set :attr:`fd_step` (justified by their design's
-    noise and smoothness).
+    Subclasses implement :meth:`values` (in coordinates that move smoothly with the design
+    gains: the differences need one realisation of nearby designs) and set :attr:`fd_step`
+    and :attr:`fd_order` (justified by their design's noise and smoothness).
 
     Attributes
     ----------
@@ -138,12 +139,6 @@ class Derivation:
         """A JSON-able record of the design at ``design`` (what the report shows)."""
         return {}
 
-    def align(self, values: np.ndarray, reference: np.ndarray) -> np.ndarray:
-        """``values`` in the coordinates of ``reference`` (the finite differences need one
-        realisation of nearby designs); identity unless a subclass realises in coordinates
-        that may flip."""
-        return values
-
     def jacobian(self, design: np.ndarray, free: tuple[int, ...] | None = None) -> np.ndarray:
         """Central differences of :meth:`values` with respect to the inputs ``free`` (all by
         default), of order :attr:`fd_order`: ``len(outputs) x len(free)``; the last few are
@@ -154,13 +149,12 @@ class Derivation:
         hit = self._jacobians.get(key)
         if hit is not None:
             return hit
-        base = self.values(design)
         jac = np.zeros((len(self.outputs), len(free)))
 
         def at(j: int, step: float) -> np.ndarray:
             x = design.copy()
             x[j] += step
-            return self.align(self.values(x), base)
+            return self.values(x)
 
         for col, j in enumerate(free):
             h = self.fd_step * max(abs(design[j]), self.fd_floor)
