@@ -187,7 +187,8 @@ def hinf_caption(w: dict) -> str:
     """Caption of the H∞ design table with the weights of the analysed design."""
     return (
         "H∞ designs (hinfsyn, SLICOT SB10AD, on the linearised plant with the force loop; "
-        "weights in docs/MODEL.md sec. 5b: acceleration reference "
+        "weights in docs/MODEL.md sec. 5b; the named designs have the defaults but for ρ, the "
+        "analysed one: acceleration reference "
         f"{fmt(w.get('acc_ref'))} m/s², rattle space {fmt(w.get('travel_ref'))} m, tyre "
         f"deflection {fmt(w.get('tyre_ref'))} m, force-loop uncertainty {fmt(w.get('unc_low'))} "
         f"rising to {fmt(w.get('unc_high'))} through {fmt(w.get('unc_hz'))} Hz). γ achieved: "
