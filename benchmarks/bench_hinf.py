@@ -6,9 +6,10 @@ Timed (median of ``--repeats``, wall time, on this machine):
   generalised plant, the verified gamma bisection, the central controller, the
   discretisation) against python-control's ``hinfsyn`` on the same generalised plant (SB10AD's
   own bisection from gamma = 1e100, which returns a controller that misses its gamma here:
-  its closed-loop norm is printed beside it);
-- ``derivative``: the tuning's central-difference Jacobian of the realisation with respect to
-  rho, Kp and Ki (six designs near a cached one) against one value;
+  its closed-loop norm is printed beside it), with slycot's bundled BLAS as it comes and on
+  one thread;
+- ``derivative``: the tuning's four-point central-difference Jacobian of the realisation with
+  respect to rho, Kp and Ki (twelve designs near a known gamma) against one design;
 - ``LQG filter``: the Kalman filter design (``solve_discrete_are``) and its Jacobian.
 
 Checked (the issue's numbers, also asserted in tests/test_hinf.py):
@@ -80,6 +81,12 @@ def main() -> None:
     d = hinf.design(PARAMS, TS, w, fg)
     p = control.ss(*hinf._scaled(d.generalised))
     t_syn = timed(lambda: control.hinfsyn(p, 2, 1), args.repeats)
+
+    def syn_one_thread():
+        with hinf.one_blas_thread():
+            control.hinfsyn(p, 2, 1)
+
+    t_syn1 = timed(syn_one_thread, args.repeats)
     _, cl, gam, _ = control.hinfsyn(p, 2, 1)
     cl_norm = float(control.linfnorm(cl)[0])
     der = c.derivation
@@ -88,9 +95,11 @@ def main() -> None:
 
     def jac():
         der._jacobians.clear()
+        hinf._DESIGNS.clear()  # every difference point a new design, as in a tuning
         der.jacobian(x, free)
 
     t_jac = timed(jac, args.repeats)
+    der.values(x)
     t_val = timed(lambda: der.values(x), args.repeats)
     cq = make_controller("lqg", PARAMS, TS)
     dq = cq.derivation
@@ -106,12 +115,13 @@ def main() -> None:
     lines += [
         "| computation | wall time [s] | against |",
         "|---|---:|---|",
-        f"| H∞ design from scratch (verified bisection) | {num(t_design)} | control.hinfsyn "
-        f"{num(t_syn)} s (x{num(t_syn / t_design, 2)}); its gamma {num(gam, 4)}, its closed "
+        f"| H∞ design from scratch (verified bisection, one BLAS thread) | {num(t_design)} | "
+        f"control.hinfsyn {num(t_syn)} s (x{num(t_syn / t_design, 2)}), on one BLAS thread "
+        f"{num(t_syn1)} s (x{num(t_syn1 / t_design, 2)}); its gamma {num(gam, 4)}, its closed "
         f"loop's norm {num(cl_norm, 4)}; verified gamma_opt {num(d.gamma_opt, 4)} |",
         f"| realisation, cached design | {num(t_val)} | |",
-        f"| Jacobian in rho, Kp, Ki (6 designs) | {num(t_jac)} | x{num(t_jac / t_design, 2)} "
-        "one design |",
+        f"| Jacobian in rho, Kp, Ki ({der.fd_order * len(free)} designs) | {num(t_jac)} | "
+        f"x{num(t_jac / t_design, 2)} one design from scratch |",
         f"| LQG filter | {num(t_kf)} | Jacobian in Kp, Ki {num(t_kf_jac)} s |",
         "",
     ]
