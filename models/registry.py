@@ -75,6 +75,10 @@ class ControllerEntry:
     measures : tuple of str or None
         The physical signals (:data:`models.sensors.SENSOR_SIGNALS`) the controller reads;
         ``None``: not declared (taken as full-state).
+    realises : str or None
+        The full-state controller whose law this one implements from measured signals with
+        an estimator (the LQG realises the LQR): the report shows how much of that
+        controller's result survives.
     """
 
     name: str
@@ -91,6 +95,7 @@ class ControllerEntry:
     depends_on_plant: bool = False
     reproduction: bool = False
     measures: tuple[str, ...] | None = None
+    realises: str | None = None
 
     @property
     def full_state(self) -> bool:
@@ -126,6 +131,7 @@ def register_controller(
     depends_on_plant: bool = False,
     reproduction: bool = False,
     measures: tuple[str, ...] | None = None,
+    realises: str | None = None,
 ) -> ControllerEntry:
     """Add a controller to the registry.
 
@@ -141,7 +147,7 @@ def register_controller(
     summary : str, optional
         One-line description (default: the first line of the factory's docstring).
     export_stem, compared, tunable, headline_rank, mc_references, options, depends_on_plant
-    reproduction, measures
+    reproduction, measures, realises
         See :class:`ControllerEntry`.
 
     Returns
@@ -155,7 +161,8 @@ def register_controller(
         not usable on the command line, as a folder or a gains-file table) or is ``all``; a
         factory that is not callable as ``factory(params, ts, **options)``; an empty label;
         a colour Matplotlib does not know; an export stem that is not a C identifier or is
-        taken; a headline rank that is not an integer; an unknown Monte Carlo reference.
+        taken; a headline rank that is not an integer; an unknown Monte Carlo reference or an
+        unknown ``realises``.
         A refused registration leaves the registry as it was.
     """
     problem = name_problem(name, _REGISTRY, "controller", reserved=("all",))
@@ -184,6 +191,10 @@ def register_controller(
             raise c.ControllerError(
                 f"mc_references: unknown controller {ref!r} (allowed: {', '.join(_REGISTRY)})"
             )
+    if realises is not None and realises not in _REGISTRY:
+        raise c.ControllerError(
+            f"realises: unknown controller {realises!r} (allowed: {', '.join(_REGISTRY)})"
+        )
     if measures is not None:
         measures = check_signals(tuple(measures))
     entry = ControllerEntry(
@@ -201,6 +212,7 @@ def register_controller(
         depends_on_plant=depends_on_plant,
         reproduction=reproduction,
         measures=measures,
+        realises=realises,
     )
     _REGISTRY[name] = entry
     return entry
@@ -319,6 +331,11 @@ def headline_order() -> tuple[str, ...]:
     return tuple(sorted(names, key=lambda n: (_REGISTRY[n].headline_rank, names.index(n))))
 
 
+def realisations() -> tuple[tuple[str, str], ...]:
+    """(full-state controller, the controller that realises it with an estimator) pairs."""
+    return tuple((e.realises, n) for n, e in _REGISTRY.items() if e.realises is not None)
+
+
 def monte_carlo_pairs() -> tuple[tuple[str, str], ...]:
     """(controller, reference) pairs of the Monte Carlo pairwise statistics."""
     return tuple((n, r) for n, e in _REGISTRY.items() for r in e.mc_references)
@@ -336,10 +353,25 @@ def colour_of(name: str, default: str | None = None) -> str | None:
     return e.colour if e is not None else default
 
 
+def _hinf(params: PlantParams, ts: float, design: str = "balanced") -> c.Controller:
+    from suspension_study.models.hinf import NAMED_DESIGNS, hinf
+
+    name = "hinf" if design == "balanced" else f"hinf-{design}"
+    return hinf(params, ts, NAMED_DESIGNS[design], name)
+
+
 def _lqr(params: PlantParams, ts: float, lqr_weights: dict | None = None) -> c.Controller:
     design = lqr_design(params, lqr_weights)
     info = {"weights": design.weights, "designed_on": params.name}
     return c.lqr(design.K, ts, info=info, design=design_force_loop(params, ts))
+
+
+def _lqg(params: PlantParams, ts: float, lqr_weights: dict | None = None) -> c.Controller:
+    from suspension_study.models.lqg import lqg
+
+    design = lqr_design(params, lqr_weights)
+    info = {"weights": design.weights, "designed_on": params.name}
+    return lqg(design.K, params, ts, design_force_loop(params, ts), info)
 
 
 #: Signals the force loop reads (PI on the force, load-flow compensation on the relative
@@ -348,6 +380,7 @@ FORCE_LOOP_MEASURES = ("force", "susp_vel", "body_acc", "wheel_acc", "p_L")
 _AF1 = ("body_disp",)  # AF1's error is r - zs: the absolute body displacement
 _AF2 = ("body_acc", "susp_defl", "susp_vel", "force")
 _LQR = ("susp_defl", "body_vel", "tyre_defl", "susp_vel")  # zu_dot = body_vel - susp_vel
+_OUTPUT_FEEDBACK = ("susp_defl", "body_acc")  # what the H-infinity controller and the LQG read
 
 
 def _m(*groups: tuple[str, ...]) -> tuple[str, ...]:
@@ -390,6 +423,47 @@ def _builtin() -> None:
         options=("lqr_weights",),
         depends_on_plant=True,
         measures=_m(_LQR, FORCE_LOOP_MEASURES),
+    )
+    register_controller(
+        "hinf",
+        _hinf,
+        label="H∞",
+        colour="#8c564b",
+        summary="H-infinity output feedback from suspension deflection and body acceleration "
+        "(hinfsyn, balanced comfort-handling weights)",
+        export_stem="hinf_controller",
+        headline_rank=1,
+        mc_references=("lqr", "passive"),
+        depends_on_plant=True,
+        measures=_m(_OUTPUT_FEEDBACK, FORCE_LOOP_MEASURES),
+    )
+    for design in ("comfort", "handling"):
+        register_controller(
+            f"hinf-{design}",
+            lambda params, ts, design=design: _hinf(params, ts, design),
+            label=f"H∞ ({design})",
+            colour="#c49c94" if design == "comfort" else "#5c3a33",
+            summary=f"The H-infinity controller with the {design} weighting (rho fixed)",
+            export_stem=f"hinf_{design}_controller",
+            compared=False,
+            tunable=False,
+            depends_on_plant=True,
+            measures=_m(_OUTPUT_FEEDBACK, FORCE_LOOP_MEASURES),
+        )
+    register_controller(
+        "lqg",
+        _lqg,
+        label="LQG",
+        colour="#17becf",
+        summary="The LQR's gains behind a Kalman filter on suspension deflection and body "
+        "acceleration",
+        export_stem="lqg_controller",
+        headline_rank=1,
+        mc_references=("lqr", "passive"),
+        options=("lqr_weights",),
+        depends_on_plant=True,
+        measures=_m(_OUTPUT_FEEDBACK, FORCE_LOOP_MEASURES),
+        realises="lqr",
     )
     register_controller(
         "af",

@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from suspension_study.models import registry
 from suspension_study.models.catalog import make_loop
-from suspension_study.models.controllers import CONTROLLER_NAMES
 from suspension_study.models.metrics import ride_metrics
 from suspension_study.models.parameters import PARAM_NAMES, get_params, params_from_vector
 from suspension_study.models.roads import make_road
@@ -63,7 +63,7 @@ def run(spec: mc.MonteCarloSpec, out: Path, **kw) -> mc.MonteCarloResult:
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory) -> mc.MonteCarloResult:
-    """Five controllers, three scenarios, six samples, in this process."""
+    """Every compared controller, three scenarios, six samples, in this process."""
     return run(make_spec(), tmp_path_factory.mktemp("mc") / "ref")
 
 
@@ -321,7 +321,7 @@ def test_reference_run_outputs(reference: mc.MonteCarloResult) -> None:
     ):  # fmt: skip
         assert (out / name).is_file(), name
     df = pd.read_parquet(out / "samples.parquet")
-    assert len(df) == 6 * 5 * 3
+    assert len(df) == 6 * len(registry.compared_names()) * 3
     assert not df.duplicated(["sample", "controller", "scenario"]).any()
     for col in (
         "m_s",
@@ -557,7 +557,7 @@ def test_lin_stable_column_equals_models_linearize(reference: mc.MonteCarloResul
     df = reference.samples
     smp = draw_samples(default_scatter(NOMINAL), 6, "random", 3)
     checked = 0
-    for c in CONTROLLER_NAMES:
+    for c in registry.compared_names():
         loop = make_loop(c, NOMINAL)
         for i in range(smp.P.shape[0]):
             model = lin.linearize(loop, smp.P[i])
@@ -567,7 +567,7 @@ def test_lin_stable_column_equals_models_linearize(reference: mc.MonteCarloResul
                 assert bool(r["lin_stable"]) == model.is_stable, (c, i)
                 assert r["lin_max_abs_pole"] == pytest.approx(model.max_abs_pole, rel=1e-9)
                 checked += 1
-    assert checked == 6 * 5 * 3
+    assert checked == 6 * len(registry.compared_names()) * 3
 
 
 def test_scattered_road_is_synthesised_per_sample(tmp_path: Path) -> None:
@@ -783,7 +783,7 @@ def test_ctrl_c_then_resume(tmp_path: Path, capsys) -> None:
 def test_jit_run_equals_simulate(tmp_path: Path) -> None:
     """A JIT-compiled Monte Carlo run == study simulate (virtual machine) per sample.
 
-    Four samples, five controllers, three scenarios, 2 s: every metric of every row against
+    Four samples, every compared controller, three scenarios, 2 s: every metric of every row against
     models.simulator.simulate of the same loop, road and sampled parameter vector, with
     CasADi's virtual machine. Tolerance 1e-9 relative (C compiler -O vs the VM: rounding
     only). Catches a JIT rollout fed the wrong sample, gains or road: the scatter moves the
@@ -791,16 +791,16 @@ def test_jit_run_equals_simulate(tmp_path: Path) -> None:
     """
     from suspension_study.study.runs import metrics_of
 
-    spec = make_spec(n=4, jit=True, controllers=CONTROLLER_NAMES, duration=2.0)
+    spec = make_spec(n=4, jit=True, controllers=registry.compared_names(), duration=2.0)
     res = run(spec, tmp_path / "j")
     df = res.samples
-    assert len(df) == 4 * 5 * 3
+    assert len(df) == 4 * len(registry.compared_names()) * 3
     assert (df["status"] != "failed").all()
     smp = draw_samples(spec.scatter, 4, "random", spec.seed)
     for s in DEFAULT_SCENARIOS:
         sc = SCENARIOS[s]
         road = make_road(sc.road, 2.0, 1e-3, **sc.settings)
-        for c in CONTROLLER_NAMES:
+        for c in registry.compared_names():
             loop = make_loop(c, NOMINAL)
             for i in range(4):
                 params = params_from_vector(smp.P[i])
