@@ -113,14 +113,19 @@ def violation_text(v: dict) -> str:
     head, _, cond = name.partition(" (")
     cond = cond.removesuffix(")")
     value, limit = float(v.get("value", float("nan"))), float(v.get("limit", float("nan")))
+    if not v.get("real_violated", True):
+        # the value itself meets the limit; only the smooth aggregate the tuning bounds (a
+        # soft maximum over time or plants, normalised so that 1 is the limit) is beyond it
+        return (
+            f"{head} {value:.4g} (limit {limit:.4g}: met, but its smooth aggregate is "
+            f"{v.get('normalised', 0):.4f}, where 1 is the limit)"
+        )
     if limit == 1.0 and cond and not cond.startswith((">", "<")):
         text = f"{head} ({cond}) at {value:.4g} x its limit"
     else:
         text = f"{head} {value:.4g} {'>' if upper else '<'} limit {limit:.4g}"
     if np.isfinite(value) and np.isfinite(limit) and limit != 0:
         text += f", {100 * abs(value - limit) / abs(limit):.1f} % {'over' if upper else 'under'}"
-    if not v.get("real_violated", True):
-        text += f" (within the limit, but its smooth aggregate is {v.get('normalised', 0):.4f})"
     return text
 
 

@@ -54,8 +54,9 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
         "--controllers",
         default=",".join(registry.comparison_names()),
         metavar="LIST",
-        help=f"comma-separated controllers (default {','.join(registry.comparison_names())}; "
-        "any registered one, e.g. hinf-comfort, hinf-handling)",
+        help=f"comma-separated controllers (default {','.join(registry.comparison_names())}); "
+        "also accepted: "
+        + ", ".join(n for n in registry.all_names() if n not in registry.comparison_names()),
     )
     p.add_argument(
         "--sensor-parts",

@@ -170,16 +170,25 @@ def _valid(r: Mapping[str, Any]) -> bool:
         return False
 
 
-def history_seconds(runs: Sequence[Mapping[str, Any]], size: float) -> float | None:
+def history_seconds(
+    runs: Sequence[Mapping[str, Any]], size: float, overhead: float = 0.0
+) -> float | None:
     """The estimate from the recorded runs of a step: the latest run of the same size, else
-    the latest run scaled by the size ratio; None without any."""
+    the latest run with its part above ``overhead`` (the step's fixed cost: imports,
+    compilation; at most the run's time) scaled by the size ratio; None without any.
+
+    Scaling the whole time made a quick run's steps (a tenth of the work of a default run,
+    the same compilation) look 5 times too cheap after a default run.
+    """
     if not runs:
         return None
     same = [r for r in runs if _signature(float(r["size"])) == _signature(size)]
     if same:
         return float(same[-1]["wall_s"])
     last = runs[-1]
-    return float(last["wall_s"]) * size / float(last["size"])
+    wall = float(last["wall_s"])
+    fixed = min(max(overhead, 0.0), wall)
+    return fixed + (wall - fixed) * size / float(last["size"])
 
 
 def record_history(path: Path | None, name: str, size: float, wall_s: float) -> None:
@@ -232,7 +241,7 @@ def estimate(
     """The estimate of one step (module docstring: cached, history, model)."""
     if cached:
         return StepEstimate(name, size, 0.0, "cached")
-    h = history_seconds(history.get(name, []), size)
+    h = history_seconds(history.get(name, []), size, MODEL.get(command, (0.0, 0.0))[0])
     if h is not None:
         return StepEstimate(name, size, h, "history")
     return StepEstimate(name, size, model_seconds(command, size), "model")

@@ -611,8 +611,10 @@ class _Chain:
 
     @property
     def reach(self) -> float:
-        """The smallest value of the front's quantity this controller met (its tight end),
-        or NaN when that solve failed."""
+        """The smallest value of the front's quantity this controller met (its tight end).
+
+        NaN when that solve failed.
+        """
         if self.end is None or self.end["status"] != "ok":
             return math.nan
         return float(self.end["metrics"].get(FRONTS[self.front].quantity, math.nan))

@@ -443,9 +443,10 @@ def sensor_parts(
     *,
     settings: RunSettings | None = None,
 ) -> dict[str, dict[str, dict[str, float]]]:
-    """What each kind of sensor error alone does: the comparison once per part of the
-    settings' sensor model (noise; scale and offset; filters; delays), same road, plant,
-    gains and noise seed.
+    """What each kind of sensor error alone does to the comparison.
+
+    The comparison runs once per part of the settings' sensor model (noise; scale and
+    offset; filters; delays), with the same road, plant, gains and noise seed.
 
     Parameters
     ----------

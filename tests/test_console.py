@@ -108,7 +108,13 @@ def test_optimize_summary_names_the_cost_it_used():
 
 def _help(*argv: str) -> str:
     out = io.StringIO()
-    with contextlib.redirect_stdout(out), pytest.raises(SystemExit):
+    # wide enough that argparse never wraps a line inside a hyphenated name ("af-\nafc")
+    with (
+        pytest.MonkeyPatch.context() as mp,
+        contextlib.redirect_stdout(out),
+        pytest.raises(SystemExit),
+    ):
+        mp.setenv("COLUMNS", "1000")
         main([*argv, "--help"])
     return " ".join(out.getvalue().split())
 

@@ -35,6 +35,9 @@ def test_history_round_trip_scales_by_size(tmp_path):
     runs = eta.read_history(path)["optimize"]
     assert eta.history_seconds(runs, 200.0) == 90.0  # the same size: its time
     assert eta.history_seconds(runs, 400.0) == pytest.approx(180.0)  # scaled from the latest
+    # a fixed cost is not scaled: 10 s of it, then 80 s of work for 200 units
+    assert eta.history_seconds(runs, 20.0, overhead=10.0) == pytest.approx(18.0)
+    assert eta.history_seconds(runs, 20.0, overhead=500.0) == pytest.approx(90.0)
     for k in range(10):
         eta.record_history(path, "force", 1.0, float(k))
     assert len(eta.read_history(path)["force"]) == eta.HISTORY_KEEP

@@ -240,7 +240,10 @@ def hand_force_loop(params, gains, c_sky=None):
         c = c + c_sky * np.array([[0.0, 1.0, 0.0, 0.0, 0.0, 0.0]])  # + c_sky zs'
     plant = control.c2d(control.ss(a, b, c, 0.0), TS, method="zoh")
     pi = control.tf([gains["Kp"], gains["Ki"] * TS - gains["Kp"]], [1.0, -1.0], TS)
-    return gains["i_max"] / gains["f_max"] * pi * plant
+    # state space throughout: ``tf * ss`` converts the stiff plant to a transfer function
+    # (SLICOT's TB04AD when slycot is installed), whose coefficients lose the loop's
+    # response (gain margin 13.05 instead of 1.557)
+    return gains["i_max"] / gains["f_max"] * control.ss(pi) * plant
 
 
 @pytest.mark.parametrize("name", ["force-tracking", "skyhook"])

@@ -539,7 +539,7 @@ def small_study(tmp_path_factory):
     return out, argv
 
 
-SKIP = "optimize,compare-tuned,linear,montecarlo,sensors,report"
+SKIP = "optimize,compare-tuned,linear,montecarlo,sensors,tradeoff,report"
 
 
 def test_a_damaged_step_result_is_run_again(small_study) -> None:

@@ -35,9 +35,10 @@ from suspension_study.reports.loader import Comparison, Optimization, StepFolder
 from suspension_study.reports.results_md import results_markdown
 
 TIE = 0.005
-#: Text a sentence must never hold (a missing value rendered as a word or a dash).
+#: Text a sentence must never hold (a missing value rendered as a word or a dash). Python's
+#: ``None`` is matched in its own case: "none diverged" is a sentence, "None" a missing value.
 PLACEHOLDERS = re.compile(
-    r"\bnan\b|\bNone\b|= -(?!\d)|\(-\s|\s-\s(?:A|m|s|N|W|kg|Pa|%|m/s²)(?![\w/])|\binf\b", re.I
+    r"(?i:\bnan\b)|\bNone\b|= -(?!\d)|\(-\s|\s-\s(?:A|m|s|N|W|kg|Pa|%|m/s²)(?![\w/])|(?i:\binf\b)"
 )
 
 
@@ -315,8 +316,10 @@ def test_quick_report_lowest_per_road_names_the_tie_and_its_values(quick):
                 assert said.startswith(f"a tie of {ph.names(tied)} within 0.5 %"), said
                 for c in tied:
                     assert f"{vals[c]:#.4g}".rstrip(".") in said
+        # the controller whose robustness is told is one of those named best
+        lowest = re.findall(r"Lowest .*?(?=Lowest |How robust |$)", head)
         for name in re.findall(r"How robust is (.+?): ", head):
-            assert any(name in x for x in re.findall(r"Lowest .*?\.", head)), name
+            assert any(name in x for x in lowest), (name, lowest)
 
 
 def test_quick_report_tuning_words_match_result_json(quick):
