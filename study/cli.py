@@ -20,7 +20,7 @@ from suspension_study.models.controllers import ControllerError
 from suspension_study.models.parameters import ParameterError
 from suspension_study.models.roads import RoadError
 from suspension_study.models.sensors import SensorError
-from suspension_study.study import signals
+from suspension_study.study import plugins, signals
 from suspension_study.study.cli_common import common_options
 from suspension_study.study.errors import RunFailed, UserError, describe_os_error
 
@@ -69,6 +69,17 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     parser.add_argument(
         "--version", action="version", version=f"%(prog)s {suspension_study.__version__}"
     )
+    parser.add_argument(
+        "--plugin",
+        action="append",
+        default=[],
+        dest="_plugins",
+        metavar="NAME",
+        help="import the plugin module NAME first, which registers controllers, roads, "
+        f"scenarios or costs (repeatable; also the comma-separated ${plugins.ENV}; the "
+        f"installed packages' entry points of the group '{plugins.GROUP}' are always "
+        "loaded)",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     parents = [common_options()]
@@ -83,8 +94,51 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 
 def _parser_for(argv: list[str]) -> argparse.ArgumentParser:
-    """The parser for ``argv``: its subcommand's alone when it starts with one."""
-    return build_parser(argv[0] if argv and argv[0] in COMMANDS else None)
+    """The parser for ``argv``: its subcommand's alone when it names one after the global
+    options."""
+    command = _global_options(argv)[1]
+    return build_parser(command if command in COMMANDS else None)
+
+
+def _global_options(argv: list[str]) -> tuple[list[str], str | None]:
+    """The ``--plugin`` modules before the subcommand, and the subcommand (or ``None``).
+
+    Read before the parser is built, so that what the plugins register is in its choices;
+    ``--plugin`` may be abbreviated as argparse allows (``--plug``).
+    """
+    modules: list[str] = []
+    i = 0
+    while i < len(argv):
+        token = argv[i]
+        option, eq, value = token.partition("=")
+        if len(option) >= 3 and "--plugin".startswith(option):
+            if eq:
+                modules.append(value)
+            elif i + 1 < len(argv):
+                modules.append(argv[i + 1])
+                i += 1
+            i += 1
+        elif token.startswith("-"):
+            i += 1
+        else:
+            return modules, token
+    return modules, None
+
+
+def load_plugins(argv: list[str]) -> int:
+    """Load the plugins (entry points, ``$SUSPENSION_STUDY_PLUGINS``, ``--plugin``); 0 or 2.
+
+    The ``--plugin`` modules are added to the environment variable, so that the processes a
+    command starts load them too.
+    """
+    modules = _global_options(argv)[0]
+    try:
+        plugins.load_plugins(modules)
+    except plugins.PluginError as exc:
+        sys.stderr.write(f"study: error: {exc}\n")
+        return 2
+    plugins.export_to_environment(modules)
+    return 0
 
 
 def subcommands() -> dict[str, argparse.ArgumentParser]:
@@ -120,6 +174,9 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     command = "study"
     try:
+        code = load_plugins(argv)
+        if code:
+            return code
         args = _parser_for(argv).parse_args(argv)
         command = f"study {args.command}"
         code = _dispatch(args, argv)[0]

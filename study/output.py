@@ -26,7 +26,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from suspension_study.study import signals
+from suspension_study.study import plugins, signals
 from suspension_study.study.errors import UserError
 
 _PACKAGES = (
@@ -726,14 +726,17 @@ class OutputDir:
 
         ``args`` is the parsed namespace as a dict; its ``_argv`` entry (set by the CLI) is
         recorded as the command line and dropped from the arguments, as are ``func`` and
-        the other private entries (``_...``).
+        the other private entries (``_...``). The plugins loaded in this process
+        (:mod:`study.plugins`), when there are any, are recorded under ``plugins``.
         """
         argv = extra.pop("argv", None) or args.get("_argv") or sys.argv
         args = {k: v for k, v in args.items() if k != "func" and not k.startswith("_")}
+        loaded = plugins.loaded()
         return {
             "command": command,
             "argv": argv,
             "arguments": args,
+            **({"plugins": [p.to_dict() for p in loaded]} if loaded else {}),
             **extra,
             "versions": versions(),
             "started_at": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(self.started)),

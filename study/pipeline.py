@@ -24,7 +24,8 @@ Each step is a ``study`` command line run in-process by the executor the CLI pas
 (:func:`study.cli.execute`, the real parser, so the defaults are exactly the commands').
 A step is reused when its inputs have not changed: the key is a SHA-256 of its argument
 list (with the output folder written as ``<out>``), the package version with a hash of its
-code and the content of the files it reads (parameter file, tuned gains), stored with the
+code, the plugins loaded (:func:`study.plugins.cache_key`, when there are any) and the
+content of the files it reads (parameter file, tuned gains), stored with the
 command line, wall time and exit code in ``<out>/<step>/.step.json``. A step that runs
 again is written into a fresh folder; the previous one is kept aside and put back if the
 step fails, so a failure never destroys an
@@ -50,7 +51,7 @@ from pathlib import Path
 from typing import Any
 
 from suspension_study.models.parameters import PARAMETER_SETS
-from suspension_study.study import eta
+from suspension_study.study import eta, plugins
 from suspension_study.study.config import load_gains_file, load_params
 from suspension_study.study.errors import RunFailed, UserError
 from suspension_study.study.output import claim_out, discard_folder, versions, write_json
@@ -408,7 +409,9 @@ def step_hash(argv: list[str], out: Path, inputs: dict[str, str]) -> str:
         for a in argv
         if a not in OUTPUT_ONLY
     ]
-    key = {"argv": norm, "version": package_version(), "inputs": inputs}
+    key: dict[str, Any] = {"argv": norm, "version": package_version(), "inputs": inputs}
+    if plugins.loaded():  # what they register changes what a step computes
+        key["plugins"] = plugins.cache_key()
     return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()
 
 
@@ -476,6 +479,8 @@ def _report_key(out: Path, pdf: bool) -> str:
         "versions": versions(("matplotlib", "pandas", "weasyprint")),
         "pdf": pdf,
     }
+    if plugins.loaded():  # labels and colours of the plugins' entries
+        data["plugins"] = plugins.cache_key()
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
 
 

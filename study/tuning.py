@@ -30,7 +30,7 @@ from suspension_study.optimizers.problem import (
     check_limits,
 )
 from suspension_study.optimizers.result import TuningResult
-from suspension_study.study import signals
+from suspension_study.study import plugins, signals
 from suspension_study.study.config import _read_toml
 from suspension_study.study.errors import RunFailed, UserError
 from suspension_study.study.runs import RunSettings, build_road, run_controller
@@ -718,6 +718,10 @@ def equivalent_starts(
 
 
 def _tune_in_worker(job: tuple) -> tuple:
+    # a spawned worker (where fork is not available) starts with the built-in registry
+    # only: the plugins of $SUSPENSION_STUDY_PLUGINS and the entry points register the rest
+    # (a forked one inherited them: a no-op)
+    plugins.load_plugins()
     name, settings, cfg, args, log_dir, extra = job
     return (name, *tune_one(name, settings, cfg, args, log_dir=log_dir, extra_starts=extra))
 

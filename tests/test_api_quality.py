@@ -34,6 +34,7 @@ API_FILES = (
     "optimizers/costs.py",
     "optimizers/result.py",
     "study/scenarios.py",
+    "study/plugins.py",
     "study/linear_analysis.py",
     "study/export_run.py",
     "study/sweep.py",
