@@ -34,7 +34,9 @@ the learning signals, so that the tuning cost is continuously differentiable; st
 from __future__ import annotations
 
 import numbers
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -559,6 +561,123 @@ def _build(
         sample_time=ts,
         info=info or {},
         derivation=derivation,
+    )
+
+
+def build_controller(
+    name: str,
+    law: Callable[..., Any],
+    gains: Sequence[GainSpec] = (),
+    *,
+    ts: float = 1e-3,
+    params: PlantParams | None = None,
+    design: ForceLoopDesign | None = None,
+    states: Sequence[str] = (),
+    x0: Sequence[float] | None = None,
+    outputs: Sequence[str] = (),
+    info: dict | None = None,
+) -> Controller:
+    """A controller from an outer law and its gains, behind the package's force loop.
+
+    The law gives the force command; the PI force loop with load-flow compensation
+    (:func:`force_loop`, designed on ``params`` at ``ts``) turns it into the valve current,
+    exactly as in the built-in active controllers. Registered with
+    :func:`models.registry.register_controller`, the controller runs in every command.
+
+    Parameters
+    ----------
+    name : str
+        The controller's name (as registered).
+    law : callable
+        ``law(y, g, xc)``, symbolic: ``y`` the named measurements (:data:`MEAS_NAMES`, SI
+        units, e.g. ``y["zu_dot"]`` the wheel velocity in m/s) and ``y["ref"]`` the run's
+        reference signal; ``g`` the named gains (``gains`` and the force loop's); ``xc`` the
+        law's own states (a CasADi column of ``len(states)``, empty without ``states``).
+        Returns the force command (N), or, with ``states`` or ``outputs``, a tuple
+        ``(force_cmd, xc_next, extras)``: the next states (same length as ``states``) and one
+        expression per name of ``outputs``.
+    gains : sequence of GainSpec
+        The law's gains (defaults, units, tuning bounds); the force loop's
+        (:func:`force_loop_specs`) are appended.
+    ts : float
+        Control period, s.
+    params : PlantParams, optional
+        Nominal plant the force loop is designed on (default: the ``paper`` set); ignored
+        when ``design`` is given.
+    design : ForceLoopDesign, optional
+        The force-loop design (default ``design_force_loop(params, ts)``).
+    states : sequence of str
+        Names of the law's states (the force loop's integrator ``q_pi`` is appended).
+    x0 : sequence of float, optional
+        Initial values of ``states`` (default zeros).
+    outputs : sequence of str
+        Names of the law's extra outputs (recorded after ``force_cmd`` in every run).
+    info : dict, optional
+        JSON-able description of the design (the report shows it).
+
+    Returns
+    -------
+    Controller
+
+    Raises
+    ------
+    ControllerError
+        For a gain name that is the force loop's or given twice, a state count that does
+        not match ``x0``, or a law that returns the wrong shape.
+
+    Examples
+    --------
+    A groundhook damper, ``force_cmd = -c_gh*zu_dot``::
+
+        def groundhook(params, ts):
+            gain = GainSpec("c_gh", 2000.0, "N s/m", "groundhook damping", 10.0, 2e4)
+            law = lambda y, g, xc: -g["c_gh"] * y["zu_dot"]
+            return build_controller("groundhook", law, [gain], ts=ts, params=params)
+    """
+    design = design or design_force_loop(params or get_params("paper"), ts)
+    loop = force_loop_specs(design)
+    own = [s.name for s in gains]
+    if not all(isinstance(s, GainSpec) for s in gains):
+        raise ControllerError("gains: must be a sequence of GainSpec")
+    clash = sorted({n for n in own if own.count(n) > 1} | (set(own) & {s.name for s in loop}))
+    if clash:
+        raise ControllerError(
+            f"gains: {', '.join(clash)} given twice or a gain of the force loop "
+            f"({', '.join(s.name for s in loop)})"
+        )
+    states = tuple(states)
+    outputs = tuple(outputs)
+    x0 = np.zeros(len(states)) if x0 is None else np.asarray(x0, dtype=float).ravel()
+    if x0.size != len(states):
+        raise ControllerError(f"x0: {x0.size} values for {len(states)} states")
+    n_own = len(states)
+
+    def outer(xc, y, ref, g):
+        out = law({**y, "ref": ref}, g, xc[0:n_own])
+        if not states and not outputs and not isinstance(out, tuple):
+            return out, ca.SX(0, 1), []
+        if not isinstance(out, tuple) or len(out) != 3:
+            raise ControllerError(
+                f"law: controller {name!r} has states or outputs, so its law must return "
+                "(force_cmd, xc_next, extras)"
+            )
+        f_cmd, xc_next, extras = out
+        xc_next = ca.SX(0, 1) if not states else ca.vertcat(xc_next)
+        if xc_next.numel() != n_own:
+            raise ControllerError(f"law: returned {xc_next.numel()} next states for {n_own}")
+        if len(extras) != len(outputs):
+            raise ControllerError(f"law: returned {len(extras)} extras for outputs {outputs}")
+        return f_cmd, xc_next, list(extras)
+
+    return _build(
+        name,
+        [*gains, *loop],
+        (*states, "q_pi"),
+        np.concatenate([x0, [0.0]]),
+        outputs,
+        outer,
+        ts,
+        info,
     )
 
 

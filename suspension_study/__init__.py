@@ -71,6 +71,7 @@ if TYPE_CHECKING:
         tune,
         write_tradeoff,
     )
+    from suspension_study.models.controllers import GainSpec, build_controller
     from suspension_study.models.registry import (
         ControllerEntry,
         register_controller,
@@ -78,6 +79,7 @@ if TYPE_CHECKING:
     )
     from suspension_study.models.roads import register_road
     from suspension_study.optimizers.costs import register_cost
+    from suspension_study.study.plugins import load_plugins
     from suspension_study.study.scenarios import register_scenario
 
 #: The names of :mod:`suspension_study.api` (its ``__all__``), loaded on first use.
@@ -131,6 +133,9 @@ API_NAMES: tuple[str, ...] = (
 _SUBPACKAGES = ("models", "optimizers", "reports", "study")
 _LAZY = {
     **dict.fromkeys(API_NAMES, "suspension_study.api"),
+    "GainSpec": "suspension_study.models.controllers",
+    "build_controller": "suspension_study.models.controllers",
+    "load_plugins": "suspension_study.study.plugins",
     "ControllerEntry": "suspension_study.models.registry",
     "register_controller": "suspension_study.models.registry",
     "unregister_controller": "suspension_study.models.registry",
@@ -161,6 +166,7 @@ __all__ = [
     "ExportSpec",
     "ForceTracking",
     "ForceTrackingSpec",
+    "GainSpec",
     "Identification",
     "IdentifySpec",
     "LinearSpec",
@@ -177,6 +183,7 @@ __all__ = [
     "TradeoffSpec",
     "TuneResult",
     "__version__",
+    "build_controller",
     "compare",
     "export",
     "force_tracking",
@@ -186,6 +193,7 @@ __all__ = [
     "linearise",
     "load_gains",
     "load_params",
+    "load_plugins",
     "load_sensors",
     "load_tuning_config",
     "models",
