@@ -449,6 +449,9 @@ class RoadType:
         What the road stands for: a single obstacle (peaks are what matter: bump-stop
         checks), a steady periodic input, or a random road (RMS values and their 3-sigma
         levels are what matter: the tuning's road-holding limits apply there).
+    settings_help : dict
+        Setting name -> one line with its unit (``"gap between the bumps, m"``): the help of
+        the command-line flag made for a setting no built-in road has (``--road-<name>``).
     """
 
     name: str
@@ -456,6 +459,7 @@ class RoadType:
     defaults: dict[str, Any]
     description: str = ""
     kind: str = "event"
+    settings_help: dict[str, str] = field(default_factory=dict)
 
 
 #: The road table: name -> :class:`RoadType` (:func:`make_road` and the CLI read it).
@@ -477,16 +481,40 @@ def register_road(
     defaults: dict[str, Any],
     description: str = "",
     kind: str = "event",
+    settings_help: dict[str, str] | None = None,
 ) -> RoadType:
-    """Add a road type to :data:`ROADS` (``kind``: :data:`ROAD_KINDS`).
+    """Add a road type to :data:`ROADS`.
+
+    Parameters
+    ----------
+    name : str
+        The road's name (``--road``, scenario tables).
+    generate : callable
+        ``generate(t, dt, settings) -> (z_r, used)`` (:class:`RoadType`).
+    defaults : dict
+        Every setting the road accepts with its default (SI units). The command line makes
+        a flag for each: the built-in roads' flags where one has the setting (``--height``,
+        ``--length``, ``--speed``, ``--road-start`` for ``t_start``, ...), else
+        ``--road-<name>`` (``_`` written ``-``).
+    description : str
+        One line for help texts.
+    kind : str
+        One of :data:`ROAD_KINDS`.
+    settings_help : dict, optional
+        Setting name -> one line with its unit, the help of the flag it gets.
+
+    Returns
+    -------
+    RoadType
 
     Raises
     ------
     RoadError
         For a name that cannot work (:func:`models.names.name_problem`), a generator that
         cannot be called as ``generate(t, dt, settings)``, defaults that are not a table of
-        setting name -> number, string or boolean, a description that is not a string. A
-        refused registration leaves :data:`ROADS` as it was.
+        setting name -> number, string or boolean, a description that is not a string, help
+        for a setting the road does not have. A refused registration leaves :data:`ROADS`
+        as it was.
     """
     problem = name_problem(name, ROADS, "road")
     if problem:
@@ -516,7 +544,15 @@ def register_road(
         raise RoadError(f"description: must be a string, got {type(description).__name__}")
     if kind not in ROAD_KINDS:
         raise RoadError(f"kind: must be one of {', '.join(ROAD_KINDS)}, got {_fmt(kind)}")
-    road = RoadType(name, generate, dict(defaults), description, kind)
+    settings_help = dict(settings_help or {})
+    for key, text in settings_help.items():
+        if key not in defaults:
+            raise RoadError(
+                f"settings_help.{key}: not a setting of the road (allowed: {', '.join(defaults)})"
+            )
+        if not isinstance(text, str):
+            raise RoadError(f"settings_help.{key}: must be a string, got {_fmt(text)}")
+    road = RoadType(name, generate, dict(defaults), description, kind, settings_help)
     ROADS[name] = road
     return road
 

@@ -8,7 +8,14 @@ from pathlib import Path
 from typing import Any
 
 from suspension_study.models.parameters import TYRES
-from suspension_study.models.roads import Road, RoadError, make_road, road_names
+from suspension_study.models.roads import (
+    ROAD_NAMES,
+    ROADS,
+    Road,
+    RoadError,
+    make_road,
+    road_names,
+)
 from suspension_study.models.sensors import SensorError, SensorSet, load_sensors
 from suspension_study.study.config import gains_file_meta, load_gains_file, load_params
 from suspension_study.study.errors import UserError
@@ -189,12 +196,17 @@ def out_options(p: argparse.ArgumentParser) -> None:
 def road_options(p: argparse.ArgumentParser, default: str | None = "step") -> None:
     """Add the road selection and road settings options."""
     g = p.add_argument_group("road")
+    registered = "".join(
+        f", {r.name} ({r.description or 'a registered road'})"
+        for r in ROADS.values()
+        if r.name not in ROAD_NAMES
+    )
     g.add_argument(
         "--road",
         choices=road_names(),
         default=default,
         help="road profile: step (6 cm at 0.5 s), sine (5 cm, 3 Hz), bump (1-cos, 5 cm over "
-        "2 m at 10 m/s), iso8608 (random road of a class)",
+        f"2 m at 10 m/s), iso8608 (random road of a class){registered}",
     )
     g.add_argument(
         "--duration",
@@ -243,6 +255,75 @@ def road_options(p: argparse.ArgumentParser, default: str | None = "step") -> No
         metavar="N",
         help="random seed of the ISO 8608 road (integer >= 0, default 0)",
     )
+    for key, roads in registered_road_settings().items():
+        default = roads[0].defaults[key]
+        what = roads[0].settings_help.get(key, key.replace("_", " "))
+        defaults = ", ".join(
+            f"{r.defaults[key]!r}{' ' + r.name if len(roads) > 1 else ''}" for r in roads
+        )
+        try:
+            g.add_argument(
+                road_flag(key),
+                dest=f"road_setting_{key}",
+                type=_setting_type(default),
+                metavar=type(default).__name__.upper(),
+                help=f"{'/'.join(r.name for r in roads)} road: {what} (default {defaults})",
+            )
+        except argparse.ArgumentError:  # the command has an option of that name: no flag
+            continue
+
+
+#: Road setting -> the built-in option that sets it (for every road that has the setting).
+_BUILTIN_FLAGS = {
+    "height": "height",
+    "amplitude": "amplitude",
+    "frequency": "frequency",
+    "length": "length",
+    "t_step": "road_start",
+    "t_start": "road_start",
+    "road_class": "road_class",
+    "speed": "speed",
+    "seed": "seed",
+    "patch": "patch",
+}
+
+
+def registered_road_settings() -> dict[str, list[Any]]:
+    """Settings of the registered (not built-in) roads that no built-in option sets, each
+    with the roads that have it; each gets the flag :func:`road_flag`."""
+    extra: dict[str, list[Any]] = {}
+    for road in ROADS.values():
+        if road.name in ROAD_NAMES:
+            continue
+        for key in road.defaults:
+            if key not in _BUILTIN_FLAGS:
+                extra.setdefault(key, []).append(road)
+    return extra
+
+
+def road_flag(key: str) -> str:
+    """The flag of a registered road's setting ``key``: ``--road-<key>``, ``_`` as ``-``."""
+    return f"--road-{key.replace('_', '-')}"
+
+
+def _boolean(text: str) -> bool:
+    """argparse type: true/false, yes/no, on/off, 1/0."""
+    value = {"true": True, "yes": True, "on": True, "1": True}.get(text.lower())
+    value = {"false": False, "no": False, "off": False, "0": False}.get(text.lower(), value)
+    if value is None:
+        raise argparse.ArgumentTypeError(f"must be true or false, got {text!r}")
+    return value
+
+
+def _setting_type(default: Any):
+    """The argparse type of a road setting, from its default's kind."""
+    if isinstance(default, bool):
+        return _boolean
+    if isinstance(default, int):
+        return seed_int if default >= 0 else int
+    if isinstance(default, float):
+        return finite_float
+    return str
 
 
 def road_settings(args: argparse.Namespace) -> dict[str, Any]:
@@ -259,6 +340,8 @@ def road_settings(args: argparse.Namespace) -> dict[str, Any]:
         "seed": args.seed,
         "patch": getattr(args, "patch", None),
     }
+    for key in registered_road_settings():
+        pairs[key] = getattr(args, f"road_setting_{key}", None)
     return {k: v for k, v in pairs.items() if v is not None}
 
 
@@ -313,7 +396,8 @@ def road_from_args(args: argparse.Namespace) -> Road:
     try:
         return make_road(args.road, args.duration, args.dt, **road_settings(args))
     except RoadError as exc:
-        raise UserError(option_message(str(exc), _ROAD_OPTIONS, args)) from None
+        options = {k: road_flag(k)[2:] for k in registered_road_settings()}
+        raise UserError(option_message(str(exc), {**options, **_ROAD_OPTIONS}, args)) from None
 
 
 def option_message(message: str, options: dict[str, str], args: argparse.Namespace) -> str:
