@@ -429,7 +429,7 @@ class _ViewsInBackground(dict):
 
     def __init__(self, study: Study) -> None:
         super().__init__()
-        from suspension_study.reports import forking
+        from suspension_study.study import forking
         from suspension_study.study.report_data import views_cached
 
         self._study = study

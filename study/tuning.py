@@ -659,7 +659,7 @@ def _quiet_worker() -> None:
     """
     import signal as _signal
 
-    from suspension_study.reports.forking import end_with_parent
+    from suspension_study.study.forking import end_with_parent
 
     _signal.set_wakeup_fd(-1)
     for sig in (_signal.SIGINT, _signal.SIGTERM):
