@@ -1,0 +1,195 @@
+"""One direction of imports: models <- optimizers <- study <- reports <- API <- command line.
+
+Every module of the package is parsed (``ast``, no import is run) and every import it holds
+is read: at module level and inside functions, ``import x``, ``from x import y`` (``y`` a
+submodule when there is such a file) and relative imports. A module may import its own layer
+and the layers below it, never one above. The layers, by folder:
+
+- ``models/`` (0), ``optimizers/`` (1), ``study/`` (2), ``reports/`` (3);
+- the API (4): the ``suspension_study/`` package files (``api.py``, the package front);
+- the command line (5): ``study/cmd_*.py``, ``study/cli*.py``, ``study/entry.py`` and
+  ``suspension_study/__main__.py``.
+
+Importing the bare package (``import suspension_study``, for its version or its path) counts
+as no layer: its front is lazy, and every import of a submodule imports it anyway.
+
+No ``cmd_`` module imports another. The imports that break the direction today are listed in
+:data:`KNOWN`, each with why it is still there; the list may only shrink: a new violation
+fails, and so does an entry that is no longer needed (remove it).
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+PACKAGE = "suspension_study"
+TOP = ("models", "optimizers", "study", "reports")
+RANK = {"models": 0, "optimizers": 1, "study": 2, "reports": 3, "api": 4, "cli": 5}
+
+#: (importing module, imported module) -> why the import still goes the wrong way.
+KNOWN: dict[tuple[str, str], str] = {
+    ("study.montecarlo.run", "reports.figures"): "the Monte Carlo run draws its box and ECDF "
+    "figures itself; the figures should be handed in by the caller (the API or the command)",
+    ("study.montecarlo.run", "reports.mc_figures"): "the same: the Monte Carlo run's figures",
+    ("study.pipeline", "reports.loader"): "study run's report cache key reads the study folder "
+    "through the report's loader; goes with the report assembly below",
+    ("study.report_builder", "reports.html"): "the report assembly lives in study/ "
+    "(report_builder, report_data); it belongs to reports/ with the pipeline handed the "
+    "builder by the command line, as it is handed the step executor (issue 26, item 2)",
+    ("study.report_builder", "reports.html.document"): "the report assembly, as above",
+    ("study.report_builder", "reports.loader"): "the report assembly, as above",
+    ("study.report_builder", "reports.pdf"): "the report assembly, as above",
+    ("study.report_builder", "reports.results_md"): "the report assembly, as above",
+    ("study.report_data", "reports.loader"): "the report assembly, as above",
+}
+
+
+def module_name(path: Path) -> str:
+    """``models/roads.py`` -> ``models.roads``; a package's ``__init__`` is the package."""
+    parts = list(path.relative_to(REPO).with_suffix("").parts)
+    if parts[0] == PACKAGE:
+        parts = parts[1:] or ["__init__"]
+        parts = ["api", *parts] if parts != ["__init__"] else ["api"]
+    if parts[-1] == "__init__":
+        parts = parts[:-1]
+    return ".".join(parts)
+
+
+def layer(module: str) -> str:
+    """The layer of a module name as :func:`module_name` writes it."""
+    parts = module.split(".")
+    if module == "api.__main__":  # python -m suspension_study: the command line
+        return "cli"
+    if parts[0] == "study" and len(parts) == 2:
+        if parts[1].startswith(("cmd_", "cli")) or parts[1] == "entry":
+            return "cli"
+    return parts[0] if parts[0] in RANK else "api"
+
+
+def _exists(module: str) -> bool:
+    parts = module.split(".")
+    if parts[0] == "api":
+        base = REPO / PACKAGE / Path(*parts[1:]) if parts[1:] else REPO / PACKAGE
+    else:
+        base = REPO / Path(*parts)
+    return base.with_suffix(".py").is_file() or (base / "__init__.py").is_file()
+
+
+def _internal(dotted: str) -> str | None:
+    """``suspension_study.models.roads`` -> ``models.roads``; ``None`` outside the package.
+
+    The bare package is ``ROOT``: importing it runs nothing of a layer (its front loads the
+    API on first use of a name), and every import of a submodule imports it anyway.
+    """
+    parts = dotted.split(".")
+    if parts[0] != PACKAGE:
+        return None
+    rest = parts[1:]
+    if not rest:
+        return ROOT
+    return ".".join(rest) if rest[0] in TOP else ".".join(["api", *rest])
+
+
+ROOT = "<root>"
+
+
+def imports(path: Path) -> list[tuple[int, str]]:
+    """(line, imported module) for every import of the package in the file, everywhere."""
+    return scan(path.read_text(), module_name(path), path.name == "__init__.py")
+
+
+def scan(source: str, me: str, is_package: bool = False) -> list[tuple[int, str]]:
+    """(line, imported module) of the imports of the package in the source of module ``me``."""
+    package = me if is_package else me.rpartition(".")[0]
+    found: list[tuple[int, str]] = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                target = _internal(alias.name)
+                if target and target != ROOT:
+                    found.append((node.lineno, target))
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base_parts = package.split(".")[: len(package.split(".")) - (node.level - 1)]
+                base = ".".join([*base_parts, *([node.module] if node.module else [])])
+            else:
+                base = _internal(node.module or "") or ""
+            if not base:
+                continue
+            for alias in node.names:
+                if base == ROOT:  # from suspension_study import models / api / compare
+                    sub = alias.name if alias.name in TOP else f"api.{alias.name}"
+                    found.append((node.lineno, sub if _exists(sub) else "api"))
+                    continue
+                sub = f"{base}.{alias.name}"
+                found.append((node.lineno, sub if _exists(sub) else base))
+    return found
+
+
+def package_files() -> list[Path]:
+    files = sorted((REPO / PACKAGE).glob("*.py"))
+    for top in TOP:
+        files += sorted((REPO / top).rglob("*.py"))
+    return files
+
+
+def violations() -> dict[tuple[str, str], list[str]]:
+    """(importer, imported) -> ``file:line`` of each import against the direction."""
+    bad: dict[tuple[str, str], list[str]] = {}
+    for path in package_files():
+        me = module_name(path)
+        mine = layer(me)
+        for line, target in imports(path):
+            theirs = layer(target)
+            wrong = RANK[theirs] > RANK[mine]
+            both_cmd = me.startswith("study.cmd_") and target.startswith("study.cmd_")
+            if (wrong or both_cmd) and target != me:
+                where = f"{path.relative_to(REPO)}:{line}"
+                bad.setdefault((me, target), []).append(where)
+    return bad
+
+
+def test_the_scan_reads_every_kind_of_import():
+    """The scan is live: it sees module-level, function-level, from- and relative imports."""
+    found = {t for _, t in imports(REPO / "study" / "cli.py")}
+    assert {"models.controllers", "study.signals", "study.plugins"} <= found
+    inner = {t for _, t in imports(REPO / "study" / "tuning.py")}
+    assert "study.forking" in inner  # imported inside a function
+    assert layer("study.cmd_compare") == "cli" and layer("study.pipeline") == "study"
+    assert layer("api.api") == "api" and layer(module_name(REPO / "models" / "roads.py")) == (
+        "models"
+    )
+    assert module_name(REPO / "study" / "montecarlo" / "__init__.py") == "study.montecarlo"
+    probe = (
+        "from . import storage\n"
+        "from ..pipeline import run_study\n"
+        "def f():\n"
+        "    import suspension_study.reports.figures\n"
+        "    from suspension_study import models, api\n"
+    )
+    assert {t for _, t in scan(probe, "study.montecarlo.run")} == {
+        "study.montecarlo.storage",
+        "study.pipeline",
+        "reports.figures",
+        "models",
+        "api.api",
+    }
+
+
+def test_imports_go_one_way():
+    found = violations()
+    new = {k: v for k, v in found.items() if k not in KNOWN}
+    assert not new, "imports against models <- optimizers <- study <- reports <- API <- CLI:\n" + (
+        "\n".join(f"  {a} -> {b} ({', '.join(w)})" for (a, b), w in sorted(new.items()))
+    )
+    gone = sorted(set(KNOWN) - set(found))
+    assert not gone, f"no longer violated, remove from KNOWN: {gone}"
+
+
+def test_no_command_module_imports_another():
+    for path in sorted((REPO / "study").glob("cmd_*.py")):
+        me = module_name(path)
+        others = {t for _, t in imports(path) if t.startswith("study.cmd_") and t != me}
+        assert not others, f"{me} imports {sorted(others)}"
