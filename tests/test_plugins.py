@@ -2,24 +2,25 @@
 groundhook controller, a double-bump road, its scenario and a cost, and the ``study``
 commands use them without a file of the package edited.
 
-The plugin (:data:`PLUGIN`) is written into ``tmp_path`` and reaches the commands in the two
-ways a user has: ``study --plugin MODULE`` (or ``$SUSPENSION_STUDY_PLUGINS``) with the module
-on ``PYTHONPATH``, and an entry point of an installed package (pip installs it into a target
-folder; skipped when pip cannot build it offline). Every command runs in its own process, as
-a user's does. The checks are on what the plugin's entries compute, not only that they run:
-the double-bump road's peaks are where its settings put them (the ``--road-gap`` flag
-reached the road), the groundhook damper lowers the dynamic tyre load against passive (what
-a damper on the wheel is for), the tuning wrote the groundhook's gains under the plugin's
-cost, and the Monte Carlo holds the groundhook's samples.
+The plugin (the example of docs/API.md, :func:`documented_plugin`) is written into
+``tmp_path`` and reaches the commands in the two ways a user has: ``study --plugin MODULE``
+(or ``$SUSPENSION_STUDY_PLUGINS``) with the module on ``PYTHONPATH``, and an entry point of an
+installed package (pip installs it into a target folder; skipped when pip cannot build it
+offline). Every command runs in its own process, as a user's does. The checks are on what
+the plugin's entries compute, not only that they run: the double-bump road's peaks are where
+its settings put them (the ``--road-gap`` flag reached the road), the groundhook damper
+lowers the dynamic tyre load against passive (what a damper on the wheel is for), the tuning
+wrote the groundhook's gains under the plugin's cost, and the Monte Carlo holds the
+groundhook's samples.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
-import textwrap
 import tomllib
 from pathlib import Path
 
@@ -32,60 +33,30 @@ from suspension_study.study import pipeline, plugins
 
 import suspension_study as ss
 
-#: The plugin package: a groundhook law (the actuator pushes the wheel with -c_gh*zu_dot,
-#: so the body's force command is +c_gh*zu_dot), a road of two 1 - cos bumps a gap apart,
-#: a scenario on it and a mean-square cost. Public API only.
-PLUGIN = '''
-"""Groundhook control on a double bump, registered from outside suspension_study."""
+REPO = Path(__file__).resolve().parents[1]
 
+
+def documented_plugin() -> str:
+    """The plugin of docs/API.md ("Plugins"): a groundhook law (the actuator pushes the wheel
+    with -c_gh*zu_dot, so the body's force command is +c_gh*zu_dot), a road of two 1 - cos
+    bumps a gap apart and a scenario on it; public API only. The test runs the documented
+    example itself, with a mean-square tuning cost added (:data:`COST`)."""
+    text = (REPO / "docs" / "API.md").read_text()
+    (body,) = re.findall(r"```python\n# groundhook_plugin/__init__.py\n(.*?)```", text, re.S)
+    return body
+
+
+#: A tuning cost the plugin adds to the documented example.
+COST = """
 import casadi as ca
-import numpy as np
 
-import suspension_study as ss
-
-
-def groundhook(params, ts):
-    """Groundhook damper on the wheel (force_cmd = c_gh*zu_dot on the body)."""
-    gain = ss.GainSpec("c_gh", 1500.0, "N s/m", "groundhook damping", 10.0, 2e4, positive=True)
-    law = lambda y, g, xc: g["c_gh"] * y["zu_dot"]  # noqa: E731
-    return ss.build_controller("groundhook", law, [gain], ts=ts, params=params)
-
-
-def double_bump(t, dt, s):
-    """Two 1 - cos bumps of one height and length, a gap apart, driven over at a speed."""
-    lasts = s["length"] / s["speed"]
-    second = s["t_start"] + lasts + s["gap"] / s["speed"]
-    z_r = np.zeros_like(t)
-    for start in (s["t_start"], second):
-        x = (t - start) / lasts
-        inside = (x >= 0) & (x <= 1)
-        z_r[inside] += 0.5 * s["height"] * (1 - np.cos(2 * np.pi * x[inside]))
-    return z_r, dict(s)
-
-
-ss.register_controller(
-    "groundhook",
-    groundhook,
-    label="groundhook",
-    colour="#e377c2",
-    depends_on_plant=True,
-    measures=("body_vel", "susp_vel", "force", "body_acc", "wheel_acc", "p_L"),
-)
-ss.register_road(
-    "double-bump",
-    double_bump,
-    {"height": 0.04, "length": 1.0, "speed": 10.0, "t_start": 0.3, "gap": 3.0},
-    "two 1-cos bumps a gap apart",
-    settings_help={"gap": "distance between the two bumps, m"},
-)
-ss.register_scenario("double-bump", "double-bump", {"height": 0.04}, "two bumps 3 m apart")
 ss.register_cost(
     "ms_body_acc",
     lambda acc, dt: float(np.mean(np.asarray(acc) ** 2)),
     lambda acc, dt: ca.sumsqr(acc) / acc.numel(),
     "mean-square body acceleration",
 )
-'''
+"""
 
 PYPROJECT = """
 [build-system]
@@ -111,7 +82,7 @@ PLUG = ("--plugin", "groundhook_plugin")
 def write_plugin(root: Path) -> Path:
     pkg = root / "groundhook_plugin"
     pkg.mkdir(parents=True)
-    (pkg / "__init__.py").write_text(textwrap.dedent(PLUGIN))
+    (pkg / "__init__.py").write_text(documented_plugin() + COST)
     return root
 
 
