@@ -512,8 +512,9 @@ def register_road(
     RoadError
         For a name that cannot work (:func:`models.names.name_problem`), a generator that
         cannot be called as ``generate(t, dt, settings)``, defaults that are not a table of
-        setting name -> number, string or boolean, a description that is not a string, help
-        for a setting the road does not have. A refused registration leaves :data:`ROADS`
+        setting name -> number, string or boolean (``name``, ``duration`` and ``dt`` are
+        make_road's own arguments), a description that is not a string, help for a setting
+        the road does not have. A refused registration leaves :data:`ROADS`
         as it was.
     """
     problem = name_problem(name, ROADS, "road")
@@ -534,6 +535,8 @@ def register_road(
     for key, value in defaults.items():
         if not isinstance(key, str) or not key.isidentifier():
             raise RoadError(f"defaults: setting names must be identifiers, got {_fmt(key)}")
+        if key in ("name", "duration", "dt"):
+            raise RoadError(f"defaults.{key}: reserved (an argument of make_road itself)")
         if not isinstance(value, (bool, str)) and not (
             isinstance(value, numbers.Real) and math.isfinite(value)
         ):

@@ -20,6 +20,7 @@ from suspension_study.models.sensors import SensorError, SensorSet, load_sensors
 from suspension_study.study.config import gains_file_meta, load_gains_file, load_params
 from suspension_study.study.errors import UserError
 from suspension_study.study.runs import RunSettings
+from suspension_study.study.scenarios import ROAD_FLAGS, road_flag
 
 
 def finite_float(text: str) -> float:
@@ -273,21 +274,6 @@ def road_options(p: argparse.ArgumentParser, default: str | None = "step") -> No
             continue
 
 
-#: Road setting -> the built-in option that sets it (for every road that has the setting).
-_BUILTIN_FLAGS = {
-    "height": "height",
-    "amplitude": "amplitude",
-    "frequency": "frequency",
-    "length": "length",
-    "t_step": "road_start",
-    "t_start": "road_start",
-    "road_class": "road_class",
-    "speed": "speed",
-    "seed": "seed",
-    "patch": "patch",
-}
-
-
 def registered_road_settings() -> dict[str, list[Any]]:
     """Settings of the registered (not built-in) roads that no built-in option sets, each
     with the roads that have it; each gets the flag :func:`road_flag`."""
@@ -296,14 +282,9 @@ def registered_road_settings() -> dict[str, list[Any]]:
         if road.name in ROAD_NAMES:
             continue
         for key in road.defaults:
-            if key not in _BUILTIN_FLAGS:
+            if key not in ROAD_FLAGS:
                 extra.setdefault(key, []).append(road)
     return extra
-
-
-def road_flag(key: str) -> str:
-    """The flag of a registered road's setting ``key``: ``--road-<key>``, ``_`` as ``-``."""
-    return f"--road-{key.replace('_', '-')}"
 
 
 def _boolean(text: str) -> bool:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from suspension_study.models.names import name_problem
-from suspension_study.models.roads import ROADS
+from suspension_study.models.roads import ROAD_NAMES, ROADS
 from suspension_study.study.errors import UserError
 
 
@@ -49,8 +49,9 @@ DEFAULT_SCENARIOS: tuple[str, ...] = ("step", "sine", "iso8608")
 #: (weight 0): the bump is a bump-stop check like the step.
 CHECK_SCENARIOS: tuple[str, ...] = ("bump",)
 
-#: Option of ``study compare`` for each road setting (the start time has one option).
-_COMPARE_OPTIONS: dict[str, str] = {
+#: Option of ``study compare`` for each built-in road setting (the start time has one
+#: option); a registered road's other settings have :func:`road_flag`.
+ROAD_FLAGS: dict[str, str] = {
     "height": "--height",
     "amplitude": "--amplitude",
     "frequency": "--frequency",
@@ -131,6 +132,12 @@ def scenario(name: str) -> Scenario:
     return SCENARIOS[name]
 
 
+def road_flag(key: str) -> str:
+    """The command-line flag of road setting ``key``: the built-in one (:data:`ROAD_FLAGS`),
+    else ``--road-<key>`` with ``_`` written ``-`` (a registered road's own setting)."""
+    return ROAD_FLAGS.get(key, f"--road-{key.replace('_', '-')}")
+
+
 def compare_args(name: str) -> tuple[str, ...]:
     """The ``study compare`` road options of scenario ``name``.
 
@@ -142,9 +149,9 @@ def compare_args(name: str) -> tuple[str, ...]:
     sc = scenario(name)
     out: list[str] = ["--road", sc.road]
     for key, value in sc.settings.items():
-        if key not in _COMPARE_OPTIONS:
+        if key not in ROAD_FLAGS and sc.road in ROAD_NAMES:
             raise UserError(f"scenarios.{name}.{key}: 'study compare' has no option for it")
-        out += [_COMPARE_OPTIONS[key], value if isinstance(value, str) else f"{value:g}"]
+        out += [road_flag(key), value if isinstance(value, str) else f"{value:g}"]
     return tuple(out)
 
 

@@ -659,6 +659,8 @@ def test_a_controller_that_cannot_work_is_refused(kwargs, field) -> None:
         (("r", lambda t, dt, s: (t, s), [1]), "defaults: must be a table"),
         (("r", lambda t, dt, s: (t, s), {"h": math.nan}), "defaults.h: must be a finite"),
         (("r", lambda t, dt, s: (t, s), {"h": [1]}), "defaults.h: must be a finite"),
+        (("r", lambda t, dt, s: (t, s), {"dt": 1.0}), "defaults.dt: reserved"),
+        (("r", lambda t, dt, s: (t, s), {"h": 1.0}, "", "event", {"g": "x"}), "settings_help.g"),
     ],
 )
 def test_a_road_that_cannot_work_is_refused(args, field) -> None:
