@@ -4,7 +4,9 @@ This is the composition root: it imports the ``cmd_*`` modules (no command impor
 command or this module) and hands ``study run`` the executor that runs its steps. A command
 line naming one subcommand imports that command's module only (``study report`` does not
 load the tuning, the Monte Carlo or the C export); ``study --help`` and anything else
-imports them all.
+imports them all. The plugins (:mod:`study.plugins`: entry points, ``$SUSPENSION_STUDY_PLUGINS``
+and the global ``--plugin`` options before the subcommand) are loaded before the parser is
+built, so the names they register are in its choices and help.
 """
 
 from __future__ import annotations
