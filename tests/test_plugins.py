@@ -22,6 +22,7 @@ import re
 import subprocess
 import sys
 import tomllib
+from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -289,3 +290,38 @@ def test_the_plugins_are_in_the_step_cache_key(monkeypatch, tmp_path):
     assert pipeline.step_hash(argv, tmp_path, {}) == with_p != bare
     monkeypatch.setattr(plugins, "_LOADED", {"p": plugins.Plugin("p", "option", "p", "", "1" * 16)})
     assert pipeline.step_hash(argv, tmp_path, {}) not in (with_p, bare)
+
+
+def test_entry_points_may_be_callables_and_load_once(monkeypatch, tmp_path):
+    """An entry point ``module:callable`` is called (once per process); one that is neither
+    a module nor a callable, or whose callable raises, is one line naming it."""
+    (tmp_path / "ep_probe.py").write_text(
+        "calls = []\n"
+        "def register():\n    calls.append(1)\n"
+        "def broken():\n    raise ValueError('bad table')\n"
+        "NOT_CALLABLE = 3\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(plugins, "_LOADED", {})
+    monkeypatch.delenv(plugins.ENV, raising=False)
+
+    def group(*eps: str):
+        points = [metadata.EntryPoint(f"p{i}", v, plugins.GROUP) for i, v in enumerate(eps)]
+        monkeypatch.setattr(plugins.metadata, "entry_points", lambda group: points)
+
+    group("ep_probe:register")
+    plugins.load_plugins()
+    (loaded,) = plugins.load_plugins()
+    import ep_probe
+
+    assert ep_probe.calls == [1] and loaded.source == "entry point"
+    assert loaded.target == "ep_probe:register" and len(loaded.digest) == 16
+    for value, message in (
+        ("ep_probe:broken", "plugin: entry point 'p0' (ep_probe:broken) failed: ValueError: bad"),
+        ("ep_probe:NOT_CALLABLE", "plugin: entry point 'p0' (ep_probe:NOT_CALLABLE) is neither"),
+        ("ep_nowhere:f", "plugin: cannot import entry point 'p0' (ep_nowhere:f): Module"),
+    ):
+        group(value)
+        with pytest.raises(plugins.PluginError) as info:
+            plugins.load_plugins()
+        assert str(info.value).startswith(message), str(info.value)
