@@ -702,10 +702,14 @@ _PROVENANCE: dict[str, str] = {"commit": "unknown", "machine": "unknown", "load"
 def _write_run_record(
     out: Path, started: float, argv: list[str], outcomes: list[StepOutcome]
 ) -> None:
+    loaded = plugins.loaded()
+    # the command that reproduces the run names the plugin modules (entry points load anyway)
+    given = [a for p in loaded if p.source != "entry point" for a in ("--plugin", p.target)]
     write_json(
         out / RUN_RECORD,
         {
-            "command": shlex.join(["study", *argv]),
+            "command": shlex.join(["study", *given, *argv]),
+            **({"plugins": [p.to_dict() for p in loaded]} if loaded else {}),
             "started_at": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
             "wall_s": round(_now() - started, 3),
             "versions": versions(),

@@ -273,6 +273,9 @@ def test_plugin_reaches_study_run(plugin_path, tmp_path):
     assert "groundhook" in json.loads((out / "compare-tuned-step" / "metrics.json").read_text())
     assert "groundhook" in set(pd.read_parquet(out / "montecarlo" / "samples.parquet").controller)
     assert "groundhook" in (out / "report" / "report.html").read_text()
+    record = json.loads((out / "run.json").read_text())
+    assert record["command"].startswith("study --plugin groundhook_plugin run ")
+    assert [p["target"] for p in record["plugins"]] == ["groundhook_plugin"]
 
 
 def test_the_plugins_are_in_the_step_cache_key(monkeypatch, tmp_path):
