@@ -133,8 +133,11 @@ def scenario(name: str) -> Scenario:
 
 
 def road_flag(key: str) -> str:
-    """The command-line flag of road setting ``key``: the built-in one (:data:`ROAD_FLAGS`),
-    else ``--road-<key>`` with ``_`` written ``-`` (a registered road's own setting)."""
+    """The command-line flag of road setting ``key``.
+
+    The built-in one (:data:`ROAD_FLAGS`), else ``--road-<key>`` with ``_`` written ``-``
+    (a registered road's own setting).
+    """
     return ROAD_FLAGS.get(key, f"--road-{key.replace('_', '-')}")
 
 

@@ -451,7 +451,7 @@ def test_report_escapes_text_from_result_files(study, tmp_path):
 def test_summary_first_lines_answer_which_is_best_and_how_robust(study):
     text = (study["root"] / "report" / "report.html").read_text()
     summary = text[text.index('<section id="summary">') :]
-    first = summary[: summary.index("Headline comparison")]
+    first = re.sub(r"<[^>]+>", "", summary[: summary.index("Headline comparison")])
     assert "Which is best, and how robust is it" in first
     assert "Lowest RMS body acc.:" in first and "How robust is" in first
     assert "disk margin" in first

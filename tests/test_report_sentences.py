@@ -31,6 +31,7 @@ from suspension_study.reports import conclusions as cc
 from suspension_study.reports import phrases as ph
 from suspension_study.reports.html import conclusions as hc
 from suspension_study.reports.html import summary as hs
+from suspension_study.reports.html.common import road_label
 from suspension_study.reports.loader import Comparison, Optimization, StepFolder, Study
 from suspension_study.reports.results_md import results_markdown
 
@@ -346,10 +347,11 @@ def test_quick_report_lift_off_words_match_the_metric(quick):
     for road_dir in sorted(root.glob("compare-tuned-*")):
         m = _read(root, f"{road_dir.name}/metrics.json")
         lift = m[subject]["lift_off_ratio"]
+        road = road_label(_read(root, f"{road_dir.name}/manifest.json")["road"])
         s = next(
             x
             for x in quick["sentences"]
-            if "tyre unloading is" in x and road_dir.name[14:] in x.split(",")[0]
+            if "tyre unloading is" in x and x.startswith(f"On the {road}, ")
         )
         assert f"its largest tyre unloading is {_three(100 * lift)} % of the static load" in s
         assert ("(the tyre leaves the road" in s) == (lift >= 1)
