@@ -11,6 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
+from matplotlib.lines import Line2D
 from suspension_study.models.registry import colour_of, label_of
 
 #: The panels: front -> (x column, x label).
@@ -53,7 +54,10 @@ def fronts_figure(df: pd.DataFrame, comfort_label: str, title: str = "") -> plt.
     )["comfort"]
     shown = shown[np.isfinite(shown)]
     top = 1.12 * float(shown.max()) if len(shown) else None
-    bottom = 0.9 * float(shown.min()) if len(shown) else None
+    # a reference point above the fronts is drawn at the top edge; one below them widens
+    # the axis (the untuned AF-AFC can be more comfortable than every tuned design)
+    low = pd.concat([shown, refs["comfort"][np.isfinite(refs["comfort"])]])
+    bottom = 0.9 * float(low.min()) if len(shown) else None
     for ax, front in zip(axes[0], fronts, strict=False):
         xcol, xlabel = PANELS[front]
         d = df[df["front"] == front]
@@ -114,6 +118,20 @@ def fronts_figure(df: pd.DataFrame, comfort_label: str, title: str = "") -> plt.
             if lab not in labels:
                 handles.append(h)
                 labels.append(lab)
+    # what the marker styles mean (drawn only where the figure has them)
+    on_fronts = df[df["front"].isin(fronts)]
+    keys = [
+        (len(anchors) > 0, dict(marker="o", ms=8, mec="k", mew=0.6, color="0.7"),
+         "at the default limits (anchor)"),
+        (bool((on_fronts["status"].eq("ok") & on_fronts["dominated"].astype(bool)).any()),
+         dict(marker="o", mfc="none", ms=5, color="0.4"), "dominated point"),
+        (bool(on_fronts["status"].isin(("infeasible", "failed")).any()),
+         dict(marker="x", ms=5, color="0.55"), "infeasible or failed (where it stopped)"),
+    ]  # fmt: skip
+    for present, style, lab in keys:
+        if present:
+            handles.append(Line2D([], [], ls="none", **style))
+            labels.append(lab)
     fig.legend(
         handles, labels, fontsize=8, loc="center left", bbox_to_anchor=(1.0, 0.5), frameon=False
     )
