@@ -23,6 +23,7 @@ Rules (module constants, stated in the report):
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -1011,6 +1012,42 @@ def _tuned_h_text(study: Study) -> str:
     )
 
 
+def _anchor_h(row: Any) -> float:
+    try:
+        return float(json.loads(row["gains"] or "{}").get("H", math.nan))
+    except (TypeError, ValueError, AttributeError):
+        return math.nan
+
+
+def _anchor_afc_text(df: Any) -> str:
+    """What the fronts' designs at the default limits say of the AFC loop: AF-AFC's H and
+    its comfort against AF's ('' without both anchors)."""
+    a = df[(df["front"] == "anchor") & (df["status"] == "ok")]
+    rows = {c: a[a["controller"] == c] for c in ("af", "af-afc")}
+    if any(r.empty for r in rows.values()):
+        return ""
+    afc, af = rows["af-afc"].iloc[0], rows["af"].iloc[0]
+    h = _anchor_h(afc)
+    if not finite(h):
+        return ""
+    y1, y0 = float(afc["comfort"]), float(af["comfort"])
+    q = phrases.quantity
+    head = (
+        f"The fronts' AF-AFC at the default limits has H = {phrases.num(h)} and "
+        f"a_w = {q(y1, 'm/s²')} against AF's {q(y0, 'm/s²')}"
+    )
+    if h <= 1e-3:
+        return head + ": there the tuning itself switched the AFC loop off."
+    if y1 < y0 * (1 - TRADEOFF_TIE):
+        return (
+            head + f" ({phrases.num(100 * (y1 / y0 - 1), 2)} %): on the fronts the AFC loop adds "
+            "comfort."
+        )
+    if y0 < y1 * (1 - TRADEOFF_TIE):
+        return head + ": on the fronts AF without AFC is the more comfortable."
+    return head + ": a tie."
+
+
 def afc_finding(study: Study) -> str:
     """What the AFC loop adds, from the AFC-weight ablation: comfort, robustness or nothing."""
     tr = study.tradeoff
@@ -1024,9 +1061,12 @@ def afc_finding(study: Study) -> str:
     c0 = float(base["cost"].iloc[0])
     on = nom[(nom["H"] > 0) & nom["feasible"].astype(bool)]
     if on.empty:
+        tried = int((nom["H"] > 0).sum())
         return (
-            "With the AFC loop on (H > 0), no ablation design met the default limits at the "
-            "nominal plant: under these limits AFC adds nothing."
+            f"No ablation tuning with H fixed above 0 ended within the default limits at the "
+            f"nominal plant ({tried} tried, not warm-started from the fronts' designs): that "
+            "the tuning with H fixed found no feasible design does not show that none exists. "
+            + _anchor_afc_text(tr.table)
         )
     best = on.loc[on["cost"].idxmin()]
     gain = 1 - float(best["cost"]) / c0
@@ -1395,6 +1435,10 @@ def _broken(v: Mapping[str, Any]) -> str:
     return head
 
 
+#: A start's broken limits named in the tuning's sentence; the others are counted.
+MAX_BROKEN_NAMED: int = 4
+
+
 def tuning_brief(r: Mapping[str, Any]) -> str:
     """How one tuning ended, short (the summary): the word of
     :func:`optimizers.result.outcome_word`, the start's feasibility and what it broke, the
@@ -1417,6 +1461,8 @@ def tuning_brief(r: Mapping[str, Any]) -> str:
             )
         return f"succeeded{conv}: nothing feasible below its feasible start ({phrases.num(c0)})"
     bad = [_broken(v) for v in (r.get("violated_initial") or [])]
+    if len(bad) > MAX_BROKEN_NAMED:  # the first ones by name, the rest counted
+        bad = [*bad[:MAX_BROKEN_NAMED], f"{len(bad) - MAX_BROKEN_NAMED} more limits"]
     broke = f" breaks {phrases.names(bad, labelled=False)}" if bad else " breaks a limit"
     return (
         f"succeeded{conv}: its start ({phrases.num(c0)}){broke}; the best feasible design found "

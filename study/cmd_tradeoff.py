@@ -253,7 +253,7 @@ def run(args: argparse.Namespace) -> int:
                 r["plant"],
                 f"{r['cost']:.4f}",
                 f"{r['comfort']:.4g}",
-                "yes" if r["feasible"] else f"no ({r['violated']})",
+                "yes" if r["feasible"] else f"no ({_first_names(r['violated'])})",
                 r["verdict"],
             )
             for _, r in ablation.iterrows()
@@ -275,3 +275,11 @@ def run(args: argparse.Namespace) -> int:
     bad = df[df["status"].isin(("failed",))]
     print(f"wrote {args.out}/ ({len(df)} points, {result.wall_s:.0f} s)")
     return 1 if len(bad) else 0
+
+
+def _first_names(violated: str, n: int = 3) -> str:
+    """The first ``n`` of a comma-separated list of broken limits, the rest counted."""
+    names = [v.strip() for v in str(violated or "").split(",") if v.strip()]
+    if len(names) <= n:
+        return ", ".join(names)
+    return ", ".join(names[:n]) + f" and {len(names) - n} more"
