@@ -952,7 +952,28 @@ def tradeoff_default_finding(study: Study) -> str:
     tie = tr.meta.get("tie", TRADEOFF_TIE)
     if len(best) > 1:
         parts.append(f"(A tie: within {100 * tie:g} % of each other.)")
-    return " ".join(parts)
+    parts.append(_implementable_text(best, comfort, tie))
+    return " ".join(p for p in parts if p)
+
+
+def _implementable_text(best: list[str], comfort: Mapping[str, float], tie: float) -> str:
+    """Whether the best comfort needs a signal no sensor gives: the best implementable
+    design against it ('' when a best one is implementable)."""
+    known = [c for c in comfort if c in registry.all_names()]
+    full = [c for c in best if c in known and registry.entry(c).full_state]
+    if not full or len(full) < len(best):
+        return ""
+    impl = {c: v for c, v in comfort.items() if c in known and not registry.entry(c).full_state}
+    if not impl:
+        return f"{phrases.names(full)} {'is' if len(full) == 1 else 'are'} full-state."
+    c = min(impl, key=impl.get)
+    gap = impl[c] / min(comfort[b] for b in best) - 1
+    verdict = "a tie" if gap <= tie else f"{phrases.num(100 * gap, 2)} % behind"
+    return (
+        f"{phrases.names(full)} {'reads' if len(full) == 1 else 'read'} a signal no sensor "
+        f"gives (full-state); the best design a car could build from its sensors is "
+        f"{phrases.label(c)}, {phrases.quantity(impl[c], 'm/s^2')}: {verdict}."
+    )
 
 
 def tradeoff_front_finding(study: Study, front: str) -> str:
