@@ -608,6 +608,7 @@ class _Chain:
     end: dict[str, Any] | None = None
     points: dict[int, dict[str, Any]] = field(default_factory=dict)
     repaired: set[int] = field(default_factory=set)
+    from_end: set[int] = field(default_factory=set)
 
     @property
     def reach(self) -> float:
@@ -625,10 +626,6 @@ class _Chain:
         for k in range(n):
             if k in self.points:
                 continue
-            failures = [self.points.get(j, {}).get("status") for j in (k - 1, k - 2)]
-            if k >= 2 and all(f in ("infeasible", "failed", "not attempted") for f in failures):
-                self.points[k] = _not_attempted(self, k)
-                continue
             if np.isfinite(self.reach) and self.grid[k] < self.reach * (1 - 1e-3):
                 self.points[k] = _not_attempted(
                     self,
@@ -637,6 +634,14 @@ class _Chain:
                     "smallest value of the quantity it can meet",
                 )
                 continue
+            failures = [self.points.get(j, {}).get("status") for j in (k - 1, k - 2)]
+            if k >= 2 and all(f in ("infeasible", "failed", "not attempted") for f in failures):
+                if self._end_start(k) is None:
+                    self.points[k] = _not_attempted(self, k)
+                    continue
+                # the tight end meets this bound: its design is a feasible start
+                self.from_end.add(k)
+                return k, self.grid[k], self._end_start(k), "from the tight end"
             prev = self.points.get(k - 1, self.anchor)
             z = prev.get("z") or self.anchor.get("z") or None
             return k, self.grid[k], z, "forward"
@@ -650,7 +655,33 @@ class _Chain:
             ):
                 self.repaired.add(k)
                 return k, self.grid[k], b["z"], "repair"
+        # the third pass: a point whose warm starts all failed (or that was skipped after
+        # two such), started from the tight end
+        for k in range(n):
+            if (
+                self.points[k]["status"] in ("infeasible", "failed", "not attempted")
+                and k not in self.from_end
+                and self._end_start(k) is not None
+            ):
+                self.from_end.add(k)
+                return k, self.grid[k], self._end_start(k), "from the tight end"
         return None
+
+    def _end_start(self, k: int) -> list[float] | None:
+        """The tight end's decisions when that design meets point ``k``'s bound."""
+        if not np.isfinite(self.reach) or self.grid[k] < self.reach or self.end is None:
+            return None
+        return self.end.get("z") or None
+
+
+def _same_bound(stored: Any, eps: float) -> bool:
+    """Whether a stored point was solved at this grid point's bound: a resumed run whose
+    anchors were solved again (the last step of a finished run) has another grid, and a
+    point of the old grid is solved again rather than placed at the new bound."""
+    try:
+        return abs(float(stored) - eps) <= 1e-9 * max(1.0, abs(eps))
+    except (TypeError, ValueError):
+        return False
 
 
 def _not_attempted(
@@ -1032,8 +1063,11 @@ def run_tradeoff(
             for f in spec.fronts:
                 chain = _Chain(c, f, grids[f], anchors[c], ends[(c, f)])
                 chain.points = {
-                    k[2]: v for k, v in stored.items() if k[0] == c and k[1] == f and k[2] >= 0
-                }
+                    k[2]: v
+                    for k, v in stored.items()
+                    if k[0] == c and k[1] == f and 0 <= k[2] < len(grids[f])
+                    and _same_bound(v.get("epsilon"), grids[f][k[2]])
+                }  # fmt: skip
                 chains[(c, f)] = chain
         for chain in chains.values():
             _submit_next(ex, spec, chain)

@@ -143,6 +143,38 @@ def test_infeasible_points_stop_the_walk_with_a_reason(monkeypatch, tmp_path):
     assert all("infeasible" in m for m in f.message[first_bad + 2 :])
 
 
+def test_points_the_chain_lost_are_solved_from_the_tight_end(monkeypatch, tmp_path):
+    """The run of issue 24's fronts: LQR's rattle chain ended infeasible at two points between
+    a feasible anchor and a reachable tight end, and the tighter points were 'not attempted'.
+    Here warm starts from the looser side fail at points 2 and 3; the tight end (0.2) meets
+    every bound of the grid, so each lost point is solved again from its design, and the
+    points after them are attempted instead of skipped."""
+    solver = _FakeSolver()
+    end_z = 2.0  # the tight end's design (its z is its cost in the fake)
+
+    def lossy(spec, controller, front, index, epsilon, z, quiet=True, fixed=None, objective=None):
+        if front is not None and index in (2, 3) and (z is None or z[0] != end_z):
+            solver.calls.append((controller, front, index, epsilon, None if z is None else z[0]))
+            return _point(controller, front, index, epsilon, "infeasible", 3.0, 0.4)
+        return solver(spec, controller, front, index, epsilon, z)
+
+    monkeypatch.setattr(tr, "solve_point", lossy)
+    monkeypatch.setattr(tr, "reference_points", lambda spec: [])
+    monkeypatch.setattr(
+        tr, "passive_point", lambda spec: _point("passive", "passive", 0, None, "ok", 1.0, 0.35)
+    )
+    res = tr.run_tradeoff(
+        _spec(controllers=("skyhook",), fronts=("rattle",), points=6), tmp_path / "r"
+    )
+    df = res.to_pandas()
+    f = df[(df.front == "rattle") & (df["index"] >= 0)].sort_values("index")
+    assert list(f.status.str.startswith("ok")) == [True] * 6, list(f.status)
+    from_end = [c for c in solver.calls if c[2] in (2, 3) and c[4] == end_z]
+    assert len(from_end) >= 2
+    # (monotonicity is the repair pass's, tested above; this fake refuses every start of
+    # points 2 and 3 but the tight end's, the repair's included)
+
+
 def test_resume_keeps_finished_points_and_refuses_other_arguments(fake, tmp_path):
     out = tmp_path / "run"
     tr.run_tradeoff(_spec(fronts=("rattle",)), out)
@@ -162,6 +194,14 @@ def test_resume_keeps_finished_points_and_refuses_other_arguments(fake, tmp_path
     tr.run_tradeoff(_spec(fronts=("rattle",)), out, resume=True)
     assert len(fake.calls) == n_calls + 1
     assert json.loads(victim.read_text())["controller"]
+    # a point stored at another bound (the grid of other anchors) is solved again
+    moved = out / "points" / "skyhook__rattle__01.json"
+    point = json.loads(moved.read_text())
+    moved.write_text(json.dumps(point | {"epsilon": point["epsilon"] + 0.01}))
+    n_calls = len(fake.calls)
+    tr.run_tradeoff(_spec(fronts=("rattle",)), out, resume=True)
+    assert [c[2] for c in fake.calls[n_calls:]] == [1]
+    assert json.loads(moved.read_text())["epsilon"] == pytest.approx(point["epsilon"])
 
 
 def test_dominated_points_and_ties():
