@@ -144,20 +144,25 @@ def fronts_figure(df: pd.DataFrame, comfort_label: str, title: str = "") -> plt.
 def ablation_figure(table: pd.DataFrame, comfort_label: str) -> plt.Figure:
     """The AFC-weight ablation: comfort against the fixed H, one line per plant.
 
-    ``table`` has columns ``H``, ``plant``, ``comfort``, ``feasible``; infeasible designs are
-    grey crosses.
+    ``table`` has columns ``H``, ``plant``, ``comfort``, ``feasible``; designs that break a
+    limit are crosses in their plant's colour.
     """
     fig, ax = plt.subplots(figsize=(6.0, 3.8))
-    for plant, g in table.groupby("plant", sort=False):
+    for i, (plant, g) in enumerate(table.groupby("plant", sort=False)):
         g = g.sort_values("H")
+        colour = f"C{i}"
         ok = g[g["feasible"].astype(bool)]
-        ax.plot(ok["H"], ok["comfort"], "o-", label=str(plant))
+        ax.plot(ok["H"], ok["comfort"], "o-", color=colour, label=str(plant))
         bad = g[~g["feasible"].astype(bool)]
-        ax.plot(bad["H"], bad["comfort"], "x", color="0.55")
+        ax.plot(bad["H"], bad["comfort"], "x", color=colour, ms=7)
     ax.set_xlabel("AFC weight H (fixed; the other gains tuned) [1]")
     ax.set_ylabel(comfort_label)
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8, title="plant", title_fontsize=8)
+    handles, labels = ax.get_legend_handles_labels()
+    if not table["feasible"].astype(bool).all():
+        handles.append(Line2D([], [], ls="none", marker="x", color="0.3", ms=7))
+        labels.append("breaks a limit")
+    ax.legend(handles, labels, fontsize=8, title="plant", title_fontsize=8)
     finite = table["comfort"][np.isfinite(table["comfort"])]
     if len(finite):
         ax.set_ylim(0, 1.1 * float(finite.max()))
