@@ -675,9 +675,11 @@ class _Chain:
 
 
 def _same_bound(stored: Any, eps: float) -> bool:
-    """Whether a stored point was solved at this grid point's bound: a resumed run whose
-    anchors were solved again (the last step of a finished run) has another grid, and a
-    point of the old grid is solved again rather than placed at the new bound."""
+    """Whether a stored point was solved at this grid point's bound.
+
+    A resumed run whose anchors were solved again (the last step of a finished run) has
+    another grid; a point of the old grid is solved again rather than placed at the new bound.
+    """
     try:
         return abs(float(stored) - eps) <= 1e-9 * max(1.0, abs(eps))
     except (TypeError, ValueError):
