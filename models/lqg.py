@@ -42,7 +42,7 @@ import scipy.linalg
 from suspension_study.models import controllers as c
 from suspension_study.models import outer_plant
 from suspension_study.models.force_loop import ForceLoopDesign
-from suspension_study.models.hinf import one_blas_thread
+from suspension_study.models.hinf import FORCE_LOOP_NAMES, one_blas_thread
 from suspension_study.models.parameters import PlantParams
 from suspension_study.models.sensors import DEFAULT
 from suspension_study.models.smooth import smooth_clip
@@ -59,18 +59,6 @@ KF_ROAD = math.sqrt((2 * math.pi * 0.1) ** 2 * 64e-6 * 20.0 * 500.0)
 
 #: Process noise at the force command, N per sample (module docstring).
 KF_FORCE = 300.0
-
-FORCE_LOOP_NAMES: tuple[str, ...] = (
-    "Kp",
-    "Ki",
-    "f_max",
-    "i_max",
-    "K_ff",
-    "ff_flow",
-    "ff_leak",
-    "ff_lead",
-    "ff_P_s",
-)
 
 
 def filter_specs() -> list[c.GainSpec]:
