@@ -24,7 +24,9 @@ import numpy as np
 from suspension_study.models.closed_loop import DEFAULT_SUBSTEPS, OUTPUT_NAMES, _rk4
 from suspension_study.models.parameters import PARAM_NAMES, G, PlantParams
 from suspension_study.models.plant import (
+    DEFAULT_TYRE,
     Plant,
+    check_tyre,
     hydraulic_quarter_car,
     tyre_contact_force,
     unpack_params,
@@ -84,7 +86,10 @@ _CACHE: dict[tuple, OpenLoop] = {}
 
 
 def build_open_loop(
-    ts: float = 1e-3, n_sub: int = DEFAULT_SUBSTEPS, smooth: bool = True
+    ts: float = 1e-3,
+    n_sub: int = DEFAULT_SUBSTEPS,
+    smooth: bool = True,
+    tyre: str = DEFAULT_TYRE,
 ) -> OpenLoop:
     """The open-loop step of the hydraulic quarter car at sample spacing ``ts`` (s), cached.
 
@@ -95,16 +100,18 @@ def build_open_loop(
     n_sub : int
         RK4 sub-steps per sample.
     smooth : bool
-        Smooth (default) or exact valve terms, see :mod:`models.plant`.
+        Smooth (default) or exact valve and tyre terms, see :mod:`models.plant`.
+    tyre : {'unilateral', 'linear'}
+        Tyre contact law (:data:`models.parameters.TYRES`).
     """
     if not isinstance(n_sub, int) or n_sub < 1:
         raise ValueError(f"substeps: must be an integer >= 1, got {n_sub!r}")
     if not np.isfinite(ts) or ts <= 0:
         raise ValueError(f"dt: sample spacing must be > 0 s, got {ts}")
-    key = (float(ts), n_sub, bool(smooth))
+    key = (float(ts), n_sub, bool(smooth), check_tyre(tyre))
     if key in _CACHE:
         return _CACHE[key]
-    plant = hydraulic_quarter_car(smooth)
+    plant = hydraulic_quarter_car(smooth, tyre)
     x = ca.SX.sym("x", plant.nx)
     w = ca.SX.sym("w", 3)
     p = ca.SX.sym("p", len(PARAM_NAMES))

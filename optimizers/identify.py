@@ -20,6 +20,20 @@ covariance of ``theta`` as the sandwich ``H^-1 (sum_s v_s J_s^T J_s) H^-1`` with
 the inverse noise variances still give honest intervals). It assumes white measurement
 noise and a correct model structure: coloured noise or model error make the intervals too
 narrow. 95 % intervals are ``value * exp(+-1.96 * std(theta))``.
+
+Tyre contact: the model has the tyre law of the start set (``tyre``,
+:data:`models.parameters.TYRES`). With the unilateral tyre (the default) the fit is solved in
+two stages. The first uses the linear tyre, whose equations are smooth everywhere: in an
+early iterate a shooting segment can start with the wheel in the air, where the unilateral
+tyre's force and all its derivatives vanish, and Ipopt then wanders (from a poor start on a
+10 s skyhook record it spent 200 iterations and reached a wrong point at the search bounds,
+where the linear stage converges in 27). If the first stage's trajectory keeps a firm contact
+the two laws are the same equations on it, and its result is the unilateral law's result;
+otherwise a second stage refits with the unilateral law, starting from the first stage's
+result. Firm contact: the contact force of the fitted trajectory stays above the unilateral
+law's smooth corner (:data:`models.plant.CONTACT_BLEND` of the static load) by more than its
+largest change over one sample, so it stays above it at every RK4 stage between samples too.
+Intervals and the reported time series are always those of the start set's law.
 """
 
 from __future__ import annotations
@@ -50,6 +64,7 @@ from suspension_study.models.parameters import (
     PARAM_UNITS,
     PlantParams,
 )
+from suspension_study.models.plant import CONTACT_BLEND
 from suspension_study.models.simulator import compiler_available, jit_options
 from suspension_study.optimizers.callback import IterationCallback
 
@@ -326,6 +341,14 @@ class IdentifyResult:
     timeseries : pandas.DataFrame
         ``t``, ``part`` ('fit' or 'validation') and per signal the measurement ``<s>``,
         the simulation at the result ``<s>_model`` and at the start ``<s>_start``.
+    tyre : str
+        Tyre law of the fitted model (the start set's, :data:`models.parameters.TYRES`).
+    stages : tuple of str
+        Tyre laws of the solves in order (module docstring): ``('linear',)`` or
+        ``('linear', 'unilateral')``; ``iterations`` is their sum.
+    min_contact_ratio : float
+        Smallest tyre contact force over the static load on the fitted part at the result
+        (1 at rest; 0 or below: the tyre left the road, or the linear tyre pulled on it).
     message : str
     """
 
@@ -346,6 +369,9 @@ class IdentifyResult:
     x0: np.ndarray
     segments: int
     timeseries: pd.DataFrame
+    tyre: str
+    stages: tuple[str, ...]
+    min_contact_ratio: float
     message: str = ""
 
     def to_pandas(self) -> pd.DataFrame:
@@ -554,7 +580,7 @@ def flat_directions(prob: IdentifyProblem) -> list[str]:
     """
     prob.check()
     rec = prob.record
-    loop = build_open_loop(rec.dt, prob.n_sub, prob.smooth)
+    loop = build_open_loop(rec.dt, prob.n_sub, prob.smooth, prob.start.tyre)
     x_init = loop.initial_state(float(rec.z_r[0]))
     xs, _ = simulate_open_loop(
         loop, rec.z_r[: prob.n_fit], rec.i_v[: prob.n_fit], prob.start, x_init
@@ -645,6 +671,42 @@ def _solver(nlp: _Nlp, opts: dict, jit: bool) -> ca.Function:
         return _build_solver(nlp, opts, {})
 
 
+def _solve(
+    nlp: _Nlp, z0: np.ndarray, opts: dict, print_level: int, jit: bool
+) -> tuple[np.ndarray, float, str, int]:
+    """One Ipopt solve of ``nlp`` from ``z0``: (result, cost, status, iterations).
+
+    Raises KeyboardInterrupt after a Ctrl-C that CasADi turned into a solver status.
+    """
+    opts = dict(opts)
+    if print_level == 1:
+        opts["iteration_callback"] = _Progress(nlp.z.numel(), nlp.g.numel())
+    solver = _solver(nlp, opts, jit)
+    with _watch_interrupts() as interrupted:
+        sol = solver(x0=z0, p=nlp.data_value, lbx=nlp.lbz, ubx=nlp.ubz, lbg=0.0, ubg=0.0)
+    st = solver.stats()
+    status = str(st["return_status"])
+    if interrupted["hit"] or status == "User_Requested_Stop":
+        # CasADi turns Ctrl-C inside Ipopt into a solver status: stop like any interrupted run
+        raise KeyboardInterrupt
+    return np.asarray(sol["x"]).ravel(), float(sol["f"]), status, int(st["iter_count"])
+
+
+def _contact(
+    loop: OpenLoop, prob: IdentifyProblem, p: np.ndarray, x0: np.ndarray
+) -> tuple[float, bool]:
+    """Smallest contact force over the static load on the fitted part, and whether the
+    contact is firm (module docstring), for parameter vector ``p`` from state ``x0``."""
+    rec = prob.record
+    params = prob.start.with_values(**dict(zip(PARAM_NAMES, map(float, p), strict=True)))
+    _, y = simulate_open_loop(loop, rec.z_r[: prob.n_fit], rec.i_v[: prob.n_fit], params, x0)
+    ratio = 1.0 + y[OPEN_LOOP_OUTPUTS.index("dyn_tyre_load")] / params.static_tyre_load
+    if not np.all(np.isfinite(ratio)):
+        return float("nan"), False
+    step = float(np.max(np.abs(np.diff(ratio)), initial=0.0))
+    return float(ratio.min()), bool(ratio.min() - step >= CONTACT_BLEND)
+
+
 def identify(
     prob: IdentifyProblem,
     max_iter: int = 100,
@@ -675,14 +737,14 @@ def identify(
     t0 = time.perf_counter()
     prob.check()
     rec = prob.record
-    loop = build_open_loop(rec.dt, prob.n_sub, prob.smooth)
-    x_init = loop.initial_state(float(rec.z_r[0]))
+    law = prob.start.tyre
+    first = build_open_loop(rec.dt, prob.n_sub, prob.smooth, "linear")
+    x_init = first.initial_state(float(rec.z_r[0]))
     xs_start, _ = simulate_open_loop(
-        loop, rec.z_r[: prob.n_fit], rec.i_v[: prob.n_fit], prob.start, x_init
+        first, rec.z_r[: prob.n_fit], rec.i_v[: prob.n_fit], prob.start, x_init
     )
     if not np.all(np.isfinite(xs_start)):
         xs_start = np.repeat(x_init[:, None], prob.n_fit - 1, axis=1)
-    nlp = _Nlp(prob, loop, xs_start)
     opts = {
         "ipopt.max_iter": int(max_iter),
         "ipopt.print_level": 5 if print_level > 1 else 0,
@@ -694,21 +756,28 @@ def identify(
     }
     if max_time is not None:
         opts["ipopt.max_wall_time"] = float(max_time)
-    if print_level == 1:
-        opts["iteration_callback"] = _Progress(nlp.z.numel(), nlp.g.numel())
-    solver = _solver(nlp, opts, jit)
+    nlp = _Nlp(prob, first, xs_start)
     cost0 = float(nlp.cost_fn(nlp.z0, nlp.data_value))
-    with _watch_interrupts() as interrupted:
-        sol = solver(x0=nlp.z0, p=nlp.data_value, lbx=nlp.lbz, ubx=nlp.ubz, lbg=0.0, ubg=0.0)
-    st = solver.stats()
-    status = str(st["return_status"])
-    if interrupted["hit"] or status == "User_Requested_Stop":
-        # CasADi turns Ctrl-C inside Ipopt into a solver status: stop like any interrupted run
-        raise KeyboardInterrupt
-    zopt = np.asarray(sol["x"]).ravel()
-    cost = float(sol["f"])
-    theta = zopt[: nlp.nth]
-    x0 = zopt[nlp.nth : nlp.nth + nlp.nx] * nlp.x_scale
+    zopt, cost, status, iterations = _solve(nlp, nlp.z0, opts, print_level, jit)
+    stages = ["linear"]
+    loop = build_open_loop(rec.dt, prob.n_sub, prob.smooth, law)
+    theta, x0 = zopt[: nlp.nth], zopt[nlp.nth : nlp.nth + nlp.nx] * nlp.x_scale
+    contact, firm = _contact(first, prob, nlp.params_of(theta), x0)
+    if law != "linear" and not firm:
+        if print_level == 1:
+            print(
+                f"   the tyre leaves firm contact (min contact force {contact:.3f} of static): "
+                f"refitting with the {law} tyre",
+                flush=True,
+            )
+        nlp = _Nlp(prob, loop, xs_start)
+        if max_time is not None:
+            opts["ipopt.max_wall_time"] = max(float(max_time) - (time.perf_counter() - t0), 1.0)
+        zopt, cost, status, more = _solve(nlp, zopt, opts, print_level, jit)
+        iterations += more
+        stages.append(law)
+        theta, x0 = zopt[: nlp.nth], zopt[nlp.nth : nlp.nth + nlp.nx] * nlp.x_scale
+        contact, _ = _contact(loop, prob, nlp.params_of(theta), x0)
     p_fit = nlp.params_of(theta)
     success = status in SUCCESS_STATUSES and math.isfinite(cost)
     fitted = prob.start.with_values(
@@ -796,7 +865,7 @@ def identify(
         correlation=corr,
         status=status,
         success=success,
-        iterations=int(st["iter_count"]),
+        iterations=iterations,
         wall_s=time.perf_counter() - t0,
         cost_initial=cost0,
         cost_final=cost,
@@ -808,6 +877,9 @@ def identify(
         x0=x0,
         segments=nlp.m,
         timeseries=ts,
+        tyre=law,
+        stages=tuple(stages),
+        min_contact_ratio=contact,
         message=message,
     )
 

@@ -175,7 +175,11 @@ def run(args: argparse.Namespace) -> int:
             f"  {s:9s} NRMSE fit {res.nrmse_fit[s]:.4f}  validation "
             f"{res.nrmse_validation[s]:.4f}  (start {res.nrmse_start[s]:.4f})"
         )
-    print(f"Ipopt {res.status}, {res.iterations} iterations, {res.wall_s:.1f} s")
+    stages = " then ".join(res.stages)
+    print(
+        f"Ipopt {res.status}, {res.iterations} iterations ({stages} tyre), {res.wall_s:.1f} s; "
+        f"min tyre contact force {res.min_contact_ratio:.3f} of static"
+    )
     for w in res.warnings:
         print(f"study identify: warning: {w}", file=sys.stderr)
     print(f"wrote {args.out}/ ({', '.join(OUTPUT_FILES)})")
@@ -257,6 +261,9 @@ def _summary(res: IdentifyResult, prob: IdentifyProblem, args: argparse.Namespac
             "segments": res.segments,
             "segment_s": prob.segment,
             "hessian": "gauss-newton",
+            "tyre": res.tyre,
+            "stages": list(res.stages),
+            "min_contact_ratio": _finite(res.min_contact_ratio),
         },
         "record": {
             "file": str(args.data),

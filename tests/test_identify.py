@@ -196,6 +196,9 @@ def test_cli_fit_writes_params_usable_by_every_command(tmp_path, record_files):
         assert summary["signals"][s]["nrmse_fit"] < 1e-5
         assert summary["signals"][s]["nrmse_validation"] < 1e-5
     assert summary["solver"]["status"] == "Solve_Succeeded"
+    assert summary["solver"]["tyre"] == "unilateral"
+    assert summary["solver"]["stages"][0] == "linear"
+    assert 0 < summary["solver"]["min_contact_ratio"] < 1  # a road moves the tyre load
     assert summary["record"]["validation_samples"] == 600
     loaded = load_params(str(out / "params.toml"))
     assert loaded.as_dict() == pytest.approx(
@@ -374,3 +377,32 @@ def test_poor_start_converges_on_a_10_s_record():
     assert res.success, res.status
     for e in res.estimates:
         assert e.ci95_low < getattr(TRUTH, e.name) < e.ci95_high, e
+
+
+@pytest.mark.slow
+def test_a_record_with_lift_off_is_fitted_with_the_unilateral_tyre():
+    """A 0.08 m, 0.5 m bump at 10 m/s throws the wheel off the road for 0.1 s (noise-free
+    record). The fit with the default unilateral tyre takes its second stage (the linear
+    stage's trajectory leaves firm contact) and reaches the truth to 1e-4 (Ipopt's tol 1e-10
+    on a noise-free cost; measured better than 1e-5). The same fit with the linear tyre alone
+    cannot explain the record: the model error, not noise, is at least 10 % of every signal's
+    RMS (measured 0.94-1.69), so the linear-tyre stage alone would not be a result."""
+    road = make_road("bump", 3.0, 1e-3, height=0.08, length=0.5, speed=10.0)
+    df = simulate(make_loop("skyhook", TRUTH), road, TRUTH).to_pandas()
+    assert (df["dyn_tyre_load"] <= -TRUTH.static_tyre_load * (1 - 1e-12)).sum() >= 50
+    rec = Record(
+        df["t"].to_numpy(),
+        df["zr"].to_numpy(),
+        df["i_v"].to_numpy(),
+        {s: df[s].to_numpy() for s in FIT_SIGNALS},
+    )
+    res = identify(IdentifyProblem(rec, FIT, PAPER, FIT_SIGNALS))
+    assert res.success, res.status
+    assert res.tyre == "unilateral" and res.stages == ("linear", "unilateral")
+    assert abs(res.min_contact_ratio) < 1e-9
+    for e in res.estimates:
+        assert e.estimate == pytest.approx(getattr(TRUTH, e.name), rel=1e-4), e
+    lin = identify(IdentifyProblem(rec, FIT, PAPER.with_values(tyre="linear"), FIT_SIGNALS))
+    assert lin.stages == ("linear",) and lin.tyre == "linear"
+    assert lin.min_contact_ratio < 0  # the linear tyre pulled the wheel down onto the road
+    assert min(lin.nrmse_fit.values()) > 0.1, lin.nrmse_fit
