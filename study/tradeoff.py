@@ -23,9 +23,9 @@ a point from its tighter neighbour (which is feasible for it) wherever the tight
 cheaper, so that the cost is monotone in epsilon: a tuned result is never worse than a
 feasible start (:func:`optimizers.ipopt.solve`). Points whose two looser neighbours were
 infeasible are not attempted, and say so. Every point keeps its status, gains, the true
-values of its constrained quantities and its margin verdict; a point that another point of
-the same front beats in both comfort and its front quantity is marked dominated. Nothing is
-dropped.
+values of its constrained quantities and its margin verdict; a point that another ok point
+of the same front or the controller's anchor dominates (no worse in comfort and in the
+front's quantity, better in one of them) is marked dominated. Nothing is dropped.
 
 Execution: the anchors and the fronts run side by side on local worker processes or on a
 Dask cluster (``scheduler``), the same back-ends as the Monte Carlo; every finished point is
@@ -900,7 +900,11 @@ COLUMNS: dict[str, tuple[str, str]] = {
     "index": ("", "position on the front's epsilon grid, 0 = loosest"),
     "epsilon": ("1", "the front's bound on its quantity (NaN for anchor and passive)"),
     "status": ("", "ok, infeasible, failed or not attempted"),
-    "dominated": ("", "another ok point of the same front is better in comfort and quantity"),
+    "dominated": (
+        "",
+        "another ok point of the same front, or the controller's anchor, is no worse in comfort "
+        "and in the front's quantity and better in one",
+    ),
     "ipopt_status": ("", "Ipopt's return status"),
     "cost": ("1", "comfort cost relative to passive (1 = passive)"),
     "comfort": ("m/s^2", "the comfort metric of the cost on the random road"),
@@ -971,12 +975,17 @@ def points_frame(points: list[dict[str, Any]], spec: TradeoffSpec) -> pd.DataFra
             }
         )
     df = pd.DataFrame(rows, columns=list(COLUMNS))
-    for (_, front), g in df[df.front.isin(tuple(FRONTS))].groupby(["controller", "front"]):
+    anchors = df[(df.front == "anchor") & (df.status == "ok")]
+    for (ctrl, front), g in df[df.front.isin(tuple(FRONTS))].groupby(["controller", "front"]):
         q = FRONTS[front].quantity
         ok = g[g.status == "ok"]
+        # the anchor is the comfort end of both fronts: it takes part as a competitor
+        rivals = pd.concat([ok, anchors[anchors.controller == ctrl]])
         for i, row in ok.iterrows():
-            better = ok[(ok.index != i) & (ok.cost < row.cost - 1e-9) & (ok[q] < row[q] - 1e-9)]
-            df.loc[i, "dominated"] = not better.empty
+            no_worse = (rivals.cost <= row.cost + 1e-9) & (rivals[q] <= row[q] + 1e-9)
+            better = (rivals.cost < row.cost - 1e-9) | (rivals[q] < row[q] - 1e-9)
+            beaten = rivals[(rivals.index != i) & no_worse & better]
+            df.loc[i, "dominated"] = not beaten.empty
     return df
 
 

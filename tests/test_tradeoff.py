@@ -219,6 +219,12 @@ def test_dominated_points_and_ties():
     df = tr.points_frame(pts, spec)
     dom = df[(df.front == "rattle") & (df.controller == "lqr")].set_index("index")["dominated"]
     assert list(dom) == [True, False, False]
+    # the anchor competes: a point at the anchor's quantity but worse comfort is dominated
+    # (the spur of AF-AFC's road-holding front in a full run: a_w 0.979 against 0.912)
+    spur = [_point("lqr", "rattle", 0, 0.3, "ok", 0.95, 0.30), pts[4]]
+    assert bool(tr.points_frame(spur, spec).query("front == 'rattle'")["dominated"].iloc[0])
+    even = [_point("lqr", "rattle", 0, 0.3, "ok", 0.80, 0.30), pts[4]]  # equal: not dominated
+    assert not bool(tr.points_frame(even, spec).query("front == 'rattle'")["dominated"].iloc[0])
     result = tr.TradeoffResult(spec, pts, {"rattle": [0.3, 0.25, 0.2]}, 0.0)
     head = tr.headline(result, df)
     assert sorted(head["default"]["best"]) == ["lqr", "skyhook"]  # 0.80 vs 0.803: a tie
