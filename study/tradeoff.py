@@ -326,12 +326,14 @@ def solve_point(
     quiet: bool = True,
     fixed: dict[str, float] | None = None,
     objective: str | None = None,
+    start_gains: dict[str, float] | None = None,
 ) -> dict[str, Any]:
     """Tune one point and describe it (plain data).
 
     The anchor when ``front`` is None; an ablation design when ``front`` is
     ``'ablation'``, with the gains ``fixed`` held; the tight end of ``front`` when
     ``objective`` is its quantity (minimised instead of the comfort; ``index`` -1).
+    ``start_gains`` replace the settings' gains as the start (the gains held stay held).
 
     Returns
     -------
@@ -354,7 +356,7 @@ def solve_point(
     loop, passive = loops_for(controller, settings)
     scenarios = make_scenarios(cfg, settings.dt)
     held = {**spec.fixed.get(controller, {}), **(fixed or {})}
-    start = {**settings.gains.get(controller, {}), **held}
+    start = {**settings.gains.get(controller, {}), **(start_gains or {}), **held}
     specs = loop.controller.gains
     tune = tuple(s.name for s in specs if s.tunable and s.name not in held)
     problem = make_problem(loop.controller, cfg, scenarios, (settings.params,), start, tune)
@@ -715,8 +717,18 @@ def _point_file(folder: Path, controller: str, front: str, index: int) -> Path:
 
 
 def _solve_task(job: tuple) -> dict[str, Any]:
-    spec, controller, front, index, epsilon, z, fixed, objective = job
-    return solve_point(spec, controller, front, index, epsilon, z, fixed=fixed, objective=objective)
+    spec, controller, front, index, epsilon, z, fixed, objective, *start = job
+    return solve_point(
+        spec,
+        controller,
+        front,
+        index,
+        epsilon,
+        z,
+        fixed=fixed,
+        objective=objective,
+        start_gains=start[0] if start else None,
+    )
 
 
 class _Executor:
@@ -1083,13 +1095,16 @@ def run_tradeoff(
         for chain in chains.values():
             _submit_next(ex, spec, chain)
         if spec.runs_ablation:
+            # each fixed weight starts from the anchor's design (feasible, tuned with H free)
+            anchor = anchors[ABLATION_CONTROLLER]
+            warm = dict(anchor["gains"]) if anchor["status"] == "ok" else None
             for i, h in enumerate(spec.ablation):
                 key = (ABLATION_CONTROLLER, "ablation", i)
                 if key in stored:
                     points[key] = stored[key]
                 else:
                     held = {"H": float(h)}
-                    job = (spec, ABLATION_CONTROLLER, "ablation", i, None, None, held, None)
+                    job = (spec, ABLATION_CONTROLLER, "ablation", i, None, None, held, None, warm)
                     ex.submit(key, job)
         for key, point in ex.finished():
             c, f, k = key

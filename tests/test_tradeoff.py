@@ -66,13 +66,32 @@ class _FakeSolver:
     def __init__(self, anchor_x=0.3, reach=0.2):
         self.anchor_x, self.reach = anchor_x, reach
         self.calls: list[tuple] = []
+        self.starts: list[tuple] = []
+        self.anchor_gains = {"H": 0.168, "K_e": 2.0}
 
     def __call__(
-        self, spec, controller, front, index, epsilon, z, quiet=True, fixed=None, objective=None
+        self,
+        spec,
+        controller,
+        front,
+        index,
+        epsilon,
+        z,
+        quiet=True,
+        fixed=None,
+        objective=None,
+        start_gains=None,
     ):
         self.calls.append((controller, front, index, epsilon, None if z is None else z[0]))
+        self.starts.append((controller, front, index, start_gains, fixed))
         if front is None:
-            return _point(controller, "anchor", 0, None, "ok", 1.0, self.anchor_x)
+            anchor = _point(controller, "anchor", 0, None, "ok", 1.0, self.anchor_x)
+            return anchor | {"gains": dict(self.anchor_gains)}
+        if front == "ablation":
+            return _point(controller, front, index, None, "ok", 1.1, self.anchor_x) | {
+                "fixed": fixed,
+                "plants": {},
+            }
         if index == -1:
             return _point(controller, front, -1, None, "ok", 2.0, self.reach)
         if epsilon < self.reach:
@@ -120,7 +139,7 @@ def test_infeasible_points_stop_the_walk_with_a_reason(monkeypatch, tmp_path):
     """Without a tight end, two infeasible points in a row: the rest are 'not attempted'."""
     solver = _FakeSolver(reach=0.28)
 
-    def no_end(spec, controller, front, index, epsilon, z, quiet=True, fixed=None, objective=None):
+    def no_end(spec, controller, front, index, epsilon, z, quiet=True, fixed=None, **kw):
         if index == -1:
             return _point(controller, front, -1, None, "failed", math.nan, math.nan)
         return solver(spec, controller, front, index, epsilon, z)
@@ -152,7 +171,7 @@ def test_points_the_chain_lost_are_solved_from_the_tight_end(monkeypatch, tmp_pa
     solver = _FakeSolver()
     end_z = 2.0  # the tight end's design (its z is its cost in the fake)
 
-    def lossy(spec, controller, front, index, epsilon, z, quiet=True, fixed=None, objective=None):
+    def lossy(spec, controller, front, index, epsilon, z, quiet=True, fixed=None, **kw):
         if front is not None and index in (2, 3) and (z is None or z[0] != end_z):
             solver.calls.append((controller, front, index, epsilon, None if z is None else z[0]))
             return _point(controller, front, index, epsilon, "infeasible", 3.0, 0.4)
@@ -173,6 +192,17 @@ def test_points_the_chain_lost_are_solved_from_the_tight_end(monkeypatch, tmp_pa
     assert len(from_end) >= 2
     # (monotonicity is the repair pass's, tested above; this fake refuses every start of
     # points 2 and 3 but the tight end's, the repair's included)
+
+
+def test_ablation_starts_from_the_anchor_design(fake, tmp_path):
+    """Every fixed AFC weight is tuned from the anchor's design (feasible for the same
+    problem but for H), with H held at the weight."""
+    spec = _spec(controllers=("af-afc",), fronts=("rattle",), ablation=(0.0, 0.5))
+    tr.run_tradeoff(spec, tmp_path / "run")
+    abl = [s for s in fake.starts if s[1] == "ablation"]
+    assert [s[2] for s in sorted(abl, key=lambda s: s[2])] == [0, 1]
+    for _, _, i, start, fixed in abl:
+        assert start == fake.anchor_gains and fixed == {"H": spec.ablation[i]}
 
 
 def test_resume_keeps_finished_points_and_refuses_other_arguments(fake, tmp_path):
