@@ -17,10 +17,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
-from matplotlib.ticker import MaxNLocator
 from suspension_study.models.registry import colour_of, label_of
-from suspension_study.reports.labels import axis_label, label
-from suspension_study.reports.layout import layout
+from suspension_study.reports.layout import layout, legend_below
 
 LOOP_TITLES = {
     "force_loop": "force loop (at the valve current)",
@@ -30,25 +28,6 @@ LOOP_TITLES = {
 
 def _loop_names(loops: pd.DataFrame) -> list[str]:
     return [n for n in ("force_loop", "outer_loop") if n in set(loops["loop"])]
-
-
-def _legend_below(fig: plt.Figure, axes: Any) -> None:
-    handles, labels = [], []
-    for ax in np.ravel(axes):
-        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
-            if lab not in labels:
-                handles.append(h)
-                labels.append(lab)
-    if handles:
-        fig.legend(
-            handles,
-            labels,
-            loc="upper center",
-            bbox_to_anchor=(0.5, 0.0),
-            fontsize=8,
-            frameon=False,
-            ncol=min(3, len(handles)),
-        )
 
 
 def _L(df: pd.DataFrame) -> np.ndarray:
@@ -102,14 +81,14 @@ def loop_bode_figure(
             ax.grid(True, which="both", alpha=0.25)
     am.plot([], [], "o", color="0.3", mfc="none", label="phase crossover (gain margin)")
     ap.plot([], [], "s", color="0.3", mfc="none", label="gain crossover (phase margin)")
-    _legend_below(fig, axes)
+    legend_below(fig, axes)
     if title:
         fig.suptitle(title, fontsize=11)
     layout(fig)
     return fig
 
 
-def sensitivity_figure(loops: pd.DataFrame, title: str = "") -> plt.Figure:
+def loop_sensitivity_figure(loops: pd.DataFrame, title: str = "") -> plt.Figure:
     """|S| = |1/(1 + L)| and |T| = |L/(1 + L)| in dB per loop; the peak of |S| marked."""
     names = _loop_names(loops)
     fig, axes = plt.subplots(
@@ -136,7 +115,7 @@ def sensitivity_figure(loops: pd.DataFrame, title: str = "") -> plt.Figure:
             ax.grid(True, which="both", alpha=0.25)
     axes[0, -1].plot([], [], "v", color="0.3", label="peak |S| (1 / stability margin)")
     axes[0, -1].plot([], [], ":", color="0.6", label="6 dB (|S| = 2)")
-    _legend_below(fig, axes)
+    legend_below(fig, axes)
     if title:
         fig.suptitle(title, fontsize=11)
     layout(fig)
@@ -185,7 +164,7 @@ def nyquist_figure(loops: pd.DataFrame, margins: Mapping[str, Any], title: str =
         ax.grid(True, alpha=0.25)
     axes[0, -1].plot([], [], "k+", label="critical point -1")
     axes[0, -1].plot([], [], color="0.4", ls="-.", label="disk-margin exclusion disk")
-    _legend_below(fig, axes)
+    legend_below(fig, axes)
     if title:
         fig.suptitle(title, fontsize=11)
     layout(fig)
@@ -226,82 +205,8 @@ def scatter_bode_figure(bode: pd.DataFrame, nyquist_hz: float, title: str = "") 
     axes[0, 0].plot([], [], color="k", lw=1.5, label="nominal plant")
     axes[0, 0].plot([], [], color="0.5", lw=0.6, label="scattered plants")
     axes[0, 0].plot([], [], color="0.5", ls=":", lw=0.8, label="Nyquist frequency")
-    _legend_below(fig, axes)
+    legend_below(fig, axes)
     if title:
         fig.suptitle(title, fontsize=11)
-    layout(fig)
-    return fig
-
-
-def tornado_figure(
-    sens: pd.DataFrame,
-    controller: str,
-    metric: str = "rms_body_acc",
-    value: str = "spearman_rho",
-    title: str = "",
-) -> plt.Figure:
-    """Sensitivity indices of one controller's metric, sorted by size, one bar per scenario."""
-    part = sens[(sens["controller"] == controller) & (sens["metric"] == metric)]
-    order = (
-        part.assign(a=part[value].abs())
-        .groupby("parameter")["a"]
-        .mean()
-        .sort_values(ascending=True)
-    )
-    scenarios = list(dict.fromkeys(part["scenario"]))
-    fig, ax = plt.subplots(figsize=(7.5, 0.42 * len(order) + 1.4))
-    h = 0.8 / max(1, len(scenarios))
-    cmap = plt.get_cmap("tab10")
-    for k, s in enumerate(scenarios):
-        g = part[part["scenario"] == s].set_index("parameter")[value].reindex(order.index)
-        y = np.arange(len(order)) - 0.4 + h * (k + 0.5)
-        ax.barh(y, g.to_numpy(dtype=float), h, color=cmap(k), label=f"{s} scenario")
-    ax.set_yticks(range(len(order)), [label(p) for p in order.index], fontsize=8)
-    ax.axvline(0, color="k", lw=0.8)
-    ax.set_xlim(-1.05, 1.05)
-    ax.set_xlabel(
-        f"Spearman rank correlation with {label(metric)}" if value == "spearman_rho" else value
-    )
-    ax.grid(True, axis="x", alpha=0.3)
-    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
-    ax.set_title(title or f"{label_of(controller)}: sensitivity of {label(metric)}", fontsize=10)
-    layout(fig)
-    return fig
-
-
-def mc_scatter_figure(
-    samples: pd.DataFrame,
-    controller: str,
-    parameters: list[str],
-    metric: str = "rms_body_acc",
-    title: str = "",
-) -> plt.Figure:
-    """The most sensitive parameters against the cost (metric / passive's on the same plant).
-
-    One panel per parameter, one marker colour per scenario; the cost is the tuning's
-    measure: the controller's metric divided by passive's on the same sample and scenario.
-    """
-    own = samples[samples["controller"] == controller]
-    ref = samples[samples["controller"] == "passive"].set_index(["sample", "scenario"])[metric]
-    cost = own[metric].to_numpy(dtype=float) / ref.reindex(
-        pd.MultiIndex.from_frame(own[["sample", "scenario"]])
-    ).to_numpy(dtype=float)
-    own = own.assign(cost=cost)
-    fig, axes = plt.subplots(
-        1, len(parameters), figsize=(3.8 * len(parameters) + 1.2, 3.4), sharey=True, squeeze=False
-    )
-    cmap = plt.get_cmap("tab10")
-    for ax, p in zip(axes[0], parameters, strict=True):
-        for k, (s, g) in enumerate(own.groupby("scenario", sort=False)):
-            ax.scatter(g[p], g["cost"], s=10, color=cmap(k), alpha=0.7, label=f"{s} scenario")
-        ax.set_xlabel(axis_label(p))
-        ax.xaxis.set_major_locator(MaxNLocator(nbins=4))
-        ax.grid(True, alpha=0.3)
-        ax.axhline(1.0, color="0.4", lw=0.8, ls=":")
-    axes[0, 0].set_ylabel(f"{label(metric)} / passive's")
-    _legend_below(fig, axes)
-    fig.suptitle(
-        title or f"{label_of(controller)}: cost against the most sensitive parameters", fontsize=10
-    )
     layout(fig)
     return fig

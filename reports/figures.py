@@ -1,7 +1,12 @@
-"""Figures drawn from result tables (pandas DataFrames); no model code here."""
+"""Figures of simulations: time responses, estimated mass, force tracking, headline change.
+
+All functions take plain tables (pandas DataFrames, dicts) and return matplotlib figures;
+no model code here. :func:`save` writes any figure of reports/.
+"""
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -9,9 +14,9 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+import numpy as np
 import pandas as pd
 from suspension_study.models.registry import colour_of, label_of
-from suspension_study.optimizers.result import FEAS_TOL
 from suspension_study.reports.layout import layout
 
 #: Panels of the response figure: (column, axis label), paper Figs 10-11 order.
@@ -21,6 +26,9 @@ RESPONSE_PANELS: tuple[tuple[str, str], ...] = (
     ("zs_ddot", "body acceleration [m/s²]"),
     ("tyre_defl", "tyre deflection z_u - z_r [m]"),
 )
+
+#: Line styles for overlaying several runs of one controller.
+LINE_STYLES: tuple[str, ...] = ("-", "--", ":", "-.")
 
 
 def save(fig: plt.Figure, path: Path) -> None:
@@ -104,80 +112,164 @@ def force_tracking_figure(frames: Mapping[str, pd.DataFrame], title: str = "") -
     return fig
 
 
-def convergence_figure(
-    history: pd.DataFrame, reported: dict[str, tuple[int, int]] | None = None
-) -> plt.Figure:
-    """Ipopt objective and constraint violation against iteration, per controller and start.
+def decimate(df: pd.DataFrame, max_points: int = 1200, x: str = "t") -> pd.DataFrame:
+    """Fewer rows for plotting, keeping each bucket's extremes (peaks stay visible).
+
+    The rows are split into ``max_points // 2`` buckets of consecutive samples; of each
+    bucket the rows holding the minimum and the maximum of every numeric column are kept
+    (in time order), so a spike of one sample is still drawn.
 
     Parameters
     ----------
-    history : DataFrame with columns controller, start, iter, objective and violation (the
-        largest normalised constraint minus 1, what judges feasibility; older files: inf_pr)
-    reported : dict, optional
-        controller -> (start, iteration) of the iterate the result table reports (the best
-        feasible one, which after an iteration limit is not the last): marked with a star.
+    df : pandas.DataFrame
+        Time series, sorted by ``x``.
+    max_points : int
+        Rough upper bound of the rows returned per column's extremes.
+    x : str
+        Abscissa column (kept, never used for the extremes).
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``df`` itself when it is short enough, else a subset of its rows.
     """
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 3.8))
-    # the violation that judges feasibility; histories written before it existed: inf_pr
-    vcol = "violation" if "violation" in history.columns else "inf_pr"
-    for (ctrl, start), df in history.groupby(["controller", "start"]):
-        style = "-" if start == 0 else ":"
-        label = ctrl if start == 0 else f"{ctrl} (start {start})"
-        ax1.plot(df["iter"], df["objective"], style, color=colour_of(ctrl), label=label)
-        ax2.semilogy(df["iter"], df[vcol].clip(lower=1e-12), style, color=colour_of(ctrl))
-    for ctrl, (start, it) in (reported or {}).items():
-        row = history[
-            (history["controller"] == ctrl) & (history["start"] == start) & (history["iter"] == it)
-        ]
-        if row.empty:
+    n = len(df)
+    buckets = max(1, max_points // 2)
+    if n <= max_points:
+        return df
+    cols = [c for c in df.columns if c != x and pd.api.types.is_numeric_dtype(df[c])]
+    edges = np.linspace(0, n, buckets + 1).astype(int)
+    keep = {0, n - 1}
+    values = df[cols].to_numpy(dtype=float) if cols else np.zeros((n, 0))
+    for lo, hi in itertools.pairwise(edges):
+        if hi <= lo:
             continue
-        kw = {"marker": "*", "ms": 13, "color": colour_of(ctrl), "mec": "k", "ls": "none"}
-        ax1.plot(row["iter"], row["objective"], **kw)
-        ax2.plot(row["iter"], row[vcol].clip(lower=1e-12), **kw)
-    if reported:
-        ax1.set_title("star: the iterate the result table reports", fontsize=9)
-    ax1.axhline(1.0, color="0.5", lw=0.8, ls="--")
-    ax1.set_xlabel("Ipopt iteration")
-    ax1.set_ylabel("cost (1 = passive)")
-    ax2.set_xlabel("Ipopt iteration")
-    ax2.set_ylabel("largest constraint violation")
-    ax2.axhline(FEAS_TOL, color="0.5", lw=0.8, ls="--")
-    ax2.text(
-        0.99,
-        FEAS_TOL,
-        "feasible below",
-        transform=ax2.get_yaxis_transform(),
-        ha="right",
-        va="top",
-        fontsize=8,
-        color="0.4",
-    )
-    for ax in (ax1, ax2):
-        ax.grid(True, alpha=0.3)
-    ax1.legend(fontsize=8)
+        block = values[lo:hi]
+        if block.shape[1] == 0:
+            keep.add(lo)
+            continue
+        with np.errstate(invalid="ignore"):
+            filled = np.where(np.isfinite(block), block, 0.0)
+        keep.update((lo + np.argmin(filled, axis=0)).tolist())
+        keep.update((lo + np.argmax(filled, axis=0)).tolist())
+    return df.iloc[sorted(keep)].reset_index(drop=True)
+
+
+def mass_comparison_figure(
+    frames: Mapping[str, pd.DataFrame], title: str = "", colour_key: str = "af-afc"
+) -> plt.Figure:
+    """Estimated mass m' of the AFC loop for several runs (paper Fig. 9), one style each.
+
+    Parameters
+    ----------
+    frames : mapping of label -> DataFrame with columns ``t`` and ``m_est`` (kg)
+    title : str
+    colour_key : str
+        Controller whose colour the lines get.
+    """
+    fig, ax = plt.subplots(figsize=(9, 3.2))
+    for k, (label, df) in enumerate(frames.items()):
+        ax.plot(
+            df["t"],
+            df["m_est"],
+            LINE_STYLES[k % len(LINE_STYLES)],
+            color=colour_of(colour_key, "k"),
+            lw=1.3,
+            label=label,
+        )
+    ax.set_xlabel("time t [s]")
+    ax.set_ylabel("estimated mass m' [kg]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    if title:
+        ax.set_title(title, fontsize=10)
     layout(fig)
     return fig
 
 
-def pareto_figure(points: pd.DataFrame) -> plt.Figure:
-    """Cost against the travel-limit factor (columns controller, travel_factor, cost, feasible)."""
-    fig, ax = plt.subplots(figsize=(6.5, 4))
-    for ctrl, df in points.groupby("controller"):
-        ok = df[df["feasible"]]
-        ax.plot(ok["travel_factor"], ok["cost"], "o-", color=colour_of(ctrl), label=ctrl)
-        bad = df[~df["feasible"]]
-        if not bad.empty:
-            ax.plot(
-                bad["travel_factor"],
-                bad["cost"],
-                "x",
-                color=colour_of(ctrl),
-                label=f"{ctrl} (infeasible)",
-            )
-    ax.set_xlabel("travel limit / passive peak travel")
-    ax.set_ylabel("cost (RMS body acc. / passive)")
-    ax.invert_xaxis()
+def mass_estimate_figure(
+    frames: Mapping[str, pd.DataFrame],
+    paper_kg: float,
+    true_kg: float,
+    title: str = "",
+) -> plt.Figure:
+    """m' against time for every AF2 variant, with the paper's value and the true mass.
+
+    Parameters
+    ----------
+    frames : mapping controller -> DataFrame with ``t`` [s] and ``m_est`` [kg]
+    paper_kg : float
+        The mass estimate the paper reports (its Fig. 9), kg; drawn as a dashed line.
+    true_kg : float
+        The plant's sprung mass, kg (dotted line; NaN: not drawn).
+    title : str
+    """
+    fig, ax = plt.subplots(figsize=(8, 3.4))
+    for c, df in frames.items():
+        ax.plot(df["t"], df["m_est"], color=colour_of(c, "k"), lw=1.4, label=label_of(c))
+    ax.axhline(
+        paper_kg, color="0.3", ls="--", lw=1, label=f"paper's Fig. 9 (about {paper_kg:g} kg)"
+    )
+    if np.isfinite(true_kg):
+        ax.axhline(true_kg, color="0.3", ls=":", lw=1, label=f"true sprung mass ({true_kg:g} kg)")
+    ax.set_xlabel("time t [s]")
+    ax.set_ylabel("estimated mass m' [kg]")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
+    if title:
+        ax.set_title(title, fontsize=10)
+    layout(fig)
+    return fig
+
+
+def headline_figure(
+    change: Mapping[str, Mapping[str, float]], metric_label: str, title: str = ""
+) -> plt.Figure:
+    """Grouped bars of the % change of a metric against passive, per road and controller.
+
+    Parameters
+    ----------
+    change : mapping road label -> mapping controller -> % change (NaN: not run)
+    metric_label : str
+        What the bars are the change of (axis label).
+    title : str
+    """
+    roads = list(change)
+    controllers: list[str] = []
+    for per in change.values():
+        controllers += [c for c in per if c not in controllers]
+    fig, ax = plt.subplots(figsize=(9, 3.6))
+    width = 0.8 / max(1, len(controllers))
+    x = np.arange(len(roads))
+    for k, c in enumerate(controllers):
+        vals = np.array([change[r].get(c, np.nan) for r in roads], dtype=float)
+        pos = x - 0.4 + width * (k + 0.5)
+        bars = ax.bar(pos, np.nan_to_num(vals), width, color=colour_of(c, "0.5"), label=label_of(c))
+        for b, v in zip(bars, vals, strict=True):
+            if np.isfinite(v):
+                ax.annotate(
+                    f"{v:+.0f}%",
+                    (b.get_x() + b.get_width() / 2, v),
+                    xytext=(0, 2 if v >= 0 else -2),
+                    textcoords="offset points",
+                    ha="center",
+                    va="bottom" if v >= 0 else "top",
+                    fontsize=7,
+                )
+    ax.axhline(0, color="k", lw=0.8)
+    ax.set_xticks(x, roads)
+    ax.set_ylabel(f"{metric_label}\nchange against passive [%]")
+    ax.grid(True, axis="y", alpha=0.3)
+    ax.legend(
+        fontsize=8,
+        ncol=len(controllers),
+        loc="lower center",
+        bbox_to_anchor=(0.5, 1.0),
+        frameon=False,
+    )
+    lo, hi = ax.get_ylim()
+    ax.set_ylim(lo - 0.08 * (hi - lo), hi + 0.08 * (hi - lo))
+    if title:
+        ax.set_title(title, fontsize=10)
     layout(fig)
     return fig

@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator
+from typing import Any
 
 import matplotlib.pyplot as plt
+import numpy as np
 
 _DEFERRED = {"on": False}
 #: Attribute set on a figure whose layout waits for the fitting.
@@ -49,3 +51,23 @@ def deferred() -> Iterator[None]:
         yield
     finally:
         _DEFERRED["on"] = before
+
+
+def legend_below(fig: plt.Figure, axes: Any) -> None:
+    """One legend below the figure of the distinct labels of all ``axes`` (at most 3 columns)."""
+    handles, labels = [], []
+    for ax in np.ravel(axes):
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    if handles:
+        fig.legend(
+            handles,
+            labels,
+            loc="upper center",
+            bbox_to_anchor=(0.5, 0.0),
+            fontsize=8,
+            frameon=False,
+            ncol=min(3, len(handles)),
+        )

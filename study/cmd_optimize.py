@@ -16,7 +16,8 @@ from suspension_study.models import registry
 from suspension_study.optimizers.costs import COSTS, cost_names
 from suspension_study.optimizers.problem import LIMIT_KINDS
 from suspension_study.optimizers.result import TuningResult
-from suspension_study.reports.figures import convergence_figure, pareto_figure, save
+from suspension_study.reports.figures import save
+from suspension_study.reports.tuning_figures import convergence_figure, travel_front_figure
 from suspension_study.study import gainsfile
 from suspension_study.study.cli_common import (
     bounded_int,
@@ -426,7 +427,7 @@ def run(args: argparse.Namespace) -> int:
         if pareto:
             pdf = pd.DataFrame([{k: v for k, v in p.items() if k != "gains"} for p in pareto])
             pdf.to_csv(out.path("pareto.csv"), index=False)
-            save(pareto_figure(pdf), out.path("pareto.png"))
+            save(travel_front_figure(pdf), out.path("pareto.png"))
         history = pd.DataFrame(
             [{"controller": n, **h} for n, r in results.items() for h in r.history],
             columns=[

@@ -517,7 +517,7 @@ def mass_figure_html(study: Study, figs: Figures) -> str:
     frames = {c: df for c, df in cm.frames.items() if "m_est" in df}
     if not frames:
         return ""
-    from suspension_study.reports.study_figures import mass_estimate_figure
+    from suspension_study.reports.figures import mass_estimate_figure
 
     true = cm.folder.params.get("m_s", math.nan)
     return figs.safe(

@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 from suspension_study.reports.figures import (
+    decimate,
     force_tracking_figure,
 )
 from suspension_study.reports.html.common import MAX_POINTS, Figures, ReportContext, fmt, table
 from suspension_study.reports.loader import Study, finite
-from suspension_study.reports.study_figures import (
-    decimate,
-)
 
 
 def _force(study: Study, ctx: ReportContext, figs: Figures) -> str:

@@ -84,9 +84,9 @@ def _control_views(study: Study, figs: Figures) -> str:
     """Loop-gain Bode, S and T, Nyquist with the disk, scattered-plant Bode (from views)."""
     from suspension_study.reports.control_figures import (
         loop_bode_figure,
+        loop_sensitivity_figure,
         nyquist_figure,
         scatter_bode_figure,
-        sensitivity_figure,
     )
 
     lin = study.linear
@@ -108,7 +108,7 @@ def _control_views(study: Study, figs: Figures) -> str:
         )
         out.append(
             figs.safe(
-                lambda: sensitivity_figure(loops, f"Sensitivity S and T ({where})"),
+                lambda: loop_sensitivity_figure(loops, f"Sensitivity S and T ({where})"),
                 "Sensitivity S = 1/(1 + L) and complementary sensitivity T = L/(1 + L) of both "
                 "loops; the peak of |S| is the inverse of the stability margin.",
             )

@@ -21,9 +21,13 @@ from suspension_study.reports.html.responses import metric_label
 from suspension_study.reports.html.summary import _mc_html, condition_text
 from suspension_study.reports.labels import label
 from suspension_study.reports.loader import Study, finite
-from suspension_study.reports.study_figures import (
+from suspension_study.reports.mc_figures import (
+    box_figure,
+    ecdf_figure,
     mc_convergence_figure,
-    sensitivity_figure,
+    mc_scatter_figure,
+    parameter_sensitivity_figure,
+    tornado_figure,
 )
 
 
@@ -40,8 +44,6 @@ def _montecarlo(study: Study, ctx: ReportContext, figs: Figures) -> str:
     mc = study.montecarlo
     if mc is None:
         return ""
-    from suspension_study.reports.mc_figures import box_figure, ecdf_figure
-
     summ = mc.summary
     out = []
     run = summ.get("run", {})
@@ -121,7 +123,7 @@ def _montecarlo(study: Study, ctx: ReportContext, figs: Figures) -> str:
         if value is not None:
             out.append(
                 figs.safe(
-                    lambda: sensitivity_figure(sens, "rms_body_acc", value),
+                    lambda: parameter_sensitivity_figure(sens, "rms_body_acc", value),
                     "Sensitivity of the RMS body acceleration: Spearman rank correlation with "
                     "each sampled quantity.",
                 )
@@ -130,7 +132,7 @@ def _montecarlo(study: Study, ctx: ReportContext, figs: Figures) -> str:
         if "ST" in sens and sens["ST"].notna().any():
             out.append(
                 figs.safe(
-                    lambda: sensitivity_figure(sens, "rms_body_acc", "ST"),
+                    lambda: parameter_sensitivity_figure(sens, "rms_body_acc", "ST"),
                     "Total-order Sobol indices of the RMS body acceleration.",
                 )
             )
@@ -281,7 +283,6 @@ def _top_sensitivity_table(sens: pd.DataFrame, value: str) -> str:
 def _sensitivity_views(study: Study, figs: Figures) -> str:
     """Tornado of the sensitivity indices and the cost against the top parameters."""
     from suspension_study.models import registry
-    from suspension_study.reports.control_figures import mc_scatter_figure, tornado_figure
 
     mc = study.montecarlo
     sens = mc.sensitivity if mc is not None else None

@@ -4,9 +4,6 @@ from __future__ import annotations
 
 from suspension_study.optimizers.result import outcome_text
 from suspension_study.reports import conclusions as cc
-from suspension_study.reports.figures import (
-    convergence_figure,
-)
 from suspension_study.reports.html.common import (
     Figures,
     Raw,
@@ -19,8 +16,9 @@ from suspension_study.reports.html.common import (
 )
 from suspension_study.reports.html.conclusions import gain_specs
 from suspension_study.reports.loader import Study
-from suspension_study.reports.study_figures import (
-    pareto_figure,
+from suspension_study.reports.tuning_figures import (
+    convergence_figure,
+    front_scatter_figure,
 )
 
 
@@ -189,7 +187,9 @@ def _optimisation(study: Study, ctx: ReportContext, figs: Figures) -> str:
                 )
             )
     if opt.pareto is not None and not opt.pareto.empty:
-        out.append(figs.safe(lambda: pareto_figure(opt.pareto), "Pareto front of the tuning."))
+        out.append(
+            figs.safe(lambda: front_scatter_figure(opt.pareto), "Pareto front of the tuning.")
+        )
     else:
         out.append(
             "<p>No Pareto front was computed (no pareto.csv in the optimisation folder).</p>"

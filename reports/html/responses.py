@@ -6,6 +6,8 @@ from typing import Any
 
 from suspension_study.reports import conclusions as cc
 from suspension_study.reports.figures import (
+    decimate,
+    mass_comparison_figure,
     response_figure,
 )
 from suspension_study.reports.html.common import (
@@ -24,10 +26,6 @@ from suspension_study.reports.html.common import (
     table,
 )
 from suspension_study.reports.loader import Comparison, Study, finite
-from suspension_study.reports.study_figures import (
-    decimate,
-    mass_comparison_figure,
-)
 
 
 def metric_label(metric: str, unit: str = "") -> str:

@@ -11,6 +11,7 @@ from suspension_study.models import registry
 from suspension_study.optimizers.result import outcome_word
 from suspension_study.reports import conclusions as cc
 from suspension_study.reports import phrases as ph
+from suspension_study.reports.figures import headline_figure
 from suspension_study.reports.html import conclusions as hc
 from suspension_study.reports.html.common import (
     SECTIONS,
@@ -28,9 +29,6 @@ from suspension_study.reports.html.common import (
     table,
 )
 from suspension_study.reports.loader import Comparison, Study, finite
-from suspension_study.reports.study_figures import (
-    headline_figure,
-)
 
 
 def _headline_comparisons(study: Study) -> tuple[list[Comparison], bool]:
