@@ -1,7 +1,7 @@
 """Conclusions and caveats of a study, computed from its result files (plain data).
 
 Every function takes a :class:`reports.loader.Study` and returns plain records; the report's
-summary (:mod:`reports.html.conclusions`) and ``study results`` (:mod:`reports.results_md`)
+summary (:mod:`reports.html.summary_conclusions`) and ``study results`` (:mod:`reports.results_md`)
 turn them into sentences and tables. Nothing here is typed by hand: a verdict changes
 when the numbers do.
 

@@ -29,8 +29,8 @@ from suspension_study.models import registry
 from suspension_study.optimizers.result import outcome_text, outcome_word
 from suspension_study.reports import conclusions as cc
 from suspension_study.reports import phrases as ph
-from suspension_study.reports.html import conclusions as hc
 from suspension_study.reports.html import summary as hs
+from suspension_study.reports.html import summary_conclusions as hc
 from suspension_study.reports.html.common import road_label
 from suspension_study.reports.loader import Comparison, Optimization, StepFolder, Study
 from suspension_study.reports.results_md import results_markdown

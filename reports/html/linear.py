@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from suspension_study.reports import conclusions as cc
 from suspension_study.reports.html.common import Figures, ReportContext, esc, fmt, name_of, table
-from suspension_study.reports.html.conclusions import margins_table
+from suspension_study.reports.html.summary_conclusions import margins_table
 from suspension_study.reports.loader import Study, finite
 from suspension_study.reports.phrases import operating_point_text
 

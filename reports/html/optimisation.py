@@ -14,7 +14,7 @@ from suspension_study.reports.html.common import (
     pct_change,
     table,
 )
-from suspension_study.reports.html.conclusions import gain_specs
+from suspension_study.reports.html.summary_conclusions import gain_specs
 from suspension_study.reports.loader import Study
 from suspension_study.reports.tuning_figures import (
     convergence_figure,

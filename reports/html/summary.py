@@ -12,7 +12,7 @@ from suspension_study.optimizers.result import outcome_word
 from suspension_study.reports import conclusions as cc
 from suspension_study.reports import phrases as ph
 from suspension_study.reports.figures import headline_figure
-from suspension_study.reports.html import conclusions as hc
+from suspension_study.reports.html import summary_conclusions as hc
 from suspension_study.reports.html.common import (
     SECTIONS,
     SHORT_LABELS,
