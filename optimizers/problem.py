@@ -91,7 +91,7 @@ class TuningError(ValueError):
 
 
 @dataclass(frozen=True)
-class Scenario:
+class TuningScenario:
     """One road the tuning runs on.
 
     Attributes
@@ -245,7 +245,7 @@ class TuningProblem:
     decisions : tuple of Decision
     fixed_gains : dict
         Values of the gains that are not tuned.
-    scenarios : tuple of Scenario
+    scenarios : tuple of TuningScenario
     params : tuple of PlantParams
         One parameter set (nominal tuning) or several (robust tuning: the cost is the mean
         over them, the constraints hold for each).
@@ -259,7 +259,7 @@ class TuningProblem:
     controller: Controller
     decisions: tuple[Decision, ...]
     fixed_gains: dict[str, float]
-    scenarios: tuple[Scenario, ...]
+    scenarios: tuple[TuningScenario, ...]
     params: tuple[PlantParams, ...]
     cost: str = "rms_body_acc"
     limits: Limits = field(default_factory=Limits)
@@ -363,7 +363,7 @@ class RolloutBlock:
 
     Attributes
     ----------
-    scenario : Scenario
+    scenario : TuningScenario
     params : tuple of PlantParams
         The plants the rollout is mapped over (one column each).
     rollout : casadi.Function
@@ -381,7 +381,7 @@ class RolloutBlock:
         value / number of plants).
     """
 
-    scenario: Scenario
+    scenario: TuningScenario
     params: tuple[PlantParams, ...]
     rollout: ca.Function
     x0: np.ndarray
@@ -449,7 +449,7 @@ class NlpParts:
 
 
 def passive_reference(
-    passive_loop: ClosedLoop, scenario: Scenario, params: PlantParams, cost: str
+    passive_loop: ClosedLoop, scenario: TuningScenario, params: PlantParams, cost: str
 ) -> dict[str, float]:
     """Cost value and peaks of the passive suspension on a scenario (numbers)."""
     w = road_inputs(scenario.road)
@@ -501,7 +501,7 @@ def _fmt_limit(q: str, limit: float, params: PlantParams) -> str:
 
 
 def posed_bounds(
-    lim: Limits, scenario: Scenario, params: PlantParams, ref: dict[str, float], tag: str
+    lim: Limits, scenario: TuningScenario, params: PlantParams, ref: dict[str, float], tag: str
 ) -> list[_Posed]:
     """The bounds ``lim`` puts on one scenario and plant (``ref``: passive's values there)."""
     out: list[tuple[str, str, float]] = []  # (constraint head, quantity, limit)
@@ -540,7 +540,7 @@ def posed_bounds(
 def _post_function(
     loop: ClosedLoop,
     problem: TuningProblem,
-    scenario: Scenario,
+    scenario: TuningScenario,
     posed: list[list[_Posed]],
     n: int,
 ) -> tuple[ca.Function, tuple[int, ...]]:

@@ -104,7 +104,7 @@ class StepFolder:
 
 
 @dataclass
-class ForceTracking:
+class ForceTrackingStep:
     """``study force-tracking``: metrics per test signal and the time series."""
 
     folder: StepFolder
@@ -184,7 +184,7 @@ class Comparison:
 
 
 @dataclass
-class LinearAnalysis:
+class LinearAnalysisStep:
     """``study linear``: poles.csv, margins.json, bode.csv."""
 
     folder: StepFolder
@@ -232,7 +232,7 @@ class Study:
         sine, bump, iso8608.
     sensor_comparisons : list of Comparison
         Runs with another measurement model (``--sensors default`` or a file).
-    sensor_linear : LinearAnalysis or None
+    sensor_linear : LinearAnalysisStep or None
         The linear analysis with another measurement model (its margins).
     run_record : dict or None
         ``run.json`` of the last ``study run`` (step outcomes), if any.
@@ -245,12 +245,12 @@ class Study:
 
     root: Path
     folders: list[StepFolder] = field(default_factory=list)
-    force: ForceTracking | None = None
+    force: ForceTrackingStep | None = None
     optimize: Optimization | None = None
     comparisons: list[Comparison] = field(default_factory=list)
     sensor_comparisons: list[Comparison] = field(default_factory=list)
-    linear: LinearAnalysis | None = None
-    sensor_linear: LinearAnalysis | None = None
+    linear: LinearAnalysisStep | None = None
+    sensor_linear: LinearAnalysisStep | None = None
     montecarlo: MonteCarlo | None = None
     tradeoff: Tradeoff | None = None
     run_record: dict[str, Any] | None = None
@@ -509,7 +509,7 @@ def _load_force(study: Study, folder: StepFolder) -> None:
         study.notes.append(f"{folder.path / 'metrics.json'}: must map names to objects; ignored")
         return
     frames = _frames(folder.path, list(metrics), study.notes)
-    study.force = ForceTracking(folder, metrics, frames)
+    study.force = ForceTrackingStep(folder, metrics, frames)
 
 
 def _load_optimize(study: Study, folder: StepFolder) -> None:
@@ -581,9 +581,9 @@ def _load_linear(study: Study, folder: StepFolder) -> None:
         study.notes.append(f"{folder.name}: no poles.csv, bode.csv or margins.json")
         return
     if folder.sensors == "ideal":
-        study.linear = LinearAnalysis(folder, poles, margins, bode)
+        study.linear = LinearAnalysisStep(folder, poles, margins, bode)
     else:
-        study.sensor_linear = LinearAnalysis(folder, poles, margins, bode)
+        study.sensor_linear = LinearAnalysisStep(folder, poles, margins, bode)
 
 
 def _load_montecarlo(study: Study, folder: StepFolder) -> None:

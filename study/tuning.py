@@ -24,9 +24,9 @@ from suspension_study.optimizers.problem import (
     Bound,
     Decision,
     Limits,
-    Scenario,
     TuningError,
     TuningProblem,
+    TuningScenario,
     check_limits,
 )
 from suspension_study.optimizers.result import TuningResult
@@ -315,10 +315,10 @@ def describe_limits(cfg: TuningConfig, params: PlantParams, margin_plants: int |
     return parts[0] + " " + "; ".join(parts[1:])
 
 
-def make_scenarios(config: TuningConfig, dt: float) -> tuple[Scenario, ...]:
+def make_scenarios(config: TuningConfig, dt: float) -> tuple[TuningScenario, ...]:
     """Roads of the configured scenarios."""
     return tuple(
-        Scenario(
+        TuningScenario(
             str(s["name"]),
             build_road(str(s["road"]), config.duration, dt, dict(s.get("settings", {}))),
             float(s.get("weight", 1.0)),
@@ -330,7 +330,7 @@ def make_scenarios(config: TuningConfig, dt: float) -> tuple[Scenario, ...]:
 def make_problem(
     controller: Controller,
     config: TuningConfig,
-    scenarios: tuple[Scenario, ...],
+    scenarios: tuple[TuningScenario, ...],
     params: tuple[PlantParams, ...],
     start_gains: dict[str, float] | None = None,
     tune: tuple[str, ...] | None = None,

@@ -321,14 +321,19 @@ def test_tuning_derivative_through_the_design_matches_central_differences():
     is not chained through the design (zero, the wrong sign, a wrong step) or mixes
     entries."""
     import casadi as ca
-    from suspension_study.optimizers.problem import Decision, Scenario, TuningProblem, build_nlp
+    from suspension_study.optimizers.problem import (
+        Decision,
+        TuningProblem,
+        TuningScenario,
+        build_nlp,
+    )
 
     loop = make_loop("hinf", PARAMS, TS)
     c = loop.controller
     spec = {s.name: s for s in c.gains}["rho"]
     dec = (Decision("rho", spec.lower, spec.upper, spec.default, spec.scale),)
     fixed = {k: v for k, v in c.default_gains().items() if k != "rho"}
-    scen = (Scenario("iso", make_road("iso8608", 0.5, TS, seed=1, fade=0.1)),)
+    scen = (TuningScenario("iso", make_road("iso8608", 0.5, TS, seed=1, fade=0.1)),)
     prob = TuningProblem(c, dec, fixed, scen, (PARAMS,))
     parts = build_nlp(prob, loop, make_loop("passive", PARAMS, TS))
     out = ca.vertcat(parts.cost, parts.constraints)

@@ -15,9 +15,9 @@ from suspension_study.models.roads import make_road
 from suspension_study.optimizers.ipopt import solve
 from suspension_study.optimizers.problem import (
     Decision,
-    Scenario,
     TuningError,
     TuningProblem,
+    TuningScenario,
     build_nlp,
 )
 from suspension_study.optimizers.result import FEAS_TOL
@@ -34,8 +34,8 @@ def _problem(name: str, duration: float = 1.0, tune: tuple[str, ...] | None = No
     passive = make_loop("passive", PARAMS)
     c = loop.controller
     scen = (
-        Scenario("sine", make_road("sine", duration, 1e-3)),
-        Scenario("iso", make_road("iso8608", duration, 1e-3, seed=1, fade=0.2)),
+        TuningScenario("sine", make_road("sine", duration, 1e-3)),
+        TuningScenario("iso", make_road("iso8608", duration, 1e-3, seed=1, fade=0.2)),
     )
     names = tune or tuple(s.name for s in c.gains if s.tunable)
     dec = tuple(
@@ -154,14 +154,14 @@ def test_multistart_is_seeded():
 def test_problem_validation():
     loop = make_loop("skyhook", PARAMS)
     c = loop.controller
-    scen = (Scenario("sine", make_road("sine", 0.5, 1e-3)),)
+    scen = (TuningScenario("sine", make_road("sine", 0.5, 1e-3)),)
     with pytest.raises(TuningError, match=r"^c_sky: lower bound"):
         TuningProblem(c, (Decision("c_sky", 10.0, 1.0, 5.0),), {}, scen, (PARAMS,))
     with pytest.raises(TuningError, match=r"^c_sky: start"):
         TuningProblem(c, (Decision("c_sky", 10.0, 100.0, 5.0),), {}, scen, (PARAMS,))
     with pytest.raises(TuningError, match=r"^nope: unknown gain"):
         TuningProblem(c, (Decision("nope", 1.0, 2.0, 1.5),), {}, scen, (PARAMS,))
-    flat = (Scenario("flat", make_road("sine", 0.5, 1e-3, amplitude=0.0)),)
+    flat = (TuningScenario("flat", make_road("sine", 0.5, 1e-3, amplitude=0.0)),)
     fixed = {k: v for k, v in c.default_gains().items() if k != "c_sky"}
     prob = TuningProblem(c, (Decision("c_sky", 10.0, 1e4, 100.0),), fixed, flat, (PARAMS,))
     with pytest.raises(TuningError, match=r"^scenarios.flat"):

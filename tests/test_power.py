@@ -69,14 +69,16 @@ def test_power_metrics_of_known_flow():
 def _problem(limit):
     from suspension_study.models.catalog import make_controller
     from suspension_study.models.roads import make_road
-    from suspension_study.optimizers.problem import Decision, Scenario
+    from suspension_study.optimizers.problem import Decision, TuningScenario
 
     ctrl = make_controller("skyhook", PARAMS)
     road = make_road("iso8608", 1.0, 1e-3)
     d = Decision("c_sky", 100.0, 1e4, start=2500.0, scale="log")
     fixed = {k: v for k, v in ctrl.default_gains().items() if k != "c_sky"}
     lim = Limits(mean_power=limit)
-    return TuningProblem(ctrl, (d,), fixed, (Scenario("iso", road),), (PARAMS,), limits=lim), road
+    return TuningProblem(
+        ctrl, (d,), fixed, (TuningScenario("iso", road),), (PARAMS,), limits=lim
+    ), road
 
 
 def test_mean_power_limit_must_be_positive():

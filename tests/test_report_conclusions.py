@@ -17,7 +17,7 @@ import pytest
 from suspension_study.reports import conclusions as cc
 from suspension_study.reports.loader import (
     Comparison,
-    LinearAnalysis,
+    LinearAnalysisStep,
     MonteCarlo,
     Optimization,
     StepFolder,
@@ -99,7 +99,7 @@ def test_best_is_the_lowest_compared_controller_with_its_mc_interval():
     assert math.isnan(bests["iso2631_awk"].mc_mean)  # no MC record for LQR
 
 
-def _linear(disk: dict[str, float]) -> LinearAnalysis:
+def _linear(disk: dict[str, float]) -> LinearAnalysisStep:
     margins = {
         c: {
             "stable": True,
@@ -115,7 +115,7 @@ def _linear(disk: dict[str, float]) -> LinearAnalysis:
         for c, d in disk.items()
     }
     margins["meta"] = {"at": "initial"}
-    return LinearAnalysis(_folder("linear", "linear"), None, margins, None)
+    return LinearAnalysisStep(_folder("linear", "linear"), None, margins, None)
 
 
 def test_fragile_below_disk_margin_0_3_or_below_the_tunings_thresholds():

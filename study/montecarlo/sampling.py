@@ -118,7 +118,7 @@ _LIMIT_KEYS = ("travel", "tyre_load_ratio", "road_holding", "force")
 
 
 @dataclass(frozen=True)
-class Limits:
+class ExceedanceLimits:
     """Limits whose exceedance probability the Monte Carlo summary reports.
 
     Attributes
@@ -265,7 +265,7 @@ class Scatter:
     params : tuple of Scattered
         Scattered plant parameters, in :data:`PARAM_NAMES` order.
     road : RoadScatter
-    limits : Limits
+    limits : ExceedanceLimits
     nominal : PlantParams
         The parameter set the scatter is around (unscattered parameters keep its values).
     source : str
@@ -274,7 +274,7 @@ class Scatter:
 
     params: tuple[Scattered, ...]
     road: RoadScatter = field(default_factory=RoadScatter)
-    limits: Limits = field(default_factory=Limits)
+    limits: ExceedanceLimits = field(default_factory=ExceedanceLimits)
     nominal: PlantParams | None = None
     source: str = "default"
     sensors: tuple[Scattered, ...] = ()
@@ -537,9 +537,9 @@ def _resolve_road(data: Any) -> RoadScatter:
     return RoadScatter(classes, weights, speed)
 
 
-def _resolve_limits(data: Any, nominal: PlantParams) -> Limits:
+def _resolve_limits(data: Any, nominal: PlantParams) -> ExceedanceLimits:
     if data is None:
-        return Limits(travel=nominal.rattle_space)
+        return ExceedanceLimits(travel=nominal.rattle_space)
     if not isinstance(data, dict):
         raise UserError(f"scatter.limits: must be a table ({', '.join(_LIMIT_KEYS)})")
     vals = {"travel": nominal.rattle_space}
@@ -552,7 +552,7 @@ def _resolve_limits(data: Any, nominal: PlantParams) -> Limits:
         if x <= 0:
             raise UserError(f"scatter.limits.{key}: must be > 0, got {_fmt(x)}")
         vals[key] = x
-    return Limits(**vals)
+    return ExceedanceLimits(**vals)
 
 
 def _resolve_sensors(data: Any, sensors: SensorSet) -> tuple[Scattered, ...]:

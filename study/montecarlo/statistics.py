@@ -10,7 +10,7 @@ import pandas as pd
 from suspension_study.models import registry
 from suspension_study.models.roads import ISO8608_CLASSES
 from suspension_study.study.montecarlo.sampling import (
-    Limits,
+    ExceedanceLimits,
     SampleSet,
     salib_problem,
 )
@@ -102,7 +102,7 @@ def _describe(x: np.ndarray) -> dict[str, float]:
     }
 
 
-def _exceedances(g: pd.DataFrame, limits: Limits) -> dict[str, dict[str, Any]]:
+def _exceedances(g: pd.DataFrame, limits: ExceedanceLimits) -> dict[str, dict[str, Any]]:
     out = {}
     for name, metric, limit, op in (
         ("travel", "peak_susp_defl", limits.travel, ">"),
@@ -131,7 +131,7 @@ def _exceedances(g: pd.DataFrame, limits: Limits) -> dict[str, dict[str, Any]]:
 
 
 def summarise(
-    data: pd.DataFrame, limits: Limits, seed: int, spec: MonteCarloSpec | None = None
+    data: pd.DataFrame, limits: ExceedanceLimits, seed: int, spec: MonteCarloSpec | None = None
 ) -> dict[str, Any]:
     """Statistics per controller and scenario, exceedances and pairwise comparisons.
 
