@@ -72,7 +72,7 @@ class GainSpec:
     nonnegative : bool
         Whether the value must be >= 0.
     scale : {'log', 'linear'}
-        How the optimiser scales this decision variable.
+        How the optimizer scales this decision variable.
     derived : bool
         An entry computed from other gains by the controller's :class:`Derivation` (the
         matrices of a designed state-space law): part of the gain vector, never given by a

@@ -28,7 +28,7 @@ compares it with python-control's ``disk_margins`` on a dense grid (relative 2 %
 
 The disk margin of a loop says nothing unless the loop closes stably, and a frequency grid
 cannot see the poles. So the second constraint is on the poles of the linearised closed
-loop (the matrix ``A`` of :func:`models.linearize.linearize`): their damping ratio, with
+loop (the matrix ``A`` of :func:`models.linearize.linearise`): their damping ratio, with
 ``s = log(z)/Ts``, ``zeta = -Re(s)/|s|`` (zeta < 0 for |z| > 1, 1 for z = 0 and for real
 positive poles inside the circle), ``zeta >= zeta_min`` for every pole, written as the
 sector ``Re(s) + zeta_min*|s| <= 0`` normalised per pole (:func:`pole_damping`) and

@@ -2,7 +2,7 @@
 
 The hard clips ``min(max(v, lo), hi)`` make the tuning cost only piecewise smooth: where a
 clip switches between active and inactive as a gain varies, the gradient jumps, and a
-gradient-based optimiser cannot converge to a kink. Each function here replaces a corner
+gradient-based optimizer cannot converge to a kink. Each function here replaces a corner
 of the clip by a quadratic blend of half-width ``h``; it is continuously differentiable
 (second derivative piecewise constant), branch-free (``fmin``/``fmax`` only, so CasADi's C
 code generation and the exported controller use the same expressions), and works on numbers

@@ -19,7 +19,7 @@ from suspension_study.models.closed_loop import ClosedLoop
 from suspension_study.models.linearize import (
     eigen_table,
     fast_margins,
-    linearize,
+    linearise,
     loop_transfers,
     margin_grid,
 )
@@ -88,7 +88,7 @@ def margin_verdict(
     dm_min = DEFAULT_DISK_MARGIN if disk_margin is None else float(disk_margin)
     z_min = DEFAULT_MIN_DAMPING if min_damping is None else float(min_damping)
     gv = loop.controller.gain_vector(gains)
-    model = linearize(loop, params, gv)
+    model = linearise(loop, params, gv)
     table = eigen_table(model)
     zeta = float(table.zeta.min()) if len(table) else 1.0
     grid = margin_grid(loop.sample_time, 3000)

@@ -1,4 +1,4 @@
-"""Gain-tuning problems on the symbolic closed loop: what to optimise, not how.
+"""Gain-tuning problems on the symbolic closed loop: what to optimize, not how.
 
 A :class:`TuningProblem` names the decision variables (a subset of a controller's gains with
 bounds and scaling), the scenarios (roads with weights) and the limits. :func:`build_nlp`

@@ -1,4 +1,4 @@
-"""The result of tuning one controller, shared by every optimiser (Ipopt, Powell)."""
+"""The result of tuning one controller, shared by every optimizer (Ipopt, Powell)."""
 
 from __future__ import annotations
 

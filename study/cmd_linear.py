@@ -12,7 +12,7 @@ import argparse
 
 import pandas as pd
 from suspension_study.models import registry
-from suspension_study.models.linearize import PATHS, LinearizationError, check_paths
+from suspension_study.models.linearize import PATHS, LinearisationError, check_paths
 from suspension_study.models.roads import road_names
 from suspension_study.reports.figures import save
 from suspension_study.reports.linear_figures import bode_figure, pole_figure
@@ -123,7 +123,7 @@ def parse_paths(text: str) -> tuple[str, ...]:
     """Comma-separated transfer paths, checked."""
     try:
         return check_paths([s.strip() for s in text.split(",") if s.strip()])
-    except LinearizationError as exc:
+    except LinearisationError as exc:
         raise UserError(str(exc)) from None
 
 

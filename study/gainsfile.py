@@ -5,7 +5,7 @@ keeps every other section of ``D/gains.toml``. Sections of another parameter set
 period are never mixed into one file (its ``[meta]`` names one of each): such a run is
 refused before tuning, unless ``--force`` (then the file is replaced and the message says
 which sections went). Reading, merging and moving the new file into place happen under an
-exclusive ``fcntl`` lock on the folder's parent, so two optimisations finishing at the same
+exclusive ``fcntl`` lock on the folder's parent, so two optimizations finishing at the same
 time cannot lose each other's section.
 """
 

@@ -30,13 +30,13 @@ from suspension_study.models.controllers import ControllerError
 from suspension_study.models.linearize import (
     PATH_UNITS,
     PATHS,
-    LinearizationError,
+    LinearisationError,
     LinearModel,
     eigen_table,
     equilibrium,
     frequency_response,
     learning_states,
-    linearize,
+    linearise,
     loop_margins,
 )
 from suspension_study.study.errors import UserError
@@ -215,7 +215,7 @@ def operating_point(
     gains = settings.gains.get(name)
     try:
         x_op = equilibrium(loop, settings.params, gains, x_guess)
-    except LinearizationError as exc:
+    except LinearisationError as exc:
         raise UserError(f"at: end-of:{road_name}: {exc}") from None
     return x_op, {"at": f"end-of:{road_name}", "road": {"name": road.name, **road.settings}}
 
@@ -244,10 +244,10 @@ def analyse_controller(
     try:
         loop = _loop(name, settings)
         gains = settings.gains.get(name)
-        model = linearize(loop, settings.params, gains, x_op)
+        model = linearise(loop, settings.params, gains, x_op)
         margins = loop_margins(loop, settings.params, gains, model.x_op)
         bode = frequency_response(model, freq_hz, paths)
-    except (LinearizationError, ControllerError) as exc:
+    except (LinearisationError, ControllerError) as exc:
         raise UserError(str(exc)) from None
     info = dict(op_info or {"at": "initial" if x_op is None else "given"})
     info["residual"] = model.residual

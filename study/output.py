@@ -656,7 +656,7 @@ class OutputDir:
         """Move this run into ``target/subfolder`` (replacing the files an earlier run of
         this tool wrote there), leaving the rest alone.
 
-        For a run that must not replace an earlier good one (a failed optimisation).
+        For a run that must not replace an earlier good one (a failed optimization).
         """
         self.subfolder = subfolder
 

@@ -29,9 +29,9 @@ import numpy as np
 import pandas as pd
 from suspension_study.models.catalog import make_loop
 from suspension_study.models.linearize import (
-    LinearizationError,
+    LinearisationError,
     frequency_response,
-    linearize,
+    linearise,
     loop_transfers,
 )
 from suspension_study.models.parameters import PARAM_NAMES
@@ -106,7 +106,7 @@ def compute_views(study: Study) -> tuple[pd.DataFrame, pd.DataFrame]:
         gains = gains_all.get(c)
         try:
             lts = loop_transfers(loop, params, gains)
-        except LinearizationError:
+        except LinearisationError:
             lts = {}
         for name, lt in lts.items():
             r = lt.response(2 * np.pi * freq)
@@ -122,8 +122,8 @@ def compute_views(study: Study) -> tuple[pd.DataFrame, pd.DataFrame]:
             plants.append((k, params.with_values(**values)))
         for k, p in plants:
             try:
-                model = linearize(loop, p, gains)
-            except LinearizationError:
+                model = linearise(loop, p, gains)
+            except LinearisationError:
                 continue
             fr = frequency_response(model, freq, ("road_to_body_acc",))
             bodes.append(

@@ -1,4 +1,4 @@
-"""suspension-study: optimisation and robustness studies of active quarter-car suspensions.
+"""suspension-study: optimization and robustness studies of active quarter-car suspensions.
 
 The sub-packages live at the repository's top level and install under this one name:
 

@@ -31,7 +31,8 @@ from suspension_study import API_NAMES
 from suspension_study.models import registry
 from suspension_study.models.catalog import make_loop
 from suspension_study.models.closed_loop import DEFAULT_SUBSTEPS
-from suspension_study.models.linearize import LinearModel, eigen_table, linearize
+from suspension_study.models.linearize import LinearModel, eigen_table
+from suspension_study.models.linearize import linearise as _linearise_loop
 from suspension_study.models.linearize import stability_summary as _stability_summary
 from suspension_study.models.parameters import PlantParams
 from suspension_study.models.roads import Road
@@ -500,7 +501,7 @@ class TuneResult:
         return dict(self.result.gains)
 
     def to_pandas(self) -> pd.DataFrame:
-        """The optimiser's iteration history (``start``, ``iter``, ``objective``, ...)."""
+        """The optimizer's iteration history (``start``, ``iter``, ``objective``, ...)."""
         return pd.DataFrame(self.result.history)
 
 
@@ -540,7 +541,7 @@ def tune(
     Returns
     -------
     TuneResult
-        ``gains``, the optimiser's result (cost 1.0 = passive) and the tuned loop's stability.
+        ``gains``, the optimizer's result (cost 1.0 = passive) and the tuned loop's stability.
 
     Raises
     ------
@@ -612,7 +613,7 @@ def linearise(controller: str, *, settings: RunSettings | None = None) -> Linear
     s = _settings(settings)
     loop = make_loop(controller, s.params, s.dt, s.n_sub, s.smooth, sensors=s.sensors)
     gains = s.gains.get(controller)
-    model = linearize(loop, s.params, gains)
+    model = _linearise_loop(loop, s.params, gains)
     no_bias = {n: 0.0 for n in loop.sensors.param_names if n.endswith(".bias")}
     stability = _stability_summary(loop, s.params.to_vector(), loop.gain_vector(gains, no_bias))
     return Linearisation(model, stability)

@@ -42,7 +42,7 @@ def test_outside_controller_through_the_public_api(outside, tmp_path):  # noqa: 
     t_ref = ss.tune("skyhook", scenarios=("step",), duration=1.0, options=opts)
     assert t_mine.gains.keys() == t_ref.gains.keys()
     assert _close(list(t_mine.gains.values()), list(t_ref.gains.values()))
-    assert t_mine.gains != t_mine.result.start_gains  # the optimiser moved it
+    assert t_mine.gains != t_mine.result.start_gains  # the optimizer moved it
     assert t_mine.result.cost_final == pytest.approx(t_ref.result.cost_final, rel=REL)
     assert len(t_mine.to_pandas()) == len(t_ref.to_pandas()) >= 1
 

@@ -465,7 +465,7 @@ def test_the_shell_commands_call_the_public_api() -> None:
     orchestration = {
         "suspension_study.study.runs.run_controller",
         "suspension_study.models.catalog.make_loop",
-        "suspension_study.models.linearize.linearize",
+        "suspension_study.models.linearize.linearise",
         "suspension_study.study.montecarlo.run_montecarlo",
         "suspension_study.study.linear_analysis.run_linear",
         "suspension_study.study.export_run.export_controller",

@@ -16,7 +16,7 @@ import pytest
 from suspension_study.models import hinf, lqg, outer_plant, registry
 from suspension_study.models.catalog import make_controller, make_loop
 from suspension_study.models.force_loop import design_force_loop
-from suspension_study.models.linearize import linearize, loop_margins
+from suspension_study.models.linearize import linearise, loop_margins
 from suspension_study.models.parameters import get_params
 from suspension_study.models.roads import make_road
 from suspension_study.models.simulator import simulate
@@ -181,7 +181,7 @@ def test_nominal_closed_loop_stable_with_disk_margins_above_0_3(name):
     for key, v in m.items():
         assert v["disk_margin"] >= 0.3, (name, key, v["disk_margin"])
         assert v["closed_loop_stable"]
-    assert linearize(loop, PARAMS).is_stable
+    assert linearise(loop, PARAMS).is_stable
 
 
 @pytest.mark.slow

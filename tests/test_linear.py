@@ -113,7 +113,7 @@ def test_discrete_passive_loop_agrees_with_continuous_model():
     through the interpolation: (H_tyre + 1) is compared.
     """
     loop = make_loop("passive", PAPER)
-    disc = lin.linearize(loop, PAPER)
+    disc = lin.linearise(loop, PAPER)
     cont = lin.continuous_passive(PAPER)
     assert np.max(np.abs(disc.A - scipy.linalg.expm(cont.A * TS))) < 1e-8
     f = np.logspace(-1, np.log10(20.0), 40)
@@ -173,7 +173,7 @@ def sine_errors(name, gains, freqs=FREQS, settle=8.0):
     nonlinear simulation; the simulated response is taken relative to the simulated road's
     own phasor, so the road's phase convention does not matter."""
     loop = make_loop(name, PAPER)
-    model = lin.linearize(loop, PAPER, gains)
+    model = lin.linearise(loop, PAPER, gains)
     h = lin.complex_response(model, np.array(freqs))
     errors = {}
     for k, f in enumerate(freqs):
@@ -295,7 +295,7 @@ def test_learning_on_agrees_above_4hz_only(name):
 @pytest.mark.parametrize("name", ["skyhook", "lqr", "af", "af-afc"])
 def test_closing_each_broken_loop_gives_the_closed_loop_poles(name):
     loop = make_loop(name, PAPER)
-    model = lin.linearize(loop, PAPER)
+    model = lin.linearise(loop, PAPER)
     expected = np.sort_complex(model.poles())
     transfers = lin.loop_transfers(loop, PAPER)
     assert set(transfers) == {"force_loop", "outer_loop"}
@@ -347,7 +347,7 @@ def test_stability_summary_fields_and_cache():
 
 def test_learning_states_are_frozen_and_no_unit_poles():
     loop = make_loop("af-afc", PAPER)
-    model = lin.linearize(loop, PAPER)
+    model = lin.linearise(loop, PAPER)
     assert set(model.frozen) == set(lin.learning_states(loop))
     assert model.state_names[-3:] == ("e_prev", "a_prev_n", "q_pi")
     assert len(model.state_names) == 9
@@ -365,11 +365,11 @@ def test_equilibrium_with_learned_state(name):
     x = loop.initial_state(0.0)
     idx = [loop.state_names.index(n) for n in lin.learning_states(loop)]
     x[idx] = res.states[idx, -1]
-    with pytest.raises(lin.LinearizationError, match="residual"):
-        lin.linearize(loop, PAPER, None, x)  # rest is no equilibrium of the learned loop
+    with pytest.raises(lin.LinearisationError, match="residual"):
+        lin.linearise(loop, PAPER, None, x)  # rest is no equilibrium of the learned loop
     x_op = lin.equilibrium(loop, PAPER, None, x)
     np.testing.assert_array_equal(x_op[idx], x[idx])
-    model = lin.linearize(loop, PAPER, None, x_op)
+    model = lin.linearise(loop, PAPER, None, x_op)
     assert model.residual < lin.EQUILIBRIUM_TOL
     assert abs(model.operating_point()["outputs"]["force"]) > 1.0  # a static force is held
     expected = np.sort_complex(model.poles())
@@ -385,18 +385,18 @@ def test_non_equilibrium_operating_point_is_rejected_with_residual():
     loop = make_loop("skyhook", PAPER)
     x = loop.initial_state(0.0)
     x[0] = 0.01  # body 1 cm up, everything else at rest: springs push it back
-    with pytest.raises(lin.LinearizationError, match=r"^x_op: not an equilibrium.*residual"):
-        lin.linearize(loop, PAPER, x_op=x)
+    with pytest.raises(lin.LinearisationError, match=r"^x_op: not an equilibrium.*residual"):
+        lin.linearise(loop, PAPER, x_op=x)
     settings = RunSettings(params=PAPER, jit=False)
     with pytest.raises(UserError, match=r"^x_op: .*residual \|\|step\(x_op\) - x_op\|\|_inf"):
         analyse_controller("skyhook", settings, np.array([1.0, 10.0]), x_op=x)
 
 
 def test_unknown_path_is_rejected():
-    model = lin.linearize(make_loop("passive", PAPER), PAPER)
-    with pytest.raises(lin.LinearizationError, match=r"^paths: unknown transfer path 'foo'"):
+    model = lin.linearise(make_loop("passive", PAPER), PAPER)
+    with pytest.raises(lin.LinearisationError, match=r"^paths: unknown transfer path 'foo'"):
         lin.frequency_response(model, np.array([1.0]), ["foo"])
-    with pytest.raises(lin.LinearizationError, match=r"^freq_hz: .*Nyquist"):
+    with pytest.raises(lin.LinearisationError, match=r"^freq_hz: .*Nyquist"):
         lin.frequency_response(model, np.array([600.0]))
 
 
@@ -561,9 +561,9 @@ def test_modal_sweep_keeps_the_signs_of_the_exact_response():
 
 def test_batched_summaries_reject_bad_shapes():
     loop = make_loop("skyhook", PAPER)
-    with pytest.raises(lin.LinearizationError, match=r"^P: "):
+    with pytest.raises(lin.LinearisationError, match=r"^P: "):
         lin.stability_summaries(loop, np.zeros((2, 3)), loop.gain_vector(None))
-    with pytest.raises(lin.LinearizationError, match=r"^G: "):
+    with pytest.raises(lin.LinearisationError, match=r"^G: "):
         lin.stability_summaries(loop, np.tile(PAPER.to_vector(), (2, 1)), np.zeros(2))
 
 
@@ -576,7 +576,7 @@ def test_complex_response_equals_python_control(name):
     for the conditioning of zI - A near the lightly damped poles.
     """
     loop = make_loop(name, PAPER)
-    model = lin.linearize(loop, PAPER)
+    model = lin.linearise(loop, PAPER)
     f = np.logspace(-1, np.log10(0.99 * 0.5 / TS), 200)
     ours = lin.complex_response(model, f)
     ref = np.asarray(model.to_ss().frequency_response(2 * np.pi * f, squeeze=False).complex)

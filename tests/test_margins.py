@@ -12,7 +12,7 @@ import control
 import numpy as np
 import pytest
 from suspension_study.models.catalog import make_loop
-from suspension_study.models.linearize import eigen_table, linearize, loop_transfers
+from suspension_study.models.linearize import eigen_table, linearise, loop_transfers
 from suspension_study.models.margins_symbolic import (
     GRID_ALLOWANCE,
     KS_RHO,
@@ -61,7 +61,7 @@ def test_symbolic_loops_equal_numeric_loop_transfers(name, gains):
         lt = numeric[key]
         for m_sym, m_num in zip(mats, (lt.A, lt.B, lt.C, lt.D), strict=True):
             np.testing.assert_allclose(np.array(m_sym), m_num, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(np.array(a_cl), linearize(loop, PARAMS, gv).A, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.array(a_cl), linearise(loop, PARAMS, gv).A, rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize(("name", "gains"), POINTS)
@@ -87,7 +87,7 @@ def test_grid_disk_margin_and_damping_match_python_control_and_numpy(name, gains
         assert vals[j] <= 1.02 * dm_pc, (key, vals[j], dm_pc)
         lower = ((1 + GRID_ALLOWANCE) * 0.3 / vals[j]) ** 2
         assert lower - 1e-12 <= cons[j] <= lower + np.log(N_FREQ) / KS_RHO + 1e-12
-    zeta = eigen_table(linearize(loop, PARAMS, gv)).zeta.min()
+    zeta = eigen_table(linearise(loop, PARAMS, gv)).zeta.min()
     assert zeta > 0.0  # the points are stable (the damping value itself is checked next)
     assert vals[names.index("min_damping")] == pytest.approx(zeta, abs=1e-9)
 
@@ -125,7 +125,7 @@ def test_unstable_loop_violates_damping():
     the damping value is negative and its constraint > 1, whatever the grid disk margin."""
     loop, _, me, fun = _functions("skyhook")
     gv = loop.controller.gain_vector({"Kp": 10.0})
-    assert not linearize(loop, PARAMS, gv).is_stable
+    assert not linearise(loop, PARAMS, gv).is_stable
     cons, vals = (np.array(v).ravel() for v in fun(gv))
     k = list(me.names).index("min_damping")
     assert vals[k] < 0 and cons[k] > 1

@@ -544,7 +544,7 @@ def test_summary_is_recomputed_from_samples_parquet(reference: mc.MonteCarloResu
         assert p["median_diff"] == pytest.approx(np.median(xa - xb), **close)
 
 
-def test_lin_stable_column_equals_models_linearize(reference: mc.MonteCarloResult) -> None:
+def test_lin_stable_column_equals_models_linearise(reference: mc.MonteCarloResult) -> None:
     """lin_stable / lin_max_abs_pole of every row == models.linearize of that sample's loop.
 
     The loop is built as the run builds it (LQR designed on the nominal plant) and
@@ -560,7 +560,7 @@ def test_lin_stable_column_equals_models_linearize(reference: mc.MonteCarloResul
     for c in registry.compared_names():
         loop = make_loop(c, NOMINAL)
         for i in range(smp.P.shape[0]):
-            model = lin.linearize(loop, smp.P[i])
+            model = lin.linearise(loop, smp.P[i])
             rows = df[(df["controller"] == c) & (df["sample"] == i)]
             assert len(rows) == 3
             for _, r in rows.iterrows():

@@ -15,7 +15,7 @@ from scipy import signal
 from suspension_study.models import registry
 from suspension_study.models.catalog import make_controller, make_loop
 from suspension_study.models.controllers import MEAS_NAMES
-from suspension_study.models.linearize import linearize, loop_transfers
+from suspension_study.models.linearize import linearise, loop_transfers
 from suspension_study.models.parameters import get_params
 from suspension_study.models.roads import make_road
 from suspension_study.models.sensors import (
@@ -143,13 +143,13 @@ def test_delay_multiplies_outer_loop_by_z_to_minus_d():
 
     np.testing.assert_allclose(resp(lt1["outer_loop"]), resp(lt0["outer_loop"]) * z**-d, rtol=1e-8)
     # the delay registers are states of the linear model: d more poles, at z = 0 here
-    m0, m1 = linearize(plain, PARAMS), linearize(late, PARAMS)
+    m0, m1 = linearise(plain, PARAMS), linearise(late, PARAMS)
     assert m1.A.shape[0] == m0.A.shape[0] + d
 
 
 def test_closing_the_force_loop_with_sensors_gives_the_loop_poles():
     loop = make_loop("lqr", PARAMS, TS, sensors=DEFAULT)
-    model = linearize(loop, PARAMS)
+    model = linearise(loop, PARAMS)
     lt = loop_transfers(loop, PARAMS)["force_loop"]
     # unit negative feedback around L = -K P: A_cl = A - B C / (1 + D)
     a_cl = lt.A - lt.B @ lt.C / (1 + lt.D[0, 0])

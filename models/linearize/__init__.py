@@ -34,7 +34,7 @@ Operating point.
     By default ``loop.initial_state(0)``: plant at rest (x_v = 0, p_L = 0), PI integrator 0,
     previous samples 0, learning states at their initial values. It is checked to be an
     equilibrium: ``||step(x_op, 0, p, g)[0] - x_op||_inf`` over the linearised states must
-    be below ``tol`` (default :data:`EQUILIBRIUM_TOL`), else :class:`LinearizationError`
+    be below ``tol`` (default :data:`EQUILIBRIUM_TOL`), else :class:`LinearisationError`
     with the residual.
 Valve term.
     At x_v = 0, p_L = 0 the smooth flow term ``x_v*sqrt~(P_s - tanh(x_v/eps)*p_L)`` has
@@ -114,7 +114,7 @@ from suspension_study.models.linearize.model import (  # noqa: F401
     PATHS,
     PI_GAINS,
     STABILITY_TOL,
-    LinearizationError,
+    LinearisationError,
     LinearModel,
     _Compiled,
     _compiled,
@@ -128,6 +128,6 @@ from suspension_study.models.linearize.model import (  # noqa: F401
     eigen_table,
     equilibrium,
     learning_states,
-    linearize,
+    linearise,
     s_plane,
 )

@@ -34,7 +34,7 @@ from suspension_study.models.closed_loop import ClosedLoop
 from suspension_study.models.linearize.margins import _SUMMARY_GRID, margin_grid
 from suspension_study.models.linearize.model import (
     STABILITY_TOL,
-    LinearizationError,
+    LinearisationError,
     _Compiled,
     _compiled,
     _x_vector,
@@ -192,7 +192,7 @@ def _loop_stacks(loop: ClosedLoop, comp: _Compiled, m: dict[str, np.ndarray]) ->
         kept_q = int(np.flatnonzero(comp.keep_c == q_index)[0])
         o = comp.outer_c
         if np.any(ca_[:, :, kept_q] != 0) or np.any(ac[:, o, kept_q] != 0):
-            raise LinearizationError(
+            raise LinearisationError(
                 f"controller: the outer law of {loop.controller.name} depends on q_pi; "
                 "cannot break the loop at the force command"
             )
@@ -383,7 +383,7 @@ def stability_summaries(
 
     Raises
     ------
-    LinearizationError
+    LinearisationError
         Bad shapes, or an outer law that depends on the PI state.
     numpy.linalg.LinAlgError
         Non-finite Jacobians (the caller falls back to one sample at a time).
@@ -392,10 +392,10 @@ def stability_summaries(
     G = np.asarray(G, dtype=float)
     B = P.shape[0]
     if P.shape[1] != loop.step.size1_in(2):
-        raise LinearizationError(f"P: expected B x {loop.step.size1_in(2)} parameter vectors")
+        raise LinearisationError(f"P: expected B x {loop.step.size1_in(2)} parameter vectors")
     ng = loop.step.size1_in(3)
     if G.shape not in ((ng,), (B, ng)):
-        raise LinearizationError(f"G: expected {ng} gains or B x {ng} gain vectors")
+        raise LinearisationError(f"G: expected {ng} gains or B x {ng} gain vectors")
     comp = _compiled(loop, learning_states(loop))
     x = _x_vector(loop, x_op)
     m = _evaluate_batch(_batch_function(loop, comp), x, P, G)

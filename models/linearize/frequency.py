@@ -6,16 +6,16 @@ from collections.abc import Sequence
 
 import numpy as np
 import pandas as pd
-from suspension_study.models.linearize.model import PATHS, LinearizationError, LinearModel
+from suspension_study.models.linearize.model import PATHS, LinearisationError, LinearModel
 from suspension_study.models.metrics import wk_magnitude, wk_weighting_tf
 
 
 def _check_freq(freq_hz: np.ndarray, dt: float) -> np.ndarray:
     f = np.asarray(freq_hz, dtype=float).ravel()
     if f.size == 0 or not np.all(np.isfinite(f)) or np.any(f <= 0):
-        raise LinearizationError("freq_hz: must be a non-empty array of finite frequencies > 0")
+        raise LinearisationError("freq_hz: must be a non-empty array of finite frequencies > 0")
     if dt > 0 and np.max(f) >= 0.5 / dt:
-        raise LinearizationError(
+        raise LinearisationError(
             f"freq_hz: must be below the Nyquist frequency {0.5 / dt:g} Hz, got {np.max(f):g}"
         )
     return f
@@ -29,10 +29,10 @@ def check_paths(paths: Sequence[str] | None) -> tuple[str, ...]:
         paths = [paths]
     out = tuple(paths)
     if not out:
-        raise LinearizationError(f"paths: give at least one path (allowed: {', '.join(PATHS)})")
+        raise LinearisationError(f"paths: give at least one path (allowed: {', '.join(PATHS)})")
     for name in out:
         if name not in PATHS:
-            raise LinearizationError(
+            raise LinearisationError(
                 f"paths: unknown transfer path {name!r} (allowed: {', '.join(PATHS)})"
             )
     return out
@@ -73,7 +73,7 @@ def frequency_response(
     Parameters
     ----------
     model : LinearModel
-        From :func:`linearize` or :func:`continuous_passive`.
+        From :func:`linearise` or :func:`continuous_passive`.
     freq_hz : array_like
         Frequencies in Hz, > 0 and below Nyquist for discrete models.
     paths : sequence of str, optional
@@ -88,7 +88,7 @@ def frequency_response(
 
     Raises
     ------
-    LinearizationError
+    LinearisationError
         Unknown path or frequencies out of range.
     """
     chosen = check_paths(paths)

@@ -12,7 +12,7 @@ from suspension_study.models.closed_loop import ClosedLoop
 from suspension_study.models.linearize.frequency import _check_freq
 from suspension_study.models.linearize.model import (
     STABILITY_TOL,
-    LinearizationError,
+    LinearisationError,
     _compiled,
     _evaluate,
     _frozen_names,
@@ -90,7 +90,7 @@ def loop_transfers(
 ) -> dict[str, LoopTransfer]:
     """The force loop and (where there is one) the outer loop of ``loop`` (module docstring).
 
-    ``x_op`` is not checked to be an equilibrium here (:func:`linearize` does that).
+    ``x_op`` is not checked to be an equilibrium here (:func:`linearise` does that).
 
     Returns
     -------
@@ -119,7 +119,7 @@ def loop_transfers(
         kept_q = int(np.flatnonzero(comp.keep_c == q_index)[0])
         o = comp.outer_c
         if np.any(ca_[:, kept_q] != 0) or np.any(ac[np.ix_(o, [kept_q])] != 0):
-            raise LinearizationError(
+            raise LinearisationError(
                 f"controller: the outer law of {loop.controller.name} depends on q_pi; "
                 "cannot break the loop at the force command"
             )

@@ -47,7 +47,7 @@ PATH_UNITS: dict[str, str] = {
 PI_GAINS: tuple[str, ...] = ("Kp", "Ki", "f_max", "i_max")
 
 
-class LinearizationError(ValueError):
+class LinearisationError(ValueError):
     """Bad input to a linearisation (one-line message starting with the field name)."""
 
 
@@ -153,7 +153,7 @@ class LinearModel:
         try:
             return self.output_names.index(name)
         except ValueError:
-            raise LinearizationError(
+            raise LinearisationError(
                 f"output: unknown output {name!r} (allowed: {', '.join(self.output_names)})"
             ) from None
 
@@ -170,14 +170,14 @@ def learning_states(loop: ClosedLoop) -> tuple[str, ...]:
 def _frozen_names(loop: ClosedLoop, frozen: str | Sequence[str]) -> tuple[str, ...]:
     if isinstance(frozen, str):
         if frozen != "learning":
-            raise LinearizationError(
+            raise LinearisationError(
                 f"frozen: must be 'learning' or a sequence of state names, got {frozen!r}"
             )
         return learning_states(loop)
     names = tuple(frozen)
     for n in names:
         if n not in loop.state_names:
-            raise LinearizationError(f"frozen: unknown state {n!r} of the {loop.controller.name}")
+            raise LinearisationError(f"frozen: unknown state {n!r} of the {loop.controller.name}")
     return names
 
 
@@ -322,7 +322,7 @@ def _p_vector(params: PlantParams | np.ndarray) -> np.ndarray:
         return params.to_vector()
     p = np.asarray(params, dtype=float).ravel()
     if p.size != len(PARAM_NAMES):
-        raise LinearizationError(f"params: expected {len(PARAM_NAMES)} values, got {p.size}")
+        raise LinearisationError(f"params: expected {len(PARAM_NAMES)} values, got {p.size}")
     return p
 
 
@@ -334,7 +334,7 @@ def _g_vector(loop: ClosedLoop, gains: dict[str, float] | np.ndarray | None) -> 
     g = np.asarray(gains, dtype=float).ravel()
     n = len(loop.gain_names)
     if g.size != n:
-        raise LinearizationError(f"gains: expected {n} values for {loop.controller.name}")
+        raise LinearisationError(f"gains: expected {n} values for {loop.controller.name}")
     return g
 
 
@@ -345,9 +345,9 @@ def _x_vector(loop: ClosedLoop, x_op: np.ndarray | None) -> np.ndarray:
         return x
     x = np.asarray(x_op, dtype=float).ravel()
     if x.size != loop.nx:
-        raise LinearizationError(f"x_op: expected {loop.nx} states, got {x.size}")
+        raise LinearisationError(f"x_op: expected {loop.nx} states, got {x.size}")
     if not np.all(np.isfinite(x)):
-        raise LinearizationError("x_op: must be finite")
+        raise LinearisationError("x_op: must be finite")
     return x
 
 
@@ -385,7 +385,7 @@ def equilibrium(
 
     Raises
     ------
-    LinearizationError
+    LinearisationError
         If Newton's method does not reach a residual below ``tol``.
     """
     comp = _compiled(loop, _frozen_names(loop, frozen))
@@ -399,13 +399,13 @@ def equilibrium(
             return x
         step = np.linalg.lstsq(a - np.eye(a.shape[0]), -(xn - x[comp.keep]), rcond=None)[0]
         x[comp.keep] = x[comp.keep] + step
-    raise LinearizationError(
+    raise LinearisationError(
         f"x_op: no equilibrium of the {loop.controller.name} loop found "
         f"(residual {r:.3g} after {max_iter} Newton steps)"
     )
 
 
-def linearize(
+def linearise(
     loop: ClosedLoop,
     params: PlantParams | np.ndarray,
     gains: dict[str, float] | np.ndarray | None = None,
@@ -437,7 +437,7 @@ def linearize(
 
     Raises
     ------
-    LinearizationError
+    LinearisationError
         If ``x_op`` is not an equilibrium (message gives the residual and the state).
     """
     names = _frozen_names(loop, frozen)
@@ -446,7 +446,7 @@ def linearize(
     a, bw, c, dw, xn, y = _evaluate(comp, x, p, g)
     r, worst = _residual(comp, x, xn)
     if not r < tol:
-        raise LinearizationError(
+        raise LinearisationError(
             f"x_op: not an equilibrium of the {loop.controller.name} loop (residual "
             f"||step(x_op) - x_op||_inf = {r:.3g} > {tol:g}, largest in state "
             f"{loop.state_names[worst]!r})"
