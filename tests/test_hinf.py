@@ -16,7 +16,7 @@ import pytest
 from suspension_study.models import hinf, lqg, outer_plant, registry
 from suspension_study.models.catalog import make_controller, make_loop
 from suspension_study.models.force_loop import design_force_loop
-from suspension_study.models.linearize import linearize, loop_margins
+from suspension_study.models.linearize import linearise, loop_margins
 from suspension_study.models.parameters import get_params
 from suspension_study.models.roads import make_road
 from suspension_study.models.simulator import simulate
@@ -181,7 +181,7 @@ def test_nominal_closed_loop_stable_with_disk_margins_above_0_3(name):
     for key, v in m.items():
         assert v["disk_margin"] >= 0.3, (name, key, v["disk_margin"])
         assert v["closed_loop_stable"]
-    assert linearize(loop, PARAMS).is_stable
+    assert linearise(loop, PARAMS).is_stable
 
 
 @pytest.mark.slow
@@ -321,14 +321,19 @@ def test_tuning_derivative_through_the_design_matches_central_differences():
     is not chained through the design (zero, the wrong sign, a wrong step) or mixes
     entries."""
     import casadi as ca
-    from suspension_study.optimizers.problem import Decision, Scenario, TuningProblem, build_nlp
+    from suspension_study.optimizers.problem import (
+        Decision,
+        TuningProblem,
+        TuningScenario,
+        build_nlp,
+    )
 
     loop = make_loop("hinf", PARAMS, TS)
     c = loop.controller
     spec = {s.name: s for s in c.gains}["rho"]
     dec = (Decision("rho", spec.lower, spec.upper, spec.default, spec.scale),)
     fixed = {k: v for k, v in c.default_gains().items() if k != "rho"}
-    scen = (Scenario("iso", make_road("iso8608", 0.5, TS, seed=1, fade=0.1)),)
+    scen = (TuningScenario("iso", make_road("iso8608", 0.5, TS, seed=1, fade=0.1)),)
     prob = TuningProblem(c, dec, fixed, scen, (PARAMS,))
     parts = build_nlp(prob, loop, make_loop("passive", PARAMS, TS))
     out = ca.vertcat(parts.cost, parts.constraints)

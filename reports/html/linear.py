@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from suspension_study.reports import conclusions as cc
 from suspension_study.reports.html.common import Figures, ReportContext, esc, fmt, name_of, table
-from suspension_study.reports.html.conclusions import margins_table
+from suspension_study.reports.html.summary_conclusions import margins_table
 from suspension_study.reports.loader import Study, finite
 from suspension_study.reports.phrases import operating_point_text
 
@@ -84,9 +84,9 @@ def _control_views(study: Study, figs: Figures) -> str:
     """Loop-gain Bode, S and T, Nyquist with the disk, scattered-plant Bode (from views)."""
     from suspension_study.reports.control_figures import (
         loop_bode_figure,
+        loop_sensitivity_figure,
         nyquist_figure,
         scatter_bode_figure,
-        sensitivity_figure,
     )
 
     lin = study.linear
@@ -108,7 +108,7 @@ def _control_views(study: Study, figs: Figures) -> str:
         )
         out.append(
             figs.safe(
-                lambda: sensitivity_figure(loops, f"Sensitivity S and T ({where})"),
+                lambda: loop_sensitivity_figure(loops, f"Sensitivity S and T ({where})"),
                 "Sensitivity S = 1/(1 + L) and complementary sensitivity T = L/(1 + L) of both "
                 "loops; the peak of |S| is the inverse of the stability margin.",
             )
