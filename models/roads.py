@@ -30,8 +30,9 @@ from __future__ import annotations
 import inspect
 import math
 import numbers
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -44,13 +45,18 @@ __all__ = [
     "ROADS",
     "ROAD_KINDS",
     "ROAD_NAMES",
+    "SETTING_UNITS",
     "Road",
     "RoadError",
     "RoadType",
     "make_road",
     "register_road",
     "road_kind",
+    "road_label",
     "road_names",
+    "road_short",
+    "road_title",
+    "settings_label",
 ]
 
 #: ISO 8608 class values Gd(n0) in m^3 (displacement PSD at n0 = 0.1 cycles/m). These are the
@@ -429,6 +435,31 @@ def make_road(name: str, duration: float, dt: float, **settings: Any) -> Road:
     return Road(name=name, t=t, z_r=z_r, settings=used)
 
 
+#: A road's words from its settings: ``describe(settings) -> str``. ``settings`` are the
+#: settings a built road records (:attr:`Road.settings`) or a result's manifest holds (they
+#: may carry other keys, ``name`` among them, and may lack some).
+RoadText = Callable[[Mapping[str, Any]], str]
+
+#: Unit of each setting of the built-in roads ('' for a dimensionless one). A registered
+#: road's setting of one of these names has this unit (the command line gives it the same
+#: flag), unless ``register_road(..., units=...)`` says otherwise.
+SETTING_UNITS: dict[str, str] = {
+    "height": "m",
+    "t_step": "s",
+    "patch": "m",
+    "speed": "m/s",
+    "amplitude": "m",
+    "frequency": "Hz",
+    "t_start": "s",
+    "length": "m",
+    "road_class": "",
+    "seed": "",
+    "n_min": "cycles/m",
+    "n_max": "cycles/m",
+    "fade": "s",
+}
+
+
 @dataclass(frozen=True)
 class RoadType:
     """One registered road type.
@@ -452,6 +483,21 @@ class RoadType:
     settings_help : dict
         Setting name -> one line with its unit (``"gap between the bumps, m"``): the help of
         the command-line flag made for a setting no built-in road has (``--road-<name>``).
+    label : callable
+        ``label(settings) -> str``: the road with its settings in a sentence of the report
+        (``"step road (6 cm at 0.5 s)"``). It must accept settings with keys missing (an
+        older result's manifest). Default (``None`` given): the name, the description and
+        the settings with their units (:func:`settings_label`).
+    title : callable
+        ``title(settings) -> str``: the road with its settings in a figure title
+        (``"step 60 mm at 0.5 s"``). Default: the name and the settings with their units.
+    short : callable
+        ``short(settings) -> str``: the road in a table header, as short as tells two such
+        roads apart (``"ISO 8608 C"``). Default: the name.
+    units : dict
+        Setting name -> its unit ('' for none), for every setting in ``defaults``. Default
+        for a setting not given: :data:`SETTING_UNITS` for a built-in setting's name, else
+        the text after the last comma of its ``settings_help`` line, else ''.
     """
 
     name: str
@@ -460,6 +506,142 @@ class RoadType:
     description: str = ""
     kind: str = "event"
     settings_help: dict[str, str] = field(default_factory=dict)
+    label: RoadText | None = None
+    title: RoadText | None = None
+    short: RoadText | None = None
+    units: dict[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        units = {key: _unit_of(key, self.units, self.settings_help) for key in self.defaults}
+        object.__setattr__(self, "units", units)
+        # the default words read only data (not this entry), so the entry's repr is finite
+        named = tuple((key, units[key]) for key in self.defaults)
+        if self.label is None:
+            text = partial(settings_label, self.name, named, self.description)
+            object.__setattr__(self, "label", text)
+        if self.title is None:
+            object.__setattr__(self, "title", partial(settings_label, self.name, named, ""))
+        if self.short is None:
+            object.__setattr__(self, "short", partial(_name_only, self.name))
+
+
+def _unit_of(key: str, units: Mapping[str, str], settings_help: Mapping[str, str]) -> str:
+    """The unit of setting ``key`` (:attr:`RoadType.units`)."""
+    if key in units:
+        return units[key]
+    if key in SETTING_UNITS:
+        return SETTING_UNITS[key]
+    _, comma, unit = settings_help.get(key, "").rpartition(",")
+    return unit.strip() if comma else ""
+
+
+def _num(value: Any, sig: int = 4) -> str:
+    """``value`` in ``sig`` significant digits, as the report writes numbers: '-' for a
+    missing or NaN value, ``yes``/``no`` for a boolean, an integer in full, text as is."""
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        return str(value)
+    if not math.isfinite(x):
+        return "-" if math.isnan(x) else ("inf" if x > 0 else "-inf")
+    return f"{x:.{sig}g}"
+
+
+def _finite(value: Any) -> bool:
+    """Whether ``value`` is a finite Python int or float (not a boolean)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def settings_label(
+    name: str,
+    settings_units: tuple[tuple[str, str], ...],
+    description: str,
+    settings: Mapping[str, Any],
+) -> str:
+    """The default words of a registered road: ``"<name> road (<description>: <settings>)"``.
+
+    Parameters
+    ----------
+    name : str
+        The road's name.
+    settings_units : tuple of (str, str)
+        The road's settings in their order, each with its unit ('' for none).
+    description : str
+        Written before the settings ('' for none).
+    settings : mapping
+        The values; a setting missing from it is left out, keys that are not settings of
+        the road are ignored.
+
+    Returns
+    -------
+    str
+        For example ``"double-bump road (two 1-cos bumps a gap apart: height 0.04 m, gap 3
+        m)"``; numbers in 4 significant digits, in SI units.
+    """
+    values = ", ".join(
+        f"{key} {_num(settings[key])}{' ' + unit if unit else ''}"
+        for key, unit in settings_units
+        if key in settings
+    )
+    inside = ": ".join(part for part in (description, values) if part)
+    return f"{name} road ({inside})" if inside else f"{name} road"
+
+
+def _name_only(name: str, settings: Mapping[str, Any]) -> str:
+    """The road's name alone (the default :attr:`RoadType.short`)."""
+    return name
+
+
+def _step_label(s: Mapping[str, Any]) -> str:
+    h, t = s.get("height"), s.get("t_step")
+    return f"step road ({_num(100 * h, 3)} cm at {_num(t, 3)} s)" if _finite(h) else "step road"
+
+
+def _step_title(s: Mapping[str, Any]) -> str:
+    what = f"step {1e3 * s.get('height', 0):g} mm at {s.get('t_step'):g} s"
+    if s.get("patch"):
+        what += f" (over a {1e3 * s['patch']:g} mm patch at {s['speed']:g} m/s)"
+    return what
+
+
+def _sine_label(s: Mapping[str, Any]) -> str:
+    a, f = s.get("amplitude"), s.get("frequency")
+    if _finite(a) and _finite(f):
+        return f"sine road ({_num(100 * a, 3)} cm, {_num(f, 3)} Hz)"
+    return "sine road"
+
+
+def _sine_title(s: Mapping[str, Any]) -> str:
+    return f"sine {1e3 * s.get('amplitude', 0):g} mm at {s.get('frequency'):g} Hz"
+
+
+def _bump_label(s: Mapping[str, Any]) -> str:
+    h = s.get("height", math.nan)
+    real = isinstance(h, numbers.Real) and not isinstance(h, bool)
+    return f"bump road ({_num(100 * h, 3) if real else '-'} cm)"
+
+
+def _bump_title(s: Mapping[str, Any]) -> str:
+    return f"bump {1e3 * s.get('height', 0):g} mm"
+
+
+def _iso8608_label(s: Mapping[str, Any]) -> str:
+    cls, v, seed = s.get("road_class"), s.get("speed"), s.get("seed")
+    return f"ISO 8608 class {cls} road at {_num(v, 3)} m/s (seed {seed})"
+
+
+def _iso8608_title(s: Mapping[str, Any]) -> str:
+    return f"ISO 8608 class {s.get('road_class')} at {s.get('speed'):g} m/s"
+
+
+def _iso8608_short(s: Mapping[str, Any]) -> str:
+    return f"ISO 8608 {s.get('road_class', '')}"
 
 
 #: The road table: name -> :class:`RoadType` (:func:`make_road` and the CLI read it).
@@ -475,6 +657,60 @@ def road_kind(name: str) -> str:
     return entry.kind if entry is not None else "event"
 
 
+def road_label(name: str, settings: Mapping[str, Any]) -> str:
+    """Road ``name`` with its settings in a sentence (:attr:`RoadType.label`).
+
+    Parameters
+    ----------
+    name : str
+        The road type; one not registered (a plugin not loaded) is ``"<name> road"``.
+    settings : mapping
+        Its settings (:attr:`Road.settings` or a manifest's road table); keys may be missing.
+
+    Returns
+    -------
+    str
+    """
+    entry = ROADS.get(name)
+    return entry.label(settings) if entry is not None else f"{name} road"
+
+
+def road_title(name: str, settings: Mapping[str, Any]) -> str:
+    """Road ``name`` with its settings in a figure title (:attr:`RoadType.title`).
+
+    Parameters
+    ----------
+    name : str
+        The road type; one not registered is ``"<name> road"``.
+    settings : mapping
+        The settings the built road records (:attr:`Road.settings`).
+
+    Returns
+    -------
+    str
+    """
+    entry = ROADS.get(name)
+    return entry.title(settings) if entry is not None else f"{name} road"
+
+
+def road_short(name: str, settings: Mapping[str, Any]) -> str:
+    """Road ``name`` in a table header (:attr:`RoadType.short`).
+
+    Parameters
+    ----------
+    name : str
+        The road type; one not registered is its name.
+    settings : mapping
+        Its settings; keys may be missing.
+
+    Returns
+    -------
+    str
+    """
+    entry = ROADS.get(name)
+    return entry.short(settings) if entry is not None else name
+
+
 def register_road(
     name: str,
     generate: Callable[[np.ndarray, float, dict[str, Any]], tuple[np.ndarray, dict[str, Any]]],
@@ -482,6 +718,10 @@ def register_road(
     description: str = "",
     kind: str = "event",
     settings_help: dict[str, str] | None = None,
+    label: RoadText | None = None,
+    title: RoadText | None = None,
+    short: RoadText | None = None,
+    units: dict[str, str] | None = None,
 ) -> RoadType:
     """Add a road type to :data:`ROADS`.
 
@@ -502,6 +742,20 @@ def register_road(
         One of :data:`ROAD_KINDS`.
     settings_help : dict, optional
         Setting name -> one line with its unit, the help of the flag it gets.
+    label : callable, optional
+        ``label(settings) -> str``, the road in a sentence of the report; it must accept
+        settings with keys missing. Default: ``"<name> road (<description>: <setting> <value>
+        <unit>, ...)"`` (:func:`settings_label`).
+    title : callable, optional
+        ``title(settings) -> str``, the road in a figure title. Default: as ``label`` without
+        the description.
+    short : callable, optional
+        ``short(settings) -> str``, the road in a table header. Default: the name.
+    units : dict, optional
+        Setting name -> its unit ('' for none), for the default words. Default for a setting
+        not given: the unit of a built-in setting of that name (:data:`SETTING_UNITS`), else
+        the text after the last comma of its ``settings_help`` line
+        (``"distance between the bumps, m"``: ``m``), else none.
 
     Returns
     -------
@@ -513,9 +767,9 @@ def register_road(
         For a name that cannot work (:func:`models.names.name_problem`), a generator that
         cannot be called as ``generate(t, dt, settings)``, defaults that are not a table of
         setting name -> number, string or boolean (``name``, ``duration`` and ``dt`` are
-        make_road's own arguments), a description that is not a string, help for a setting
-        the road does not have. A refused registration leaves :data:`ROADS`
-        as it was.
+        make_road's own arguments), a description that is not a string, help or a unit for
+        a setting the road does not have, a label, title or short that cannot be called as
+        ``label(settings)``. A refused registration leaves :data:`ROADS` as it was.
     """
     problem = name_problem(name, ROADS, "road")
     if problem:
@@ -555,9 +809,44 @@ def register_road(
             )
         if not isinstance(text, str):
             raise RoadError(f"settings_help.{key}: must be a string, got {_fmt(text)}")
-    road = RoadType(name, generate, dict(defaults), description, kind, settings_help)
+    units = dict(units or {})
+    for key, unit in units.items():
+        if key not in defaults:
+            raise RoadError(
+                f"units.{key}: not a setting of the road (allowed: {', '.join(defaults)})"
+            )
+        if not isinstance(unit, str):
+            raise RoadError(f"units.{key}: must be a string, got {_fmt(unit)}")
+    for what, text in (("label", label), ("title", title), ("short", short)):
+        _check_text(what, text)
+    road = RoadType(
+        name,
+        generate,
+        dict(defaults),
+        description,
+        kind,
+        settings_help,
+        label=label,
+        title=title,
+        short=short,
+        units=units,
+    )
     ROADS[name] = road
     return road
+
+
+def _check_text(what: str, text: RoadText | None) -> None:
+    """Refuse a road's words that cannot be called as ``text(settings)`` (None: default)."""
+    if text is None:
+        return
+    if not callable(text):
+        raise RoadError(f"{what}: must be callable, got {type(text).__name__}")
+    try:
+        inspect.signature(text).bind({})
+    except TypeError as exc:
+        raise RoadError(f"{what}: cannot be called as {what}(settings) ({exc})") from None
+    except ValueError:  # a builtin without a signature: called as is
+        pass
 
 
 def road_names() -> tuple[str, ...]:
@@ -570,6 +859,8 @@ register_road(
     lambda t, dt, s: _step(t, s),
     {"height": 0.06, "t_step": 0.5, "patch": 0.0, "speed": 10.0},
     "step of a height at a time, optionally as a tyre of a contact patch sees it",
+    label=_step_label,
+    title=_step_title,
 )
 register_road(
     "sine",
@@ -577,12 +868,16 @@ register_road(
     {"amplitude": 0.05, "frequency": 3.0, "t_start": 0.0},
     "sine of an amplitude and frequency from a start time",
     kind="periodic",
+    label=_sine_label,
+    title=_sine_title,
 )
 register_road(
     "bump",
     lambda t, dt, s: _bump(t, s),
     {"height": 0.05, "length": 2.0, "speed": 10.0, "t_start": 0.5},
     "one 1 - cos bump driven over at a speed",
+    label=_bump_label,
+    title=_bump_title,
 )
 register_road(
     "iso8608",
@@ -590,6 +885,9 @@ register_road(
     {"road_class": "C", "speed": 20.0, "seed": 0, "n_min": 0.011, "n_max": 2.83, "fade": 0.5},
     "random road of an ISO 8608 class at a speed",
     kind="random",
+    label=_iso8608_label,
+    title=_iso8608_title,
+    short=_iso8608_short,
 )
 
 #: The built-in road types (:func:`road_names` includes the registered ones).

@@ -15,6 +15,7 @@ from suspension_study.models.roads import (
     RoadError,
     make_road,
     road_names,
+    road_title,
 )
 from suspension_study.models.sensors import SensorError, SensorSet, load_sensors
 from suspension_study.study.config import gains_file_meta, load_gains_file, load_params
@@ -331,19 +332,7 @@ def run_title(road, args: argparse.Namespace, params_name: str) -> str:
 
     ``road`` is the built :class:`models.roads.Road` (its ``settings`` hold every value used).
     """
-    st = road.settings
-    if road.name == "iso8608":
-        what = f"ISO 8608 class {st.get('road_class')} at {st.get('speed'):g} m/s"
-    elif road.name == "sine":
-        what = f"sine {1e3 * st.get('amplitude', 0):g} mm at {st.get('frequency'):g} Hz"
-    elif road.name == "step":
-        what = f"step {1e3 * st.get('height', 0):g} mm at {st.get('t_step'):g} s"
-        if st.get("patch"):
-            what += f" (over a {1e3 * st['patch']:g} mm patch at {st['speed']:g} m/s)"
-    elif road.name == "bump":
-        what = f"bump {1e3 * st.get('height', 0):g} mm"
-    else:
-        what = f"{road.name} road"
+    what = road_title(road.name, road.settings)
     gains = (
         f"gains from {Path(args.gains).name}" if getattr(args, "gains", None) else "nominal gains"
     )

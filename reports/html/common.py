@@ -18,7 +18,7 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
-from suspension_study.models import registry
+from suspension_study.models import registry, roads
 from suspension_study.reports.loader import finite
 
 #: Report sections: (id, number, title).
@@ -436,30 +436,13 @@ class _Figure:
 
 
 def road_label(road: Mapping[str, Any]) -> str:
-    """A short description of a road from its manifest settings."""
-    name = str(road.get("name", "?"))
-    if name == "step":
-        h = road.get("height")
-        t = road.get("t_step")
-        return f"step road ({fmt(100 * h, 3)} cm at {fmt(t, 3)} s)" if finite(h) else "step road"
-    if name == "sine":
-        a, f = road.get("amplitude"), road.get("frequency")
-        if finite(a) and finite(f):
-            return f"sine road ({fmt(100 * a, 3)} cm, {fmt(f, 3)} Hz)"
-        return "sine road"
-    if name == "bump":
-        return f"bump road ({fmt(100 * road.get('height', float('nan')), 3)} cm)"
-    if name == "iso8608":
-        cls, v, seed = road.get("road_class"), road.get("speed"), road.get("seed")
-        return f"ISO 8608 class {cls} road at {fmt(v, 3)} m/s (seed {seed})"
-    return f"{name} road"
+    """A short description of a road from its manifest settings (the road table's label)."""
+    return roads.road_label(str(road.get("name", "?")), road)
 
 
 def _short_road(road: Mapping[str, Any]) -> str:
-    name = str(road.get("name", "?"))
-    if name == "iso8608":
-        return f"ISO 8608 {road.get('road_class', '')}"
-    return name
+    """The road in a table header (the road table's short words)."""
+    return roads.road_short(str(road.get("name", "?")), road)
 
 
 def _rel(value: float, ref: float, ref_name: str) -> str:
