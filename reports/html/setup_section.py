@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from suspension_study.models import registry
+from suspension_study.models.roads import road_kind
 from suspension_study.reports import phrases as ph
 from suspension_study.reports.html.common import (
     Figures,
@@ -186,7 +187,7 @@ def lift_off_elsewhere(study: Study) -> str:
     '' when no compared run lifts off outside the random road)."""
     found = []
     for cm in study.comparisons:
-        if cm.road_name == "iso8608":
+        if road_kind(cm.road_name) == "random":
             continue
         off = {
             c: m["lift_off_ratio"]

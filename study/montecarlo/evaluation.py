@@ -28,7 +28,7 @@ from suspension_study.models.controllers import ControllerError
 from suspension_study.models.linearize import stability_summary
 from suspension_study.models.linearize.batch import stability_summaries
 from suspension_study.models.parameters import PARAM_NAMES
-from suspension_study.models.roads import RoadError, make_road
+from suspension_study.models.roads import ROADS, RoadError, make_road, road_kind
 from suspension_study.models.sensors import noise_rows
 from suspension_study.models.simulator import (
     call_numpy,
@@ -590,7 +590,7 @@ def build_payload(
     """
     s = spec.settings
     n_steps = spec.n_steps
-    road_scattered = spec.scatter.road.active
+    scattered = spec.scatter.road.settings
     scenarios = []
     for name in spec.scenarios:
         sc = SCENARIOS[name]
@@ -598,7 +598,13 @@ def build_payload(
             road = make_road(sc.road, spec.duration, s.dt, **sc.settings)
         except RoadError as exc:
             raise UserError(f"scenarios.{name}: {exc}") from None
-        per_sample = road_scattered and sc.road == "iso8608"
+        # a random road with every scattered setting is drawn per sample (ISO 8608 class
+        # and speed); any other road is shared by the samples
+        per_sample = (
+            bool(scattered)
+            and road_kind(sc.road) == "random"
+            and all(key in ROADS[sc.road].defaults for key in scattered)
+        )
         W = None if per_sample else road_inputs(road)
         if W is not None:
             W.setflags(write=False)

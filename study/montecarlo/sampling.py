@@ -245,6 +245,14 @@ class RoadScatter:
         """Whether anything about the road is scattered."""
         return bool(self.classes) or self.speed is not None
 
+    @property
+    def settings(self) -> tuple[str, ...]:
+        """The road settings drawn per sample (``road_class``, ``speed``): a random road
+        (:func:`models.roads.road_kind`) that has all of them is built once per sample."""
+        return (("road_class",) if self.classes else ()) + (
+            ("speed",) if self.speed is not None else ()
+        )
+
     def describe(self) -> dict[str, Any]:
         """JSON-able description."""
         out: dict[str, Any] = {}
