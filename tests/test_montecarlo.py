@@ -22,7 +22,7 @@ from suspension_study.models import registry
 from suspension_study.models.catalog import make_loop
 from suspension_study.models.metrics import ride_metrics
 from suspension_study.models.parameters import PARAM_NAMES, get_params, params_from_vector
-from suspension_study.models.roads import make_road
+from suspension_study.models.roads import ROADS, make_road, register_road
 from suspension_study.models.sensors import load_sensors
 from suspension_study.models.simulator import simulate
 from suspension_study.study import montecarlo as mc
@@ -38,7 +38,7 @@ from suspension_study.study.montecarlo.sampling import (
     scatter_from_dict,
 )
 from suspension_study.study.runs import RunSettings
-from suspension_study.study.scenarios import DEFAULT_SCENARIOS, SCENARIOS
+from suspension_study.study.scenarios import DEFAULT_SCENARIOS, SCENARIOS, register_scenario
 
 NOMINAL = get_params("paper")
 FAST = ["--no-jit", "--duration", "1", "--no-progress"]
@@ -580,6 +580,43 @@ def test_scattered_road_is_synthesised_per_sample(tmp_path: Path) -> None:
     res = run(spec, tmp_path / "road")
     df = res.samples
     loop = make_loop("passive", NOMINAL)
+    for i in (0, 3):
+        row = df[df["sample"] == i].iloc[0]
+        road = make_road(
+            "iso8608", 1.0, 1e-3, road_class=row["road_class"], speed=float(row["road_speed"]),
+            seed=1,
+        )  # fmt: skip
+        r = simulate(loop, road, NOMINAL, jit=False)
+        ref = ride_metrics(r.t, r["zs"], r["zu"], r["zr"], r["zs_ddot"], r["force"],
+                           NOMINAL.m_s, NOMINAL.m_u, NOMINAL.k_t)  # fmt: skip
+        assert row["rms_body_acc"] == pytest.approx(ref["rms_body_acc"], rel=1e-12)
+
+
+def test_a_registered_random_road_is_synthesised_per_sample(tmp_path: Path) -> None:
+    """The road scatter draws every random road (``kind="random"``) that has the scattered
+    settings per sample, not only the one named iso8608: a registered road with the
+    ISO 8608 generator under another name gives, sample by sample, the metrics of the
+    ISO 8608 road of the sample's class and speed (the same closed loop on the same
+    profile: equal to rounding, rel 1e-12)."""
+    iso = ROADS["iso8608"]
+    before_roads, before_scenarios = dict(ROADS), dict(SCENARIOS)
+    try:
+        register_road("iso-twin", iso.generate, iso.defaults, "ISO 8608 twin", kind="random")
+        register_scenario("iso-twin", "iso-twin", {"road_class": "C", "speed": 20.0, "seed": 1})
+        scatter = scatter_from_dict(
+            {"base": "none", "road": {"classes": ["B", "D"],
+                                      "speed": {"lower": 10.0, "upper": 30.0}}},
+            NOMINAL,
+        )  # fmt: skip
+        spec = make_spec(n=4, scatter=scatter, controllers=("passive",), scenarios=("iso-twin",))
+        df = run(spec, tmp_path / "twin").samples
+    finally:
+        ROADS.clear()
+        ROADS.update(before_roads)
+        SCENARIOS.clear()
+        SCENARIOS.update(before_scenarios)
+    loop = make_loop("passive", NOMINAL)
+    assert df["road_class"].nunique() == 2  # both classes drawn: the roads differ
     for i in (0, 3):
         row = df[df["sample"] == i].iloc[0]
         road = make_road(

@@ -1,20 +1,26 @@
-"""The words that describe a road come from its entry in the road table.
+"""The words that describe a road, and what kind of road it is, come from its entry in the
+road table (:data:`models.roads.ROADS`).
 
-The expected strings below were produced by the code before the road's descriptions moved
-into :data:`models.roads.ROADS` (the if/elif chains on the road's name in
+The expected strings of the built-in roads were produced by the code before the road's
+descriptions moved into the table (the if/elif chains on the road's name in
 ``reports/html/common.py`` and ``study/cli_common.py``, commit eb8131a), run on the same
 settings; they pin that the move changed no text a report, a figure title or a table header
 shows for a built-in road. The comparison is exact: these are strings, nothing is rounded
-by the test.
+by the test. A road registered in the test (as a plugin does) gets its words and its kind
+read without a file of the package edited; the table is restored after each such test.
 """
 
 from __future__ import annotations
 
 import argparse
+from types import SimpleNamespace
 
+import numpy as np
 import pytest
-from suspension_study.models.roads import make_road
+from suspension_study.models import roads
+from suspension_study.models.roads import ROADS, RoadError, make_road, register_road
 from suspension_study.reports.html.common import _short_road, road_label
+from suspension_study.reports.html.setup_section import lift_off_elsewhere
 from suspension_study.study.cli_common import run_title
 
 #: (road, settings given) -> (report label, table header, figure title), from the old chains.
@@ -136,3 +142,118 @@ def test_a_road_with_missing_settings_is_described_as_before(manifest, label, he
     label and header it got before (nothing raises)."""
     assert road_label(manifest) == label
     assert _short_road(manifest) == header
+
+
+# ------------------------------------------------------------------ a registered road's words
+
+#: The double-bump road of the plugin of docs/API.md, as ``register_road`` gets it there.
+DOUBLE_BUMP = {
+    "defaults": {"height": 0.04, "length": 1.0, "speed": 10.0, "t_start": 0.3, "gap": 3.0},
+    "description": "two 1-cos bumps a gap apart",
+    "settings_help": {"gap": "distance between the two bumps, m"},
+}
+
+
+def _double_bump(t: np.ndarray, dt: float, s: dict) -> tuple[np.ndarray, dict]:
+    """Two 1 - cos bumps a gap apart (the profile does not matter here, only its words)."""
+    lasts = s["length"] / s["speed"]
+    z_r = np.zeros_like(t)
+    for start in (s["t_start"], s["t_start"] + lasts + s["gap"] / s["speed"]):
+        x = (t - start) / lasts
+        inside = (x >= 0) & (x <= 1)
+        z_r[inside] += 0.5 * s["height"] * (1 - np.cos(2 * np.pi * x[inside]))
+    return z_r, dict(s)
+
+
+@pytest.fixture
+def registered():
+    """Register roads in this process for one test; the road table is restored after it."""
+    before = dict(ROADS)
+    try:
+        yield register_road
+    finally:
+        ROADS.clear()
+        ROADS.update(before)
+
+
+def test_a_registered_road_is_described_without_a_code_edit(registered) -> None:
+    """A plugin road registered with only its settings (the docs' example) gets a report
+    label from its description and its settings with units, a figure title from its
+    settings, and its name as table header; the units come from the built-in settings of
+    the same name and from the ``, m`` ending of its flag's help."""
+    road = registered("double-bump", _double_bump, **DOUBLE_BUMP)
+    assert road.units == {"height": "m", "length": "m", "speed": "m/s", "t_start": "s", "gap": "m"}
+    built = make_road("double-bump", 2.0, 1e-3, gap=4.0)
+    manifest = {"name": "double-bump", **built.settings}
+    values = "height 0.04 m, length 1 m, speed 10 m/s, t_start 0.3 s, gap 4 m"
+    assert road_label(manifest) == f"double-bump road (two 1-cos bumps a gap apart: {values})"
+    assert _short_road(manifest) == "double-bump"
+    args = argparse.Namespace(duration=2.0, gains=None)
+    title = run_title(built, args, "paper")
+    assert title == f"double-bump road ({values}), paper parameters, nominal gains, 2 s"
+    # a manifest that lacks settings: the ones it has
+    partial = {"name": "double-bump", "gap": 4.0}
+    assert road_label(partial) == "double-bump road (two 1-cos bumps a gap apart: gap 4 m)"
+    # no description, no settings: the name
+    registered("flat", lambda t, dt, s: (np.zeros_like(t), {}), {})
+    assert road_label({"name": "flat"}) == "flat road"
+    assert roads.road_title("flat", {}) == "flat road"
+
+
+def test_a_registered_road_may_bring_its_own_words(registered) -> None:
+    """The label, title, header and units a plugin gives are the ones used."""
+    registered(
+        "double-bump",
+        _double_bump,
+        **DOUBLE_BUMP,
+        label=lambda s: f"two {100 * s['height']:g} cm bumps {s['gap']:g} m apart",
+        title=lambda s: f"double bump, gap {s['gap']:g} m",
+        short=lambda s: f"2 bumps {s['gap']:g} m",
+        units={"gap": "metre"},
+    )
+    built = make_road("double-bump", 2.0, 1e-3, gap=4.0)
+    manifest = {"name": "double-bump", **built.settings}
+    assert road_label(manifest) == "two 4 cm bumps 4 m apart"
+    assert _short_road(manifest) == "2 bumps 4 m"
+    args = argparse.Namespace(duration=2.0, gains=None)
+    assert run_title(built, args, "paper").startswith("double bump, gap 4 m, paper parameters")
+    assert ROADS["double-bump"].units["gap"] == "metre"
+
+
+@pytest.mark.parametrize(
+    ("extra", "field"),
+    [
+        ({"label": "step road"}, "label: must be callable"),
+        ({"title": lambda: "x"}, "title: cannot be called as title(settings)"),
+        ({"short": lambda a, b: "x"}, "short: cannot be called as short(settings)"),
+        ({"units": {"width": "m"}}, "units.width: not a setting of the road"),
+        ({"units": {"gap": 1}}, "units.gap: must be a string"),
+    ],
+)
+def test_words_that_cannot_work_are_refused(registered, extra, field) -> None:
+    """A label, title or header that cannot be called with the settings, or a unit of a
+    setting the road does not have, is refused with the field, and the table is unchanged."""
+    before = dict(ROADS)
+    with pytest.raises(RoadError) as info:
+        registered("double-bump", _double_bump, **DOUBLE_BUMP, **extra)
+    assert str(info.value).startswith(field), str(info.value)
+    assert ROADS == before
+
+
+# ------------------------------------------------------------------------ a road's kind
+
+
+def test_lift_off_outside_the_random_road_is_asked_of_the_road_kind(registered) -> None:
+    """The report's "the tyre leaves the road elsewhere" sentence leaves out every random
+    road (its lift-off is what the tuning limits), a registered one too, by its kind."""
+    registered("rough", lambda t, dt, s: (np.zeros_like(t), {}), {}, kind="random")
+    registered("kerb", lambda t, dt, s: (np.zeros_like(t), {}), {}, kind="event")
+
+    def study(road: str) -> SimpleNamespace:
+        lifted = {"metrics": {"passive": {"lift_off_ratio": 1.5}}, "tuned": False}
+        return SimpleNamespace(comparisons=[SimpleNamespace(road_name=road, **lifted)])
+
+    assert lift_off_elsewhere(study("iso8608")) == ""
+    assert lift_off_elsewhere(study("rough")) == ""
+    assert "passive on the kerb (nominal gains)" in lift_off_elsewhere(study("kerb"))
+    assert "passive on the bump (nominal gains)" in lift_off_elsewhere(study("bump"))
