@@ -310,7 +310,8 @@ def _setting_type(default: Any):
 
 def road_settings(args: argparse.Namespace) -> dict[str, Any]:
     """The road settings the user gave (road defaults fill in the rest)."""
-    start_key = {"step": "t_step", "sine": "t_start", "bump": "t_start"}.get(args.road, "t_start")
+    road = ROADS.get(args.road)
+    start_key = "t_step" if road is not None and "t_step" in road.defaults else "t_start"
     pairs = {
         "height": args.height,
         "amplitude": args.amplitude,

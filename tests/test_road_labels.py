@@ -21,7 +21,7 @@ from suspension_study.models import roads
 from suspension_study.models.roads import ROADS, RoadError, make_road, register_road
 from suspension_study.reports.html.common import _short_road, road_label
 from suspension_study.reports.html.setup_section import lift_off_elsewhere
-from suspension_study.study.cli_common import run_title
+from suspension_study.study.cli_common import road_options, road_settings, run_title
 
 #: (road, settings given) -> (report label, table header, figure title), from the old chains.
 BUILT_IN = [
@@ -257,3 +257,14 @@ def test_lift_off_outside_the_random_road_is_asked_of_the_road_kind(registered) 
     assert lift_off_elsewhere(study("rough")) == ""
     assert "passive on the kerb (nominal gains)" in lift_off_elsewhere(study("kerb"))
     assert "passive on the bump (nominal gains)" in lift_off_elsewhere(study("bump"))
+
+
+def test_road_start_sets_the_road_s_own_start_setting(registered) -> None:
+    """``--road-start`` sets ``t_step`` on a road that has one (the step, or a registered
+    road with a ``t_step``), else ``t_start``: read from the road's settings, not its name."""
+    registered("kerb", lambda t, dt, s: (np.zeros_like(t), dict(s)), {"t_step": 0.5})
+    parser = argparse.ArgumentParser()
+    road_options(parser)
+    for road, key in (("step", "t_step"), ("kerb", "t_step"), ("bump", "t_start")):
+        args = parser.parse_args(["--road", road, "--road-start", "0.2"])
+        assert road_settings(args) == {key: 0.2}
