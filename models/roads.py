@@ -485,19 +485,20 @@ class RoadType:
         the command-line flag made for a setting no built-in road has (``--road-<name>``).
     label : callable
         ``label(settings) -> str``: the road with its settings in a sentence of the report
-        (``"step road (6 cm at 0.5 s)"``). It must accept settings with keys missing (an
-        older result's manifest). Default (``None`` given): the name, the description and
-        the settings with their units (:func:`settings_label`).
+        (``"step road (6 cm at 0.5 s)"``). It accepts settings with keys missing (an older
+        result's manifest).
     title : callable
         ``title(settings) -> str``: the road with its settings in a figure title
-        (``"step 60 mm at 0.5 s"``). Default: the name and the settings with their units.
+        (``"step 60 mm at 0.5 s"``).
     short : callable
         ``short(settings) -> str``: the road in a table header, as short as tells two such
-        roads apart (``"ISO 8608 C"``). Default: the name.
+        roads apart (``"ISO 8608 C"``).
     units : dict
-        Setting name -> its unit ('' for none), for every setting in ``defaults``. Default
-        for a setting not given: :data:`SETTING_UNITS` for a built-in setting's name, else
-        the text after the last comma of its ``settings_help`` line, else ''.
+        Setting name -> its unit ('' for none), for every setting in ``defaults``.
+
+    Notes
+    -----
+    Made by :func:`register_road`, which gives the words and units a road leaves out.
     """
 
     name: str
@@ -506,23 +507,10 @@ class RoadType:
     description: str = ""
     kind: str = "event"
     settings_help: dict[str, str] = field(default_factory=dict)
-    label: RoadText | None = None
-    title: RoadText | None = None
-    short: RoadText | None = None
-    units: dict[str, str] = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        units = {key: _unit_of(key, self.units, self.settings_help) for key in self.defaults}
-        object.__setattr__(self, "units", units)
-        # the default words read only data (not this entry), so the entry's repr is finite
-        named = tuple((key, units[key]) for key in self.defaults)
-        if self.label is None:
-            text = partial(settings_label, self.name, named, self.description)
-            object.__setattr__(self, "label", text)
-        if self.title is None:
-            object.__setattr__(self, "title", partial(settings_label, self.name, named, ""))
-        if self.short is None:
-            object.__setattr__(self, "short", partial(_name_only, self.name))
+    label: RoadText = field(kw_only=True)
+    title: RoadText = field(kw_only=True)
+    short: RoadText = field(kw_only=True)
+    units: dict[str, str] = field(kw_only=True)
 
 
 def _unit_of(key: str, units: Mapping[str, str], settings_help: Mapping[str, str]) -> str:
@@ -536,8 +524,11 @@ def _unit_of(key: str, units: Mapping[str, str], settings_help: Mapping[str, str
 
 
 def _num(value: Any, sig: int = 4) -> str:
-    """``value`` in ``sig`` significant digits, as the report writes numbers: '-' for a
-    missing or NaN value, ``yes``/``no`` for a boolean, an integer in full, text as is."""
+    """``value`` in ``sig`` significant digits, as the report writes numbers.
+
+    '-' for a missing or NaN value, ``yes``/``no`` for a boolean, an integer in full, text as
+    is (the rules of ``reports.html.common.fmt``, which models may not import).
+    """
     if value is None:
         return "-"
     if isinstance(value, bool):
@@ -599,7 +590,8 @@ def _name_only(name: str, settings: Mapping[str, Any]) -> str:
 
 
 def _step_label(s: Mapping[str, Any]) -> str:
-    h, t = s.get("height"), s.get("t_step")
+    h: Any = s.get("height")
+    t = s.get("t_step")
     return f"step road ({_num(100 * h, 3)} cm at {_num(t, 3)} s)" if _finite(h) else "step road"
 
 
@@ -611,7 +603,8 @@ def _step_title(s: Mapping[str, Any]) -> str:
 
 
 def _sine_label(s: Mapping[str, Any]) -> str:
-    a, f = s.get("amplitude"), s.get("frequency")
+    a: Any = s.get("amplitude")
+    f: Any = s.get("frequency")
     if _finite(a) and _finite(f):
         return f"sine road ({_num(100 * a, 3)} cm, {_num(f, 3)} Hz)"
     return "sine road"
@@ -817,8 +810,11 @@ def register_road(
             )
         if not isinstance(unit, str):
             raise RoadError(f"units.{key}: must be a string, got {_fmt(unit)}")
-    for what, text in (("label", label), ("title", title), ("short", short)):
-        _check_text(what, text)
+    for what, words in (("label", label), ("title", title), ("short", short)):
+        _check_text(what, words)
+    units = {key: _unit_of(key, units, settings_help) for key in defaults}
+    # the default words hold data, not the entry (whose repr would then never end)
+    named = tuple(units.items())
     road = RoadType(
         name,
         generate,
@@ -826,9 +822,9 @@ def register_road(
         description,
         kind,
         settings_help,
-        label=label,
-        title=title,
-        short=short,
+        label=label or partial(settings_label, name, named, description),
+        title=title or partial(settings_label, name, named, ""),
+        short=short or partial(_name_only, name),
         units=units,
     )
     ROADS[name] = road
