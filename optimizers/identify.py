@@ -32,7 +32,9 @@ the two laws are the same equations on it, and its result is the unilateral law'
 otherwise a second stage refits with the unilateral law, starting from the first stage's
 result. Firm contact: the contact force of the fitted trajectory stays above the unilateral
 law's smooth corner (:data:`models.plant.CONTACT_BLEND` of the static load) by more than its
-largest change over one sample, so it stays above it at every RK4 stage between samples too.
+largest change over one sample among the neighbouring samples, so it stays above it at every
+RK4 stage between samples too (at a minimum the change is small and the curvature over one
+sample is bounded by the neighbours' changes).
 Intervals and the reported time series are always those of the start set's law.
 """
 
@@ -703,8 +705,15 @@ def _contact(
     ratio = 1.0 + y[OPEN_LOOP_OUTPUTS.index("dyn_tyre_load")] / params.static_tyre_load
     if not np.all(np.isfinite(ratio)):
         return float("nan"), False
-    step = float(np.max(np.abs(np.diff(ratio)), initial=0.0))
-    return float(ratio.min()), bool(ratio.min() - step >= CONTACT_BLEND)
+    if ratio.size < 2:
+        return float(ratio.min()), bool(ratio.min() >= CONTACT_BLEND)
+    # between samples k and k+1 the force stays above the lower end less the largest change
+    # over the neighbouring samples (which also covers the curvature at a minimum)
+    d = np.abs(np.diff(ratio))
+    pad = np.concatenate([d[:1], d, d[-1:]])
+    local = np.maximum(np.maximum(pad[:-2], pad[1:-1]), pad[2:])
+    lower = np.minimum(ratio[:-1], ratio[1:]) - local
+    return float(ratio.min()), bool(lower.min() >= CONTACT_BLEND)
 
 
 def identify(
