@@ -5,20 +5,14 @@ from __future__ import annotations
 import argparse
 import os
 import shlex
-import time
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-import pandas as pd
-import tomli_w
 from suspension_study.models import registry
 from suspension_study.optimizers.costs import COSTS, cost_names
 from suspension_study.optimizers.problem import LIMIT_KINDS
 from suspension_study.optimizers.result import TuningResult
-from suspension_study.reports.figures import save
-from suspension_study.reports.tuning_figures import convergence_figure, travel_front_figure
-from suspension_study.study import gainsfile
 from suspension_study.study.cli_common import (
     bounded_int,
     check_samples,
@@ -29,8 +23,7 @@ from suspension_study.study.cli_common import (
     settings_from_args,
 )
 from suspension_study.study.errors import UserError
-from suspension_study.study.output import OutputDir, versions, write_json
-from suspension_study.study.runs import RunSettings
+from suspension_study.study.optimize_run import FAILED_FOLDER, OptimizeRun, OptimizeSpec
 from suspension_study.study.tables import format_table
 from suspension_study.study.tuning import (
     DEFAULT_MARGIN_PLANTS,
@@ -38,14 +31,9 @@ from suspension_study.study.tuning import (
     TuningConfig,
     describe_limits,
     load_tuning_config,
-    tune_many,
 )
 
-#: Where a failed run's record goes, so that it never replaces the folder's earlier files.
-FAILED_FOLDER = "failed"
-
-#: Files of an earlier run that a failed run must not replace.
-EARLIER_RESULTS = ("gains.toml", "result.json", "history.csv", "manifest.json", "convergence.png")
+from suspension_study import api
 
 #: Largest scenario length (samples) a tuning problem is built for: the rollout is
 #: differentiated, so memory grows with the samples times the state size (~17 min at 1 kHz).
@@ -287,69 +275,6 @@ def _config(args: argparse.Namespace) -> TuningConfig:
     return TuningConfig(**{**cfg.__dict__, **changes})
 
 
-def _gains_sections(results: dict[str, TuningResult], extra: dict) -> dict[str, dict[str, Any]]:
-    """The gains.toml sections of the successful results."""
-    out = {}
-    for name, r in results.items():
-        if not r.success:
-            continue
-        out[name] = {
-            "status": r.status,
-            "success": r.success,
-            "converged": r.converged,
-            "cost_initial": r.cost_initial,
-            "cost_final": r.cost_final,
-            "iterations": r.iterations,
-            "wall_s": round(r.wall_s, 3),
-            "tuned": list(r.decisions),
-            "gains": r.gains,
-            "normalised": dict(zip(r.decisions, r.z, strict=True)),
-            **extra.get(name, {}),
-        }
-    return out
-
-
-def _section_records(
-    new_sections: dict[str, dict[str, Any]],
-    meta: dict[str, Any],
-    cfg: TuningConfig,
-    args: argparse.Namespace,
-) -> dict[str, dict[str, Any]]:
-    """sections.json entries of the sections this run writes: the run and its result."""
-    argv = getattr(args, "_argv", None)
-    run = {
-        "command": shlex.join(argv) if argv else None,
-        "written": meta["written"],
-        "params": meta["params"],
-        "dt": meta["dt"],
-        "cost": cfg.cost,
-        "scenarios": meta["scenarios"],
-        "duration_s": cfg.duration,
-        "limits": dict(cfg.limits.__dict__),
-        "method": args.method,
-        "max_iter": args.max_iter,
-        "versions": meta["versions"],
-    }
-    keys = ("status", "success", "converged", "cost_initial", "cost_final", "iterations")
-    return {
-        name: {"run": run, "result": {k: sec.get(k) for k in keys}}
-        for name, sec in new_sections.items()
-    }
-
-
-def _gains_meta(settings: RunSettings, cfg: TuningConfig) -> dict[str, Any]:
-    return {
-        "params": settings.params.name,
-        "params_values": settings.params.as_dict(),
-        "dt": settings.dt,
-        "written": time.strftime("%Y-%m-%dT%H:%M:%S"),
-        "cost": cfg.cost,
-        "scenarios": [s["name"] for s in cfg.scenarios],
-        "duration_s": cfg.duration,
-        "versions": versions(),
-    }
-
-
 def solver_options(args: argparse.Namespace) -> SolverOptions:
     """The plain-data solver options of the parsed command line."""
     return SolverOptions(
@@ -377,181 +302,88 @@ def run(args: argparse.Namespace) -> int:
         raise UserError("tune: a gain list needs a single --controller")
     if args.method == "powell" and (args.robust or args.pareto or args.starts > 1):
         raise UserError("method: --robust, --pareto and --starts run Ipopt; use --method ipopt")
-    results: dict[str, TuningResult] = {}
-    metrics: dict[str, Any] = {}
-    stability: dict[str, Any] = {}
-    options = solver_options(args)
-    target = Path(args.out)
-    ident = gainsfile.identity(settings.params.name, settings.params.as_dict(), settings.dt)
-    out_dir = OutputDir(target, command="optimize", force=args.force)
-    gainsfile.check_compatible(target / gainsfile.GAINS_NAME, ident, args.force)
-    kept: list[str] = []
-    dropped: list[str] = []
-    aside = False
-    with (
-        gainsfile.FolderLock(target.parent.resolve()) as lock,
-        out_dir as out,
-    ):
-        workers = args.workers if args.workers is not None else min(2, os.cpu_count() or 1)
-        print(describe_limits(cfg, settings.params, options.margin_plants), flush=True)
-        for name, r, m, st in tune_many(names, settings, cfg, options, out.path("."), workers):
-            results[name], metrics[name], stability[name] = r, m, st
-            verdict = (
-                ("ok" if r.converged else f"ok ({r.message})")
-                if r.success
-                else (f"FAILED: {r.message}")
-            )
-            print(
-                f"   {name}: {r.status}, {r.iterations} iterations, {r.wall_s:.1f} s, cost "
-                f"{r.cost_initial:.4f} (start {'feasible' if r.feasible_initial else 'INFEASIBLE'})"
-                f" -> {r.cost_final:.4f} (1 = passive"
-                f"{'; worse than passive' if r.cost_final > 1 else ''}), {verdict}; "
-                f"linearised loop at the nominal plant: {st.get('verdict_text')}",
-                flush=True,
-            )
-        # the report order is the registry's, whatever order the workers finished in
-        results = {n: results[n] for n in names}
-        metrics = {n: metrics[n] for n in names}
-        stability = {n: stability[n] for n in names}
-        failed_run = any(not r.success for r in results.values())
-        extras = {n: stability[n].pop("_extra", {}) for n in names}
-        extra = {
-            n: {"linear_stable": stability[n].get("stable")}
-            for n in names
-            if stability[n].get("stable") is not None
-        }
-        for n in names:
-            if "robust" in extras[n]:
-                extra.setdefault(n, {})["design"] = f"robust over {extras[n]['robust']['k']} sets"
-        pareto = [p for n in names for p in extras[n].get("pareto", [])]
-        if pareto:
-            pdf = pd.DataFrame([{k: v for k, v in p.items() if k != "gains"} for p in pareto])
-            pdf.to_csv(out.path("pareto.csv"), index=False)
-            save(travel_front_figure(pdf), out.path("pareto.png"))
-        history = pd.DataFrame(
-            [{"controller": n, **h} for n, r in results.items() for h in r.history],
-            columns=[
-                "controller",
-                "start",
-                "iter",
-                "objective",
-                "inf_pr",
-                "inf_du",
-                "wall_s",
-                "violation",
-            ],
-        )
-        history.to_csv(out.path("history.csv"), index=False)
-        if not history.empty:
-            reported = {
-                n: (run["start"], run["picked_iter"])
-                for n, r in results.items()
-                for run in r.starts
-                if "picked_iter" in run and r.z == run["z"]
-            }
-            save(convergence_figure(history, reported), out.path("convergence.png"))
-        write_json(
-            out.path("result.json"),
-            {
-                "params": settings.params.name,
-                "params_values": {
-                    **settings.params.as_dict(),
-                    **settings.params.limits(),
-                    "tyre": settings.params.tyre,
-                },
-                "rattle_space_source": settings.params.provenance.get("rattle_space", ""),
-                "config": {
-                    "cost": cfg.cost,
-                    "duration": cfg.duration,
-                    "scenarios": list(cfg.scenarios),
-                    "limits": cfg.limits.describe(),
-                },
-                "controllers": {
-                    n: {
-                        **r.to_dict(),
-                        "history": None,
-                        "metrics": metrics[n],
-                        "stability": stability[n],
-                        **extras[n],
-                    }
-                    for n, r in results.items()
-                },
-            },
-        )
-        write_json(
-            out.path("manifest.json"),
-            out.manifest(
-                "optimize",
-                vars(args),
-                settings=settings.describe(),
-            ),
-        )
-        new_sections = _gains_sections(results, extra)
-        meta = _gains_meta(settings, cfg)
-        aside = failed_run and any((target / f).exists() for f in EARLIER_RESULTS)
-        if aside:
-            # the folder's earlier files stay as they were; this run's record, with the
-            # gains of the controllers that did succeed, goes to failed/
-            out.publish_under(FAILED_FOLDER)
-            if new_sections:
-                _dump_toml({"meta": meta, **new_sections}, out.path(gainsfile.GAINS_NAME))
-                write_json(
-                    out.path(gainsfile.SECTIONS_NAME),
-                    _section_records(new_sections, meta, cfg, args),
-                )
-        elif new_sections:
-            lock.acquire()  # held until the folder is in place (released after the with)
-            existing = gainsfile.read_gains_doc(target / gainsfile.GAINS_NAME)
-            doc, kept, dropped = gainsfile.merge(existing, new_sections, meta, ident, args.force)
-            _dump_toml(doc, out.path(gainsfile.GAINS_NAME))
-            records = gainsfile.merge_records(
-                gainsfile.read_records(target / gainsfile.SECTIONS_NAME),
-                doc,
-                _section_records(new_sections, meta, cfg, args),
-            )
-            write_json(out.path(gainsfile.SECTIONS_NAME), records)
+    argv = getattr(args, "_argv", None)
+    spec = OptimizeSpec(
+        names=tuple(names),
+        settings=settings,
+        config=cfg,
+        options=solver_options(args),
+        workers=args.workers if args.workers is not None else min(2, os.cpu_count() or 1),
+        command=shlex.join(argv) if argv else None,
+        force=args.force,
+        arguments=vars(args),
+    )
+
+    def start() -> None:
+        print(describe_limits(cfg, settings.params, spec.options.margin_plants), flush=True)
+
+    run = api.optimize(spec, args.out, on_start=start, on_result=_print_result)
     print(f"\nsummary ({cost_sentence(cfg)})")
-    print(summary_table(results, stability))
+    print(summary_table(run.results, run.stability))
     for n in names:
-        for sname, m in metrics[n].items():
-            if "error" in m:
-                print(f"   {n} / {sname}: {m['error']}")
-                continue
-            print(
-                f"   {n} / {sname}: rms_body_acc passive {m['passive']['rms_body_acc']:.3f}, "
-                f"before {m['before']['rms_body_acc']:.3f}, after {m['after']['rms_body_acc']:.3f}"
-                f" m/s^2; peak_susp_defl after {m['after']['peak_susp_defl']:.4f} m; "
-                f"peak_force after {m['after']['peak_force']:.0f} N"
-            )
+        for line in _metric_lines(n, run.metrics[n]):
+            print(f"   {line}")
     print("\noutcome (cost 1 = passive)")
-    for n, r in results.items():
+    for n, r in run.results.items():
         print(f"   {n}: {r.outcome()}")
-    failed = [n for n, r in results.items() if not r.success]
-    if failed and not aside:
+    return _final_words(run, args.out)
+
+
+def _print_result(name: str, r: TuningResult, st: dict[str, Any]) -> None:
+    """The line printed as a controller's tuning ends."""
+    verdict = (
+        ("ok" if r.converged else f"ok ({r.message})") if r.success else f"FAILED: {r.message}"
+    )
+    print(
+        f"   {name}: {r.status}, {r.iterations} iterations, {r.wall_s:.1f} s, cost "
+        f"{r.cost_initial:.4f} (start {'feasible' if r.feasible_initial else 'INFEASIBLE'})"
+        f" -> {r.cost_final:.4f} (1 = passive"
+        f"{'; worse than passive' if r.cost_final > 1 else ''}), {verdict}; "
+        f"linearised loop at the nominal plant: {st.get('verdict_text')}",
+        flush=True,
+    )
+
+
+def _metric_lines(name: str, metrics: dict[str, Any]) -> list[str]:
+    """Per scenario: RMS body acceleration of passive, before and after, and the peaks."""
+    lines = []
+    for sname, m in metrics.items():
+        if "error" in m:
+            lines.append(f"{name} / {sname}: {m['error']}")
+            continue
+        lines.append(
+            f"{name} / {sname}: rms_body_acc passive {m['passive']['rms_body_acc']:.3f}, "
+            f"before {m['before']['rms_body_acc']:.3f}, after {m['after']['rms_body_acc']:.3f}"
+            f" m/s^2; peak_susp_defl after {m['after']['peak_susp_defl']:.4f} m; "
+            f"peak_force after {m['after']['peak_force']:.0f} N"
+        )
+    return lines
+
+
+def _final_words(run: OptimizeRun, out: str) -> int:
+    """What was and was not written to gains.toml; the exit code."""
+    written = ", ".join(run.sections)
+    if run.failed and not run.set_aside:
         print(
-            f"not written to gains.toml (failed): {', '.join(failed)}; see result.json"
-            + (f"; gains.toml holds {', '.join(new_sections)}" if new_sections else "")
+            f"not written to gains.toml (failed): {', '.join(run.failed)}; see result.json"
+            + (f"; gains.toml holds {written}" if run.sections else "")
         )
         return 1
-    if failed:
+    if run.failed:
         print(
-            f"not written to gains.toml (failed): {', '.join(failed)}; the earlier files of "
-            f"{args.out}/ are unchanged; this run's record is in {target / FAILED_FOLDER}/"
-            + (
-                f" (with the tuned gains of {', '.join(new_sections)} in its gains.toml)"
-                if new_sections
-                else ""
-            )
+            f"not written to gains.toml (failed): {', '.join(run.failed)}; the earlier files of "
+            f"{out}/ are unchanged; this run's record is in {Path(out) / FAILED_FOLDER}/"
+            + (f" (with the tuned gains of {written} in its gains.toml)" if run.sections else "")
         )
         return 1
-    if kept:
-        print(f"gains.toml: kept the earlier sections {', '.join(kept)}")
-    if dropped:
+    if run.kept:
+        print(f"gains.toml: kept the earlier sections {', '.join(run.kept)}")
+    if run.dropped:
         print(
-            f"gains.toml: --force replaced the file; dropped the sections {', '.join(dropped)} "
+            f"gains.toml: --force replaced the file; dropped the sections {', '.join(run.dropped)} "
             "tuned for another parameter set or dt"
         )
-    print(f"wrote {args.out}/ (gains.toml sections {', '.join(new_sections)} written)")
+    print(f"wrote {out}/ (gains.toml sections {written} written)")
     return 0
 
 
@@ -593,8 +425,3 @@ def summary_table(results: dict[str, TuningResult], stability: dict[str, dict]) 
         "margins",
     )
     return format_table(header, rows)
-
-
-def _dump_toml(doc: dict[str, Any], path: Path) -> None:
-    with path.open("wb") as fh:
-        tomli_w.dump(doc, fh)

@@ -20,7 +20,7 @@ See ``docs/API.md`` for a worked example.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -52,6 +52,7 @@ from suspension_study.study.linear_analysis import LinearSpec, LinearStudy, run_
 from suspension_study.study.montecarlo import MonteCarloResult, MonteCarloSpec, run_montecarlo
 from suspension_study.study.montecarlo.backends import SCHEDULER_TIMEOUT
 from suspension_study.study.montecarlo.sampling import Scatter, check_sample_size, load_scatter
+from suspension_study.study.optimize_run import OptimizeRun, OptimizeSpec, run_optimize
 from suspension_study.study.report_builder import build_report
 from suspension_study.study.runs import RunSettings, build_road, run_controller
 from suspension_study.study.scenarios import DEFAULT_SCENARIOS, tuning_scenarios
@@ -568,6 +569,59 @@ def tune(
     )
     stability.pop("_extra", None)
     return TuneResult(res, per_scenario, stability)
+
+
+def optimize(
+    spec: OptimizeSpec,
+    out: str | Path,
+    *,
+    on_start: Callable[[], None] | None = None,
+    on_result: Callable[[str, TuningResult, dict[str, Any]], None] | None = None,
+) -> OptimizeRun:
+    """Tune several controllers and write ``study optimize``'s folder into ``out``.
+
+    The folder holds ``gains.toml`` (merged with its earlier sections), ``sections.json``,
+    ``result.json``, ``history.csv``, ``convergence.png``, with ``--pareto`` ``pareto.csv`` and
+    ``pareto.png``, and ``manifest.json``; a run in which a controller failed leaves an
+    earlier run's files as they were and writes its record to ``out/failed/``.
+
+    Parameters
+    ----------
+    spec : OptimizeSpec
+        Controllers, settings, tuning config, solver options, workers.
+    out : path
+        Output folder: new, or one of ``study optimize``'s.
+    on_start : callable, optional
+        Called once the folder is claimed, before the first tuning.
+    on_result : callable, optional
+        ``on_result(name, result, stability)`` as each controller's tuning ends.
+
+    Returns
+    -------
+    OptimizeRun
+        Results, per-scenario metrics, stability; ``failed``; ``to_pandas()`` gives one row
+        per controller.
+
+    Raises
+    ------
+    UserError
+        The folder is not the tool's or holds gains of another parameter set (without
+        ``spec.force``), or a problem that cannot be posed.
+    """
+    return run_optimize(spec, out, on_start=on_start, on_result=on_result, draw=_tuning_figures)
+
+
+def _tuning_figures(run: OptimizeRun, out: Any) -> None:
+    """pareto.png (with a Pareto sweep) and convergence.png of an optimize run."""
+    from suspension_study.reports.figures import save
+    from suspension_study.reports.tuning_figures import convergence_figure, travel_front_figure
+
+    pareto = run.pareto()
+    if not pareto.empty:
+        save(travel_front_figure(pareto), out.path("pareto.png"))
+    history = run.history()
+    if not history.empty:
+        save(convergence_figure(history, run.reported_iterations()), out.path("convergence.png"))
 
 
 @dataclass(frozen=True, eq=False)

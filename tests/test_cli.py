@@ -418,9 +418,9 @@ def test_failed_commands_keep_the_users_files(tmp_path: Path) -> None:
 # ------------------------------------------------------------------ the CLI as a thin shell
 
 STUDY = Path(__file__).resolve().parents[1] / "study"
-#: Command modules that are thin shells over suspension_study.api (cmd_report, cmd_results,
-#: cmd_optimize and cmd_run call the study layer's own entry points: build_report,
-#: write_results, the tuning session, run_study).
+#: Command modules that are thin shells over suspension_study.api (cmd_report, cmd_results
+#: and cmd_run call the study layer's own entry points: build_report, write_results,
+#: run_study).
 API_SHELLS = (
     "cmd_simulate",
     "cmd_compare",
@@ -430,6 +430,7 @@ API_SHELLS = (
     "cmd_export",
     "cmd_sweep",
     "cmd_identify",
+    "cmd_optimize",
 )
 
 
@@ -473,6 +474,9 @@ def test_the_shell_commands_call_the_public_api() -> None:
         "suspension_study.study.force_tracking.run_force_tracking",
         "suspension_study.optimizers.identify.identify",
         "suspension_study.study.identification.run_identification",
+        "suspension_study.study.optimize_run.run_optimize",
+        "suspension_study.study.tuning.tune_many",
+        "suspension_study.study.tuning.tune_one",
     }
     for name in API_SHELLS:
         found = _imports(STUDY / f"{name}.py")

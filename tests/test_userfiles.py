@@ -58,7 +58,7 @@ def test_the_gains_file_study_optimize_writes_is_read_by_the_api(tmp_path):
     """``study optimize``'s own writers (sections with status, costs and normalised values
     beside the gains) produce the file; ``ss.settings(gains=...)`` reads its gains."""
     from suspension_study.optimizers.result import TuningResult
-    from suspension_study.study.cmd_optimize import _dump_toml, _gains_meta, _gains_sections
+    from suspension_study.study.optimize_run import dump_toml, gains_meta, gains_sections
 
     r = TuningResult(
         "skyhook", "Solve_Succeeded", True, True, 0.9, 0.8, 12, 3.0,
@@ -66,8 +66,8 @@ def test_the_gains_file_study_optimize_writes_is_read_by_the_api(tmp_path):
         ["c_sky"], [0.1], True, True, {}, {}, [], [],
     )  # fmt: skip
     s = ss.settings("paper")
-    doc = {"meta": _gains_meta(s, TuningConfig()), **_gains_sections({"skyhook": r}, {})}
-    _dump_toml(doc, tmp_path / "gains.toml")
+    doc = {"meta": gains_meta(s, TuningConfig()), **gains_sections({"skyhook": r}, {})}
+    dump_toml(doc, tmp_path / "gains.toml")
     assert ss.settings(gains=tmp_path / "gains.toml").gains == {"skyhook": r.gains}
 
 
