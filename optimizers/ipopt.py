@@ -6,6 +6,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -311,6 +312,162 @@ def solve(
         CasADi's expressions (rollouts compiled with ``jit``).
     """
     t0 = time.perf_counter()
+    parts, fast_nlp = _nlp_parts(problem, loop, passive_loop, parts, fast, hessian, jit)
+    evaluate = _evaluator(parts, fast_nlp)
+    fast_fg, fast_margins = fast_functions(fast_nlp) if fast_nlp is not None else (None, None)
+    lbz = np.array([d.z_bounds[0] for d in problem.decisions])
+    ubz = np.array([d.z_bounds[1] for d in problem.decisions])
+    opts = _ipopt_options(hessian, max_iter, max_time, print_level, log_file)
+    # The callback prints progress and remembers the best feasible iterate: Ipopt returns
+    # its last iterate, which after an iteration or time limit can be worse than an earlier one.
+    progress = _Progress(
+        parts.z.numel(),
+        parts.constraints.numel(),
+        problem.controller.name,
+        print_level > 0,
+        should_stop=should_stop,
+    )
+    opts["iteration_callback"] = progress
+    opts["ipopt.print_level"] = 0
+    solver = _nlp_solver(problem.controller.name, parts, fast_fg, opts)
+    z_nominal = problem.start_z() if z_start is None else np.asarray(z_start, float)
+    named = _named_starts(z_nominal, z_start is None, extra_starts, starts, seed, lbz, ubz)
+    f0, g0, s0 = evaluate(z_nominal)
+    phase1 = _margin_solver(parts, lbz, ubz, fast_margins) if margin_start else None
+    first = np.array([d.name in FORCE_LOOP_GAINS for d in problem.decisions])
+    history, runs, best = _solve_starts(
+        solver, named, problem.controller.name, phase1, parts, (lbz, ubz, first), evaluate, progress
+    )
+    wall = time.perf_counter() - t0
+    feasible0 = is_feasible(g0)
+    if best is None and feasible0:
+        best = ((False, True, float(f0[0])), {**runs[0], "feasible": False}, z_nominal, f0, g0, s0)
+    common = {
+        "controller": problem.controller.name,
+        "cost_initial": float(f0[0]),
+        "wall_s": wall,
+        "start_gains": problem.gains_of(z_nominal),
+        "decisions": [d.name for d in problem.decisions],
+        "feasible_initial": feasible0,
+        "constraints_initial": dict(zip(parts.constraint_names, g0.tolist(), strict=True)),
+        "scenario_costs_initial": s0.tolist(),
+        "history": history,
+        "starts": runs,
+    }
+    if best is None:
+        return TuningResult(
+            status=runs[0]["status"],
+            success=False,
+            converged=False,
+            cost_final=float("nan"),
+            iterations=runs[0]["iterations"],
+            gains=problem.gains_of(z_nominal),
+            z=z_nominal.tolist(),
+            feasible_final=False,
+            constraints_final={},
+            scenario_costs_final=[],
+            message="every start ended at a non-finite cost",
+            **common,
+        )
+    _, run, z, f, g, sc = best
+    _, _, violated0 = judged(parts, z_nominal)
+    if feasible0 and (not run["feasible"] or float(f[0]) > float(f0[0])):
+        # a tuned result is never worse than a feasible start: no start found a feasible
+        # point below the nominal cost, so the nominal start is the result
+        run = {
+            **run,
+            "feasible": True,
+            "cost": float(f0[0]),
+            "picked": "nominal start (no feasible iterate of any start was better)",
+            "picked_iter": -1,
+        }
+        z, f, g, sc = z_nominal, f0, g0, s0
+    values, limits, violated = judged(parts, z, fast_nlp)
+    success, converged, msg = _verdict(
+        run, feasible0, float(f[0]) <= float(f0[0]) + 1e-12, violated
+    )
+    return TuningResult(
+        status=run["status"],
+        success=success,
+        converged=converged,
+        cost_final=float(f[0]),
+        iterations=run["iterations"],
+        gains=problem.gains_of(z),
+        z=z.tolist(),
+        feasible_final=run["feasible"],
+        constraints_final=dict(zip(parts.constraint_names, g.tolist(), strict=True)),
+        scenario_costs_final=sc.tolist(),
+        message=msg,
+        values_final=values,
+        limits=limits,
+        violated=violated,
+        violated_initial=violated0,
+        binding=binding_constraints(parts, g),
+        **common,
+    )
+
+
+def _nlp_solver(
+    name: str, parts: NlpParts, fast_fg: Callable | None, opts: dict[str, Any]
+) -> ca.Function:
+    """Ipopt on the NLP: the fast path's Callbacks where given, else CasADi's expressions."""
+    nlp = {"x": parts.z, "f": parts.cost, "g": parts.constraints}
+    if fast_fg is not None:
+        f_fast, g_fast = fast_fg(parts.z)
+        nlp = {"x": parts.z, "f": f_fast, "g": g_fast}
+    # with jit the rollouts inside the NLP are compiled (build_nlp, derivatives included);
+    # the NLP around them is not (it holds the damping callback, which cannot be compiled)
+    return ca.nlpsol(f"tune_{name.replace('-', '_')}", "ipopt", nlp, opts)
+
+
+def _solve_starts(
+    solver: ca.Function,
+    named: list[tuple[str, np.ndarray]],
+    name: str,
+    phase1: Any,
+    parts: NlpParts,
+    box: tuple[np.ndarray, np.ndarray, np.ndarray],
+    evaluate: Callable,
+    progress: _Progress,
+) -> tuple[list[dict], list[dict], tuple | None]:
+    """Ipopt from each start in turn (moved into the margin-feasible region first when
+    ``phase1`` is given): the history rows, each start's record and the best start's
+    ``(key, run, z, f, g, scenario costs)`` (feasible first, then converged, then cost)."""
+    lbz, ubz, first = box
+    history: list[dict] = []
+    runs: list[dict] = []
+    best = None
+    for k, (_, zs) in enumerate(named):
+        moved = "not needed"
+        if phase1 is not None:
+            zs, moved = margin_feasible_start(phase1, parts, zs, lbz, ubz, first)
+        progress.reset()
+        progress.label = name + (f" start {k}" if len(named) > 1 else "")
+        sol = solver(x0=zs, lbx=lbz, ubx=ubz, lbg=-np.inf, ubg=1.0)
+        if progress.interrupt is not None:
+            raise progress.interrupt
+        st = solver.stats()
+        history += _history_rows(k, st.get("iterations", {}), progress)
+        z = np.array(sol["x"]).ravel()
+        run, z, f, g, sc = _picked(k, named[k][0], st, z, evaluate, progress)
+        run["margin_start"] = moved
+        runs.append(run)
+        key = (not run["feasible"], st["return_status"] not in SUCCESS_STATUSES, float(f[0]))
+        if np.isfinite(f[0]) and (best is None or key < best[0]):
+            best = (key, run, z, f, g, sc)
+    return history, runs, best
+
+
+def _nlp_parts(
+    problem: TuningProblem,
+    loop: ClosedLoop,
+    passive_loop: ClosedLoop,
+    parts: NlpParts | None,
+    fast: bool,
+    hessian: str,
+    jit: bool,
+) -> tuple[NlpParts, FastNlp | None]:
+    """The NLP's expressions and, where it can be built, its fast evaluation."""
     fast_nlp = None
     if fast and hessian == "limited-memory":
         # the expressions are then only the fast path's source: no CasADi JIT build
@@ -320,12 +477,18 @@ def solve(
         except FastPathUnavailable:
             if jit:
                 parts = build_nlp(problem, loop, passive_loop, jit=True)
-    parts = parts or build_nlp(problem, loop, passive_loop, jit=jit)
-    evaluate = _evaluator(parts, fast_nlp)
-    fast_fg, fast_margins = fast_functions(fast_nlp) if fast_nlp is not None else (None, None)
-    lbz = np.array([d.z_bounds[0] for d in problem.decisions])
-    ubz = np.array([d.z_bounds[1] for d in problem.decisions])
-    opts = {
+    return parts or build_nlp(problem, loop, passive_loop, jit=jit), fast_nlp
+
+
+def _ipopt_options(
+    hessian: str,
+    max_iter: int,
+    max_time: float | None,
+    print_level: int,
+    log_file: str | Path | None,
+) -> dict[str, Any]:
+    """Ipopt's options: tolerances, the acceptable-level rule, limits and the log file."""
+    opts: dict[str, Any] = {
         "ipopt.hessian_approximation": hessian,
         "ipopt.max_iter": int(max_iter),
         "ipopt.print_level": int(print_level),
@@ -348,139 +511,92 @@ def solve(
     if log_file is not None:
         opts["ipopt.output_file"] = str(log_file)
         opts["ipopt.file_print_level"] = 5
-    # The callback prints progress and remembers the best feasible iterate: Ipopt returns
-    # its last iterate, which after an iteration or time limit can be worse than an earlier one.
-    progress = _Progress(
-        parts.z.numel(),
-        parts.constraints.numel(),
-        problem.controller.name,
-        print_level > 0,
-        should_stop=should_stop,
-    )
-    opts["iteration_callback"] = progress
-    opts["ipopt.print_level"] = 0
-    nlp = {"x": parts.z, "f": parts.cost, "g": parts.constraints}
-    if fast_fg is not None:
-        f_fast, g_fast = fast_fg(parts.z)
-        nlp = {"x": parts.z, "f": f_fast, "g": g_fast}
-    solver_name = f"tune_{problem.controller.name.replace('-', '_')}"
-    # with jit the rollouts inside the NLP are compiled (build_nlp, derivatives included);
-    # the NLP around them is not (it holds the damping callback, which cannot be compiled)
-    solver = ca.nlpsol(solver_name, "ipopt", nlp, opts)
-    z_nominal = problem.start_z() if z_start is None else np.asarray(z_start, float)
+    return opts
+
+
+def _named_starts(
+    z_nominal: np.ndarray,
+    nominal: bool,
+    extra_starts: list[tuple[str, np.ndarray]] | None,
+    starts: int,
+    seed: int,
+    lbz: np.ndarray,
+    ubz: np.ndarray,
+) -> list[tuple[str, np.ndarray]]:
+    """The starts in order: nominal (or given), the extra ones clipped to the box, random."""
     rng = np.random.default_rng(seed)
-    named = [("nominal" if z_start is None else "given", z_nominal)]
+    named = [("nominal" if nominal else "given", z_nominal)]
     named += [(label, np.clip(np.asarray(zx, float), lbz, ubz)) for label, zx in extra_starts or ()]
     named += [
         (f"random {k + 1} (seed {seed})", lbz + (ubz - lbz) * rng.random(lbz.size))
         for k in range(starts - 1)
     ]
-    candidates = [zx for _, zx in named]
-    f0, g0, s0 = evaluate(z_nominal)
-    history: list[dict] = []
-    runs: list[dict] = []
-    best = None
-    phase1 = _margin_solver(parts, lbz, ubz, fast_margins) if margin_start else None
-    first = np.array([d.name in FORCE_LOOP_GAINS for d in problem.decisions])
-    for k, zs in enumerate(candidates):
-        moved = "not needed"
-        if phase1 is not None:
-            zs, moved = margin_feasible_start(phase1, parts, zs, lbz, ubz, first)
-        progress.reset()
-        progress.label = problem.controller.name + (f" start {k}" if len(named) > 1 else "")
-        sol = solver(x0=zs, lbx=lbz, ubx=ubz, lbg=-np.inf, ubg=1.0)
-        if progress.interrupt is not None:
-            raise progress.interrupt
-        st = solver.stats()
-        it = st.get("iterations", {})
-        for i, (obj, pr, du) in enumerate(
-            zip(it.get("obj", []), it.get("inf_pr", []), it.get("inf_du", []), strict=False)
-        ):
-            history.append(
-                {
-                    "start": k,
-                    "iter": i,
-                    "objective": float(obj),
-                    "inf_pr": float(pr),
-                    "inf_du": float(du),
-                    "wall_s": progress.times[i] if i < len(progress.times) else float("nan"),
-                    # the violation that judges feasibility (largest normalised constraint
-                    # minus 1): inf_pr is Ipopt's slack residual, not the same thing
-                    "violation": (
-                        progress.violations[i] if i < len(progress.violations) else float("nan")
-                    ),
-                }
-            )
-        z = np.array(sol["x"]).ravel()
+    return named
+
+
+def _history_rows(k: int, it: dict[str, list], progress: _Progress) -> list[dict[str, Any]]:
+    """history.csv rows of start ``k``: Ipopt's objective and residuals per iteration."""
+    rows = []
+    for i, (obj, pr, du) in enumerate(
+        zip(it.get("obj", []), it.get("inf_pr", []), it.get("inf_du", []), strict=False)
+    ):
+        rows.append(
+            {
+                "start": k,
+                "iter": i,
+                "objective": float(obj),
+                "inf_pr": float(pr),
+                "inf_du": float(du),
+                "wall_s": progress.times[i] if i < len(progress.times) else float("nan"),
+                # the violation that judges feasibility (largest normalised constraint
+                # minus 1): inf_pr is Ipopt's slack residual, not the same thing
+                "violation": (
+                    progress.violations[i] if i < len(progress.violations) else float("nan")
+                ),
+            }
+        )
+    return rows
+
+
+def _picked(
+    k: int,
+    label: str,
+    st: dict[str, Any],
+    z: np.ndarray,
+    evaluate: Callable,
+    progress: _Progress,
+) -> tuple[dict[str, Any], np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The design start ``k`` gives: Ipopt's last iterate, or its best feasible one when
+    that is better (or the last is infeasible); the run's record and its values."""
+    f, g, sc = evaluate(z)
+    feasible = is_feasible(g)
+    picked, picked_iter = "last iterate", len(st.get("iterations", {}).get("obj", [])) - 1
+    if progress.best_z is not None and (not feasible or progress.best_f < float(f[0])):
+        z = progress.best_z
         f, g, sc = evaluate(z)
         feasible = is_feasible(g)
-        picked, picked_iter = "last iterate", len(it.get("obj", [])) - 1
-        if progress.best_z is not None and (not feasible or progress.best_f < float(f[0])):
-            z = progress.best_z
-            f, g, sc = evaluate(z)
-            feasible = is_feasible(g)
-            picked = f"best feasible iterate ({progress.best_k})"
-            picked_iter = progress.best_k
-        run = {
-            "start": k,
-            "start_from": named[k][0],
-            "status": st["return_status"],
-            "iterations": int(st["iter_count"]),
-            "cost": float(f[0]),
-            "feasible": feasible,
-            "z": z.tolist(),
-            "picked": picked,
-            "picked_iter": int(picked_iter),
-            "margin_start": moved,
-        }
-        runs.append(run)
-        key = (not feasible, st["return_status"] not in SUCCESS_STATUSES, float(f[0]))
-        if np.isfinite(f[0]) and (best is None or key < best[0]):
-            best = (key, run, z, f, g, sc)
-    wall = time.perf_counter() - t0
-    feasible0 = is_feasible(g0)
-    if best is None and feasible0:
-        best = ((False, True, float(f0[0])), {**runs[0], "feasible": False}, z_nominal, f0, g0, s0)
-    if best is None:
-        run = runs[0]
-        return TuningResult(
-            controller=problem.controller.name,
-            status=run["status"],
-            success=False,
-            converged=False,
-            cost_initial=float(f0[0]),
-            cost_final=float("nan"),
-            iterations=run["iterations"],
-            wall_s=wall,
-            gains=problem.gains_of(z_nominal),
-            start_gains=problem.gains_of(z_nominal),
-            decisions=[d.name for d in problem.decisions],
-            z=z_nominal.tolist(),
-            feasible_initial=feasible0,
-            feasible_final=False,
-            constraints_initial=dict(zip(parts.constraint_names, g0.tolist(), strict=True)),
-            constraints_final={},
-            scenario_costs_initial=s0.tolist(),
-            scenario_costs_final=[],
-            history=history,
-            starts=runs,
-            message="every start ended at a non-finite cost",
-        )
-    _, run, z, f, g, sc = best
-    _, _, violated0 = judged(parts, z_nominal)
-    if feasible0 and (not run["feasible"] or float(f[0]) > float(f0[0])):
-        # a tuned result is never worse than a feasible start: no start found a feasible
-        # point below the nominal cost, so the nominal start is the result
-        run = {
-            **run,
-            "feasible": True,
-            "cost": float(f0[0]),
-            "picked": "nominal start (no feasible iterate of any start was better)",
-            "picked_iter": -1,
-        }
-        z, f, g, sc = z_nominal, f0, g0, s0
-    values, limits, violated = judged(parts, z, fast_nlp)
-    improved = (not feasible0) or float(f[0]) <= float(f0[0]) + 1e-12
+        picked = f"best feasible iterate ({progress.best_k})"
+        picked_iter = progress.best_k
+    run = {
+        "start": k,
+        "start_from": label,
+        "status": st["return_status"],
+        "iterations": int(st["iter_count"]),
+        "cost": float(f[0]),
+        "feasible": feasible,
+        "z": z.tolist(),
+        "picked": picked,
+        "picked_iter": int(picked_iter),
+    }
+    return run, z, f, g, sc
+
+
+def _verdict(
+    run: dict[str, Any], feasible0: bool, no_worse: bool, violated: list
+) -> tuple[bool, bool, str]:
+    """(success, converged, message) of the picked run: success needs a usable status, a
+    feasible result and, from a feasible start, no worse a cost."""
+    improved = (not feasible0) or no_worse
     kept_start = run["picked"].startswith("nominal start")
     converged = run["status"] in SUCCESS_STATUSES
     usable_status = converged or run["status"] in LIMIT_STATUSES or kept_start
@@ -502,31 +618,4 @@ def solve(
         msg = f"feasible ({than}), but not converged ({run['status']})"
     if run["picked"] != "last iterate" and not kept_start:
         msg = (msg + "; " if msg else "") + f"result is Ipopt's {run['picked']}"
-    return TuningResult(
-        controller=problem.controller.name,
-        status=run["status"],
-        success=bool(success),
-        converged=bool(converged),
-        cost_initial=float(f0[0]),
-        cost_final=float(f[0]),
-        iterations=run["iterations"],
-        wall_s=wall,
-        gains=problem.gains_of(z),
-        start_gains=problem.gains_of(z_nominal),
-        decisions=[d.name for d in problem.decisions],
-        z=z.tolist(),
-        feasible_initial=feasible0,
-        feasible_final=run["feasible"],
-        constraints_initial=dict(zip(parts.constraint_names, g0.tolist(), strict=True)),
-        constraints_final=dict(zip(parts.constraint_names, g.tolist(), strict=True)),
-        scenario_costs_initial=s0.tolist(),
-        scenario_costs_final=sc.tolist(),
-        history=history,
-        starts=runs,
-        message=msg,
-        values_final=values,
-        limits=limits,
-        violated=violated,
-        violated_initial=violated0,
-        binding=binding_constraints(parts, g),
-    )
+    return bool(success), bool(converged), msg
