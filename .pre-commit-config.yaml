@@ -19,4 +19,4 @@ repos:
         entry: python -m pytest -q tests/test_api_quality.py
         language: system
         pass_filenames: false
-        files: ^(suspension_study/|models/(registry|roads|metrics)\.py|optimizers/(costs|result|constraints)\.py|study/(scenarios|plugins|linear_analysis|export_run|sweep|force_tracking|identification|tradeoff)\.py|pyproject\.toml)
+        files: ^(suspension_study/|models/(registry|roads|metrics)\.py|optimizers/(costs|result|constraints)\.py|study/(scenarios|plugins|linear_analysis|optimize_run|export/run|sweep|force_tracking|identification|tradeoff)\.py|pyproject\.toml)

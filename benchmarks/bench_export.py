@@ -1,7 +1,7 @@
 """Cost of one control step of every controller: exported C vs CasADi, with and without Python.
 
 For each of skyhook, lqr, af and af-afc (nominal gains, or a gains file): record a run on the
-sine road, export the step as C (``study.export``), compile it with the system C compiler,
+sine road, export the step as C (``study.export.codegen``), compile it with the system C compiler,
 check it against the Python controller (1e-12 relative, learning included) and time it
 (median ns per step over repeated passes of the compiled test program). Compared, side by
 side in one run:
@@ -39,8 +39,8 @@ import casadi as ca
 import numpy as np
 from suspension_study.models import registry
 from suspension_study.models.catalog import make_loop
-from suspension_study.study import export as ex
 from suspension_study.study.config import load_gains_file, load_params
+from suspension_study.study.export import codegen as ex
 
 
 def vm_ns_per_step(fun: ca.Function, x0: np.ndarray, y: np.ndarray, ref: np.ndarray, repeats: int):

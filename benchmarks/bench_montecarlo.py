@@ -74,7 +74,7 @@ def per_sample(loop, P, g, G=None):
     return [ev.linearised_stability(loop, P[i], g if G is None else G[i]) for i in range(len(P))]
 
 ev.linearised_stability_batch = per_sample
-from suspension_study.study.entry import main
+from suspension_study.study.cli.entry import main
 sys.exit(main(sys.argv[1:]))
 """
 

@@ -231,7 +231,7 @@ def _cli_time(python: str, env: dict, label: str) -> None:
         cmd = [
             python,
             "-c",
-            "from suspension_study.study.entry import main; raise SystemExit(main())",
+            "from suspension_study.study.cli.entry import main; raise SystemExit(main())",
             "optimize",
             "--controller",
             "all",

@@ -89,7 +89,7 @@ class PdfJob:
     """
 
     def __init__(self) -> None:
-        from suspension_study.study import forking
+        from suspension_study.study.infra import forking
 
         self._document: str | None = None
         self._child = forking.Child(_serve) if forking.can_fork() else None

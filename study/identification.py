@@ -19,7 +19,7 @@ from suspension_study.optimizers.identify import (
     identify,
 )
 from suspension_study.study.errors import RunFailed, UserError
-from suspension_study.study.records import load_record
+from suspension_study.study.infra.records import load_record
 from suspension_study.study.runs import RunSettings
 
 

@@ -5,7 +5,7 @@
 ``history.csv``, ``pareto.csv``, ``manifest.json``, ``gains.toml`` merged with the folder's
 earlier sections and ``sections.json`` (the run and result of every section). A run in which
 a controller failed never replaces an earlier run's files: its record goes to ``failed/``.
-The command-line shell (:mod:`study.cmd_optimize`) parses, calls this and prints.
+The command-line shell (:mod:`study.cli.cmd_optimize`) parses, calls this and prints.
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ from typing import Any
 import pandas as pd
 import tomli_w
 from suspension_study.optimizers.result import TuningResult
-from suspension_study.study import gainsfile
-from suspension_study.study.output import OutputDir, versions, write_json
+from suspension_study.study.infra import gainsfile
+from suspension_study.study.infra.output import OutputDir, versions, write_json
 from suspension_study.study.runs import RunSettings
 from suspension_study.study.tuning import SolverOptions, TuningConfig, tune_many
 
@@ -135,8 +135,11 @@ class OptimizeRun:
         }
 
     def to_pandas(self) -> pd.DataFrame:
-        """One row per controller: status, iterations, wall time (s), costs (1 = passive),
-        whether the start met the limits, success and the margins' verdict."""
+        """One row per controller.
+
+        Columns: status, iterations, wall_s (s), cost_initial and cost_final (1 = passive),
+        feasible_initial (the start met the limits), success and margins (the verdict).
+        """
         return pd.DataFrame(
             [
                 {
@@ -334,7 +337,7 @@ def run_optimize(
     spec : OptimizeSpec
         What to tune and how.
     target : path
-        The output folder (checked by :class:`study.output.OutputDir` before any tuning).
+        The output folder (checked by :class:`study.infra.output.OutputDir` before any tuning).
     on_start : callable, optional
         Called once the folder is claimed, before the first tuning.
     on_result : callable, optional

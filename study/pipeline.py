@@ -54,7 +54,7 @@ from suspension_study.models.parameters import PARAMETER_SETS
 from suspension_study.study import eta, plugins
 from suspension_study.study.config import load_gains_file, load_params
 from suspension_study.study.errors import RunFailed, UserError
-from suspension_study.study.output import claim_out, discard_folder, versions, write_json
+from suspension_study.study.infra.output import claim_out, discard_folder, versions, write_json
 from suspension_study.study.report_builder import (
     build_report,
     git_commit,

@@ -4,7 +4,7 @@ Reads only files (:mod:`reports.loader`), never simulates. Says which sections h
 results and which command would produce them, in the terminal and in the report. Refuses
 a folder without results and one whose results come from different parameter sets. Both
 files are written to temporary names and renamed into place only when both are complete
-(:func:`study.output.write_atomically`), so a report is never replaced by a half-written one.
+(:func:`study.infra.output.write_atomically`), so a report is never replaced by a half-written one.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from suspension_study.reports.html import SECTIONS, Missing, ReportContext
 from suspension_study.reports.html.document import build_documents
 from suspension_study.reports.loader import Study, load_study
 from suspension_study.study.errors import RunFailed, UserError
-from suspension_study.study.output import (
+from suspension_study.study.infra.output import (
     claim_out,
     claim_out_file,
     versions,
@@ -429,7 +429,7 @@ class _ViewsInBackground(dict):
 
     def __init__(self, study: Study) -> None:
         super().__init__()
-        from suspension_study.study import forking
+        from suspension_study.study.infra import forking
         from suspension_study.study.report_data import views_cached
 
         self._study = study

@@ -54,8 +54,8 @@ from suspension_study.optimizers.ipopt import solve
 from suspension_study.optimizers.margins import margin_verdict
 from suspension_study.optimizers.problem import Bound, Limits
 from suspension_study.optimizers.result import TuningResult
-from suspension_study.study import signals
 from suspension_study.study.errors import RunFailed, UserError
+from suspension_study.study.infra import signals
 from suspension_study.study.runs import (
     RunSettings,
     build_road,
@@ -1312,7 +1312,7 @@ def write_results(result: TradeoffResult, folder: str | Path) -> pd.DataFrame:
     and ``fronts.json`` (the spec, the grids, the headline, the column descriptions and
     every point).
     """
-    from suspension_study.study.output import atomic_paths, write_json
+    from suspension_study.study.infra.output import atomic_paths, write_json
 
     folder = Path(folder)
     df = result.to_pandas()
@@ -1394,8 +1394,8 @@ POINT_PATTERN = "points/*.json"
 
 
 def _prepare(folder: Path, identity: dict[str, Any], resume: bool, force: bool = False) -> None:
-    """Claim ``folder`` (:func:`study.output.claim_out`) and write or check ``run.json``."""
-    from suspension_study.study.output import claim_out, write_json
+    """Claim ``folder`` (:func:`study.infra.output.claim_out`) and write or check ``run.json``."""
+    from suspension_study.study.infra.output import claim_out, write_json
 
     run_file = folder / "run.json"
     digest = _hash(identity)
@@ -1441,7 +1441,7 @@ def _differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
 
 
 def _save(folder: Path, point: dict[str, Any]) -> None:
-    from suspension_study.study.output import write_json
+    from suspension_study.study.infra.output import write_json
 
     write_json(_point_file(folder, point["controller"], point["front"], point["index"]), point)
 

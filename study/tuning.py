@@ -30,9 +30,10 @@ from suspension_study.optimizers.problem import (
     check_limits,
 )
 from suspension_study.optimizers.result import TuningResult
-from suspension_study.study import plugins, signals
+from suspension_study.study import plugins
 from suspension_study.study.config import _read_toml
 from suspension_study.study.errors import RunFailed, UserError
+from suspension_study.study.infra import signals
 from suspension_study.study.runs import RunSettings, build_road, run_controller
 from suspension_study.study.scenarios import tuning_scenarios
 
@@ -659,7 +660,7 @@ def _quiet_worker() -> None:
     """
     import signal as _signal
 
-    from suspension_study.study.forking import end_with_parent
+    from suspension_study.study.infra.forking import end_with_parent
 
     _signal.set_wakeup_fd(-1)
     for sig in (_signal.SIGINT, _signal.SIGTERM):

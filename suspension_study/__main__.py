@@ -2,6 +2,6 @@
 
 import sys
 
-from suspension_study.study.entry import main
+from suspension_study.study.cli.entry import main
 
 sys.exit(main())

@@ -42,12 +42,12 @@ from suspension_study.models.simulator import SimResult
 from suspension_study.optimizers.result import TuningResult
 from suspension_study.study import force_tracking as _force_tracking
 from suspension_study.study import identification as _identification
-from suspension_study.study import userfiles as _files
 from suspension_study.study.config import load_params as _load_params
 from suspension_study.study.errors import UserError
-from suspension_study.study.export_run import ExportResult, ExportSpec, export_controller
+from suspension_study.study.export.run import ExportResult, ExportSpec, export_controller
 from suspension_study.study.force_tracking import ForceTracking, ForceTrackingSpec
 from suspension_study.study.identification import Identification, IdentifySpec
+from suspension_study.study.infra import userfiles as _files
 from suspension_study.study.linear_analysis import LinearSpec, LinearStudy, run_linear
 from suspension_study.study.montecarlo import MonteCarloResult, MonteCarloSpec, run_montecarlo
 from suspension_study.study.montecarlo.backends import SCHEDULER_TIMEOUT

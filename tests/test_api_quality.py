@@ -36,7 +36,8 @@ API_FILES = (
     "study/scenarios.py",
     "study/plugins.py",
     "study/linear_analysis.py",
-    "study/export_run.py",
+    "study/export/run.py",
+    "study/optimize_run.py",
     "study/sweep.py",
     "study/force_tracking.py",
     "study/identification.py",
@@ -123,7 +124,7 @@ def test_pre_commit_hooks_run_the_projects_checks():
     assert api["entry"].split()[-1] == "tests/test_api_quality.py"
     for f in API_FILES:
         assert re.search(api["files"], f), f"the api-quality hook misses {f}"
-    assert not re.search(api["files"], "study/cmd_simulate.py")
+    assert not re.search(api["files"], "study/cli/cmd_simulate.py")
 
 
 def test_ci_runs_exactly_the_readmes_test_command_with_both_tiers():

@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from suspension_study.study.cli import main
-from suspension_study.study.output import MARKER, claim_out
+from suspension_study.study.infra.output import MARKER, claim_out
 
 TIMESERIES_COLUMNS = (
     "t",
@@ -417,7 +417,7 @@ def test_failed_commands_keep_the_users_files(tmp_path: Path) -> None:
 
 # ------------------------------------------------------------------ the CLI as a thin shell
 
-STUDY = Path(__file__).resolve().parents[1] / "study"
+STUDY = Path(__file__).resolve().parents[1] / "study" / "cli"
 #: Command modules that are thin shells over suspension_study.api (cmd_report, cmd_results
 #: and cmd_run call the study layer's own entry points: build_report, write_results,
 #: run_study).
@@ -469,7 +469,7 @@ def test_the_shell_commands_call_the_public_api() -> None:
         "suspension_study.models.linearize.linearise",
         "suspension_study.study.montecarlo.run_montecarlo",
         "suspension_study.study.linear_analysis.run_linear",
-        "suspension_study.study.export_run.export_controller",
+        "suspension_study.study.export.run.export_controller",
         "suspension_study.study.sweep.run_sweep",
         "suspension_study.study.force_tracking.run_force_tracking",
         "suspension_study.optimizers.identify.identify",
@@ -486,7 +486,8 @@ def test_the_shell_commands_call_the_public_api() -> None:
 
 def test_one_subcommand_parser_is_the_full_parsers_subparser():
     """A command line naming a subcommand is parsed by a parser holding that subcommand alone
-    (study/cli.py imports its module only): its help and its defaults are the full parser's."""
+    (study/cli/__init__.py imports its module only): its help and its defaults are the full
+    parser's."""
     from suspension_study.study import cli
 
     full = cli.subcommands()
@@ -502,11 +503,11 @@ def test_study_report_does_not_load_the_other_commands():
     code = (
         "import sys; from suspension_study.study import cli; "
         "cli._parser_for(['report', '--from', 'x']); "
-        "print(sorted(m for m in sys.modules if m.startswith('suspension_study.study.cmd_'))); "
+        "print(sorted(m for m in sys.modules if m.startswith('suspension_study.study.cli.cmd_'))); "
         "print('suspension_study.api' in sys.modules, 'control' in sys.modules)"
     )
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True
     ).stdout.split("\n")
-    assert out[0] == "['suspension_study.study.cmd_report']", out
+    assert out[0] == "['suspension_study.study.cli.cmd_report']", out
     assert out[1] == "False False", out

@@ -18,7 +18,7 @@ import pandas as pd
 import pytest
 from suspension_study.models import registry
 from suspension_study.study.cli import main
-from suspension_study.study.tables import UNITS, with_unit
+from suspension_study.study.infra.tables import UNITS, with_unit
 
 import suspension_study as ss
 
@@ -43,7 +43,7 @@ def test_every_metric_a_command_prints_has_a_unit():
     run = ss.simulate("skyhook", ss.RoadSpec("bump", duration=0.6), settings=ss.settings())
     missing = sorted(set(run.metrics) - set(UNITS))
     assert not missing, missing
-    from suspension_study.study.tables import metrics_table
+    from suspension_study.study.infra.tables import metrics_table
 
     rows = metrics_table(run.metrics).splitlines()[2:]
     for line in rows:
@@ -56,7 +56,7 @@ def test_every_metric_a_command_prints_has_a_unit():
 
 def test_compare_optimize_linear_sweep_montecarlo_tables_have_units():
     from suspension_study.optimizers.result import TuningResult
-    from suspension_study.study import cmd_compare, cmd_linear, cmd_optimize, cmd_sweep
+    from suspension_study.study.cli import cmd_compare, cmd_linear, cmd_optimize, cmd_sweep
     from suspension_study.study.montecarlo.run import summary_text
 
     m = {k: 1.0 for k in cmd_compare.SHOWN}
@@ -98,7 +98,7 @@ def test_compare_optimize_linear_sweep_montecarlo_tables_have_units():
 
 
 def test_optimize_summary_names_the_cost_it_used():
-    from suspension_study.study.cmd_optimize import cost_sentence
+    from suspension_study.study.cli.cmd_optimize import cost_sentence
     from suspension_study.study.tuning import TuningConfig
 
     text = cost_sentence(TuningConfig(cost="iso2631_awk"))

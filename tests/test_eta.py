@@ -25,7 +25,7 @@ import pandas as pd
 import pytest
 from suspension_study.study import eta, pipeline
 from suspension_study.study.cli import main, parse_step
-from suspension_study.study.output import OutputDir
+from suspension_study.study.infra.output import OutputDir
 
 
 def test_history_round_trip_scales_by_size(tmp_path):

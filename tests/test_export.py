@@ -21,8 +21,8 @@ import pytest
 from suspension_study.models import fuzzy
 from suspension_study.models.catalog import make_controller
 from suspension_study.models.parameters import get_params
-from suspension_study.study import export as ex
 from suspension_study.study.cli import main
+from suspension_study.study.export import codegen as ex
 
 CONTROLLERS = ("lqr", "skyhook", "hinf", "lqg", "af", "af-afc")
 STEPS = 300  # 0.3 s at 1 kHz: three road periods, enough for the learning to move

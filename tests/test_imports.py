@@ -7,8 +7,8 @@ and the layers below it, never one above. The layers, by folder:
 
 - ``models/`` (0), ``optimizers/`` (1), ``study/`` (2), ``reports/`` (3);
 - the API (4): the ``suspension_study/`` package files (``api.py``, the package front);
-- the command line (5): ``study/cmd_*.py``, ``study/cli*.py``, ``study/entry.py`` and
-  ``suspension_study/__main__.py``.
+- the command line (5): ``study/cli/`` (the parser, ``entry.py``, the ``cmd_*.py`` shells)
+  and ``suspension_study/__main__.py``.
 
 Importing the bare package (``import suspension_study``, for its version or its path) counts
 as no layer: its front is lazy, and every import of a submodule imports it anyway.
@@ -62,9 +62,8 @@ def layer(module: str) -> str:
     parts = module.split(".")
     if module == "api.__main__":  # python -m suspension_study: the command line
         return "cli"
-    if parts[0] == "study" and len(parts) == 2:
-        if parts[1].startswith(("cmd_", "cli")) or parts[1] == "entry":
-            return "cli"
+    if parts[:2] == ["study", "cli"]:
+        return "cli"
     return parts[0] if parts[0] in RANK else "api"
 
 
@@ -144,7 +143,7 @@ def violations() -> dict[tuple[str, str], list[str]]:
         for line, target in imports(path):
             theirs = layer(target)
             wrong = RANK[theirs] > RANK[mine]
-            both_cmd = me.startswith("study.cmd_") and target.startswith("study.cmd_")
+            both_cmd = me.startswith("study.cli.cmd_") and target.startswith("study.cli.cmd_")
             if (wrong or both_cmd) and target != me:
                 where = f"{path.relative_to(REPO)}:{line}"
                 bad.setdefault((me, target), []).append(where)
@@ -153,11 +152,11 @@ def violations() -> dict[tuple[str, str], list[str]]:
 
 def test_the_scan_reads_every_kind_of_import():
     """The scan is live: it sees module-level, function-level, from- and relative imports."""
-    found = {t for _, t in imports(REPO / "study" / "cli.py")}
-    assert {"models.controllers", "study.signals", "study.plugins"} <= found
+    found = {t for _, t in imports(REPO / "study" / "cli" / "__init__.py")}
+    assert {"models.controllers", "study.infra.signals", "study.plugins"} <= found
     inner = {t for _, t in imports(REPO / "study" / "tuning.py")}
-    assert "study.forking" in inner  # imported inside a function
-    assert layer("study.cmd_compare") == "cli" and layer("study.pipeline") == "study"
+    assert "study.infra.forking" in inner  # imported inside a function
+    assert layer("study.cli.cmd_compare") == "cli" and layer("study.pipeline") == "study"
     assert layer("api.api") == "api" and layer(module_name(REPO / "models" / "roads.py")) == (
         "models"
     )
@@ -189,7 +188,9 @@ def test_imports_go_one_way():
 
 
 def test_no_command_module_imports_another():
-    for path in sorted((REPO / "study").glob("cmd_*.py")):
+    commands = sorted((REPO / "study" / "cli").glob("cmd_*.py"))
+    assert len(commands) >= 12
+    for path in commands:
         me = module_name(path)
-        others = {t for _, t in imports(path) if t.startswith("study.cmd_") and t != me}
+        others = {t for _, t in imports(path) if t.startswith("study.cli.cmd_") and t != me}
         assert not others, f"{me} imports {sorted(others)}"

@@ -22,7 +22,7 @@ from suspension_study.optimizers.problem import (
 )
 from suspension_study.optimizers.result import FEAS_TOL
 from suspension_study.study.cli import main
-from suspension_study.study.output import claim_out
+from suspension_study.study.infra.output import claim_out
 
 from tests import fdcheck
 

@@ -45,8 +45,9 @@ from suspension_study.optimizers.identify import (
     Record,
     interval_within,
 )
-from suspension_study.study import cli, output
+from suspension_study.study import cli
 from suspension_study.study.errors import UserError
+from suspension_study.study.infra import output
 from suspension_study.study.scenarios import SCENARIOS, register_scenario
 from suspension_study.study.sweep import SweepSpec
 

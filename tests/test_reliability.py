@@ -19,8 +19,9 @@ import time
 from pathlib import Path
 
 import pytest
-from suspension_study.study import cli, gainsfile, output
+from suspension_study.study import cli
 from suspension_study.study.errors import UserError
+from suspension_study.study.infra import gainsfile, output
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -422,7 +423,7 @@ def test_merge_under_the_lock_loses_no_section(tmp_path) -> None:
     script = """
 import sys, time, tomli_w
 from pathlib import Path
-from suspension_study.study import gainsfile
+from suspension_study.study.infra import gainsfile
 folder, name = Path(sys.argv[1]), sys.argv[2]
 ident = gainsfile.identity("paper", {}, 0.001)
 with gainsfile.FolderLock(folder.parent) as lock:

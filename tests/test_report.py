@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 from suspension_study.reports.html import SECTIONS
 from suspension_study.study.cli import main
-from suspension_study.study.output import MARKER
+from suspension_study.study.infra.output import MARKER
 
 CHROMIUM_FLAGS = (
     "--headless",

@@ -3,7 +3,7 @@ road table (:data:`models.roads.ROADS`).
 
 The expected strings of the built-in roads were produced by the code before the road's
 descriptions moved into the table (the if/elif chains on the road's name in
-``reports/html/common.py`` and ``study/cli_common.py``, commit eb8131a), run on the same
+``reports/html/common.py`` and ``study/cli/common.py``, commit eb8131a), run on the same
 settings; they pin that the move changed no text a report, a figure title or a table header
 shows for a built-in road. The comparison is exact: these are strings, nothing is rounded
 by the test. A road registered in the test (as a plugin does) gets its words and its kind
@@ -21,7 +21,7 @@ from suspension_study.models import roads
 from suspension_study.models.roads import ROADS, RoadError, make_road, register_road
 from suspension_study.reports.html.common import _short_road, road_label
 from suspension_study.reports.html.setup_section import lift_off_elsewhere
-from suspension_study.study.cli_common import road_options, road_settings, run_title
+from suspension_study.study.cli.common import road_options, road_settings, run_title
 
 #: (road, settings given) -> (report label, table header, figure title), from the old chains.
 BUILT_IN = [

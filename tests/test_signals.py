@@ -194,7 +194,7 @@ def test_a_worker_ends_when_its_parent_dies(tmp_path) -> None:
     mid-fork used to leave it, ends the child instead of orphaning it."""
     code = (
         "import os, time, multiprocessing as mp\n"
-        "from suspension_study.study.forking import end_with_parent\n"
+        "from suspension_study.study.infra.forking import end_with_parent\n"
         "def child():\n"
         "    end_with_parent()\n"
         "    os.close(1); os.close(2)  # not holding the test's pipes\n"

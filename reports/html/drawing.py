@@ -365,7 +365,7 @@ def _draw_here(out: list[Drawn], on_pngs: Callable[[list[Drawn]], None] | None) 
 
 def _worker(tasks: Any, results: Any) -> None:
     """Draw the figures named on ``tasks`` (PNG), then the SVGs of the ones it drew."""
-    from suspension_study.study.forking import child_signals
+    from suspension_study.study.infra.forking import child_signals
 
     child_signals()
 
@@ -385,7 +385,7 @@ def _draw_in_workers(
     import multiprocessing as mp
     import queue
 
-    from suspension_study.study import forking
+    from suspension_study.study.infra import forking
 
     ctx = mp.get_context("fork")
     tasks, results = ctx.Queue(), ctx.Queue()

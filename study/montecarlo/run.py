@@ -14,6 +14,8 @@ from suspension_study.models.metrics import METRIC_DESCRIPTIONS, POWER_METRIC_DE
 from suspension_study.models.parameters import PARAM_UNITS
 from suspension_study.models.sensors import SensorError, param_unit
 from suspension_study.study.errors import UserError
+from suspension_study.study.infra.output import OutputDir, write_json
+from suspension_study.study.infra.tables import format_table
 from suspension_study.study.montecarlo.backends import (
     SCHEDULER_TIMEOUT,
     Progress,
@@ -52,8 +54,6 @@ from suspension_study.study.montecarlo.storage import (
     prepare_out,
     write_chunk,
 )
-from suspension_study.study.output import OutputDir, write_json
-from suspension_study.study.tables import format_table
 
 
 @dataclass(frozen=True, eq=False)

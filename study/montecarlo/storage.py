@@ -10,6 +10,7 @@ from typing import Any
 
 import pandas as pd
 from suspension_study.study.errors import RunFailed, UserError
+from suspension_study.study.infra.output import atomic_paths, claim_out, write_json
 from suspension_study.study.montecarlo.evaluation import ChunkTask, _one_line
 from suspension_study.study.montecarlo.spec import (
     RUN_FORMAT,
@@ -17,7 +18,6 @@ from suspension_study.study.montecarlo.spec import (
     identity_differences,
     identity_hash,
 )
-from suspension_study.study.output import atomic_paths, claim_out, write_json
 
 #: The chunk files, relative to the run's folder (recorded in its marker as this tool's).
 CHUNK_PATTERN = "chunks/chunk-*.parquet"

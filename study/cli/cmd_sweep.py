@@ -23,16 +23,16 @@ import pandas as pd
 from suspension_study.models import registry
 from suspension_study.models.parameters import LIMIT_NAMES, LIMIT_UNITS, PARAM_NAMES, PARAM_UNITS
 from suspension_study.reports.figures import save
-from suspension_study.study.cli_common import (
+from suspension_study.study.cli.common import (
     out_options,
     road_options,
     road_settings,
     settings_from_args,
 )
 from suspension_study.study.errors import UserError
-from suspension_study.study.output import OutputDir, write_json
+from suspension_study.study.infra.output import OutputDir, write_json
+from suspension_study.study.infra.tables import format_table, with_unit
 from suspension_study.study.sweep import COLUMNS, SweepSpec, check_param
-from suspension_study.study.tables import format_table, with_unit
 
 from suspension_study import api
 

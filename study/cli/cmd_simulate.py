@@ -6,15 +6,15 @@ import argparse
 
 from suspension_study.models import registry
 from suspension_study.reports.figures import response_figure, save
-from suspension_study.study.cli_common import (
+from suspension_study.study.cli.common import (
     out_options,
     road_from_args,
     road_options,
     run_title,
     settings_from_args,
 )
-from suspension_study.study.output import OutputDir, write_json
-from suspension_study.study.tables import metrics_table
+from suspension_study.study.infra.output import OutputDir, write_json
+from suspension_study.study.infra.tables import metrics_table
 
 from suspension_study import api
 

@@ -2,7 +2,7 @@
 
 The orchestration of ``study export`` on plain data: :class:`ExportSpec` in, the files in an
 output folder and an :class:`ExportResult` out. The code generation, the recorded run, the
-C test program and the timing are in :mod:`study.export`.
+C test program and the timing are in :mod:`study.export.codegen`.
 """
 
 from __future__ import annotations
@@ -17,10 +17,10 @@ from suspension_study.models import registry
 from suspension_study.models.catalog import make_loop
 from suspension_study.models.controllers import ControllerError
 from suspension_study.models.simulator import SimulationError
-from suspension_study.study import export as ex
 from suspension_study.study.config import gains_file_meta
 from suspension_study.study.errors import RunFailed, UserError
-from suspension_study.study.output import OutputDir, write_json
+from suspension_study.study.export import codegen as ex
+from suspension_study.study.infra.output import OutputDir, write_json
 from suspension_study.study.runs import RunSettings
 
 #: Default length of the recorded run, control periods.
@@ -145,7 +145,7 @@ def export_controller(
     Writes ``<stem>.c/.h``, ``test_<stem>.c``, inputs.csv, reference.csv, README.md,
     cost.json and manifest.json. With a C compiler (and ``spec.compile``) the test program is
     compiled and run: its outputs must equal the CasADi controller's to
-    :data:`study.export.TOLERANCE` relative.
+    :data:`study.export.codegen.TOLERANCE` relative.
 
     Parameters
     ----------

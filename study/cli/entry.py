@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import sys
 
-from suspension_study.study import signals
+from suspension_study.study.infra import signals
 
 
 def main(argv: list[str] | None = None) -> int:

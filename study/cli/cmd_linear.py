@@ -17,7 +17,7 @@ from suspension_study.models.roads import road_names
 from suspension_study.reports.figures import save
 from suspension_study.reports.linear_figures import bode_figure, pole_figure
 from suspension_study.reports.phrases import operating_point_text
-from suspension_study.study.cli_common import (
+from suspension_study.study.cli.common import (
     bounded_int,
     check_samples,
     out_options,
@@ -25,9 +25,9 @@ from suspension_study.study.cli_common import (
     settings_from_args,
 )
 from suspension_study.study.errors import UserError
+from suspension_study.study.infra.output import OutputDir, write_json
+from suspension_study.study.infra.tables import format_table
 from suspension_study.study.linear_analysis import LinearSpec, frequency_grid
-from suspension_study.study.output import OutputDir, write_json
-from suspension_study.study.tables import format_table
 
 from suspension_study import api
 

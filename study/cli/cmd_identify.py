@@ -21,7 +21,7 @@ from suspension_study.optimizers.identify import (
 )
 from suspension_study.reports.figures import save
 from suspension_study.reports.identify_figures import fit_figure, residual_figure
-from suspension_study.study.cli_common import (
+from suspension_study.study.cli.common import (
     out_options,
     positive_float,
     positive_int,
@@ -29,8 +29,8 @@ from suspension_study.study.cli_common import (
 )
 from suspension_study.study.errors import UserError
 from suspension_study.study.identification import IdentifySpec, check_fit
-from suspension_study.study.output import OutputDir, write_json
-from suspension_study.study.tables import format_table
+from suspension_study.study.infra.output import OutputDir, write_json
+from suspension_study.study.infra.tables import format_table
 
 from suspension_study import api
 

@@ -10,7 +10,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from suspension_study.study.cli_common import positive_float, positive_int
+from suspension_study.study.cli.common import positive_float, positive_int
 from suspension_study.study.pipeline import Executor, StudySpec, run_study
 
 

@@ -5,15 +5,15 @@ from __future__ import annotations
 import argparse
 
 from suspension_study.models import registry
-from suspension_study.study import export as ex
-from suspension_study.study.cli_common import (
+from suspension_study.study.cli.common import (
     MAX_RUN_SAMPLES,
     bounded_int,
     nonneg_float,
     out_options,
     settings_from_args,
 )
-from suspension_study.study.export_run import DEFAULT_STEPS, ExportSpec
+from suspension_study.study.export import codegen as ex
+from suspension_study.study.export.run import DEFAULT_STEPS, ExportSpec
 
 from suspension_study import api
 

@@ -13,7 +13,7 @@ from suspension_study.models import registry
 from suspension_study.optimizers.costs import COSTS, cost_names
 from suspension_study.optimizers.problem import LIMIT_KINDS
 from suspension_study.optimizers.result import TuningResult
-from suspension_study.study.cli_common import (
+from suspension_study.study.cli.common import (
     bounded_int,
     check_samples,
     out_options,
@@ -23,8 +23,8 @@ from suspension_study.study.cli_common import (
     settings_from_args,
 )
 from suspension_study.study.errors import UserError
+from suspension_study.study.infra.tables import format_table
 from suspension_study.study.optimize_run import FAILED_FOLDER, OptimizeRun, OptimizeSpec
-from suspension_study.study.tables import format_table
 from suspension_study.study.tuning import (
     DEFAULT_MARGIN_PLANTS,
     SolverOptions,

@@ -27,7 +27,7 @@ from suspension_study.models.sensors import SensorSet
 from suspension_study.optimizers.problem import Limits
 from suspension_study.study.config import gains_file_meta, load_gains_file
 from suspension_study.study.errors import UserError
-from suspension_study.study.output import versions, write_atomically
+from suspension_study.study.infra.output import versions, write_atomically
 from suspension_study.study.tuning import TuningConfig
 
 

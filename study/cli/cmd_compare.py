@@ -9,7 +9,7 @@ import argparse
 
 from suspension_study.models import registry
 from suspension_study.reports.figures import mass_figure, response_figure, save
-from suspension_study.study.cli_common import (
+from suspension_study.study.cli.common import (
     out_options,
     road_from_args,
     road_options,
@@ -17,8 +17,8 @@ from suspension_study.study.cli_common import (
     settings_from_args,
 )
 from suspension_study.study.errors import UserError
-from suspension_study.study.output import OutputDir, write_json
-from suspension_study.study.tables import format_table, with_unit
+from suspension_study.study.infra.output import OutputDir, write_json
+from suspension_study.study.infra.tables import format_table, with_unit
 
 from suspension_study import api
 

@@ -4,7 +4,7 @@
 raises :class:`Interrupted` (a ``KeyboardInterrupt``) in the main thread. Code that runs
 where an exception can be swallowed (CasADi's Ipopt, which turns an exception raised inside
 its callbacks into a solver status) asks :func:`requested` instead; :class:`OutputDir
-<study.output.OutputDir>` refuses to move a run into place once a signal was received, so a
+<study.infra.output.OutputDir>` refuses to move a run into place once a signal was received, so a
 swallowed interrupt can never publish a half-finished run.
 
 A Python signal handler only runs between bytecodes, and some C calls take many seconds

@@ -26,8 +26,9 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from suspension_study.study import plugins, signals
+from suspension_study.study import plugins
 from suspension_study.study.errors import UserError
+from suspension_study.study.infra import signals
 
 _PACKAGES = (
     "suspension-study",

@@ -10,7 +10,7 @@ import os
 import sys
 
 from suspension_study.models import registry
-from suspension_study.study.cli_common import (
+from suspension_study.study.cli.common import (
     check_samples,
     out_options,
     positive_float,

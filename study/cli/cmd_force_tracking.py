@@ -5,15 +5,15 @@ from __future__ import annotations
 import argparse
 
 from suspension_study.reports.figures import force_tracking_figure, save
-from suspension_study.study.cli_common import (
+from suspension_study.study.cli.common import (
     check_samples,
     out_options,
     positive_float,
     settings_from_args,
 )
 from suspension_study.study.force_tracking import ForceTrackingSpec
-from suspension_study.study.output import OutputDir, write_json
-from suspension_study.study.tables import format_table
+from suspension_study.study.infra.output import OutputDir, write_json
+from suspension_study.study.infra.tables import format_table
 
 from suspension_study import api
 

@@ -51,7 +51,7 @@ from suspension_study.models.simulator import SimResult, simulate
 from suspension_study.study.errors import UserError
 
 #: Template of the C test program (``$stem``, ``$macro``, ``$out_names`` filled in).
-TEST_PROGRAM = "export_test_program.c"
+TEST_PROGRAM = "test_program.c"
 
 #: Largest relative deviation of the C outputs from the Python/CasADi controller allowed.
 TOLERANCE = 1e-12
@@ -514,7 +514,7 @@ def generate_c(exp: ExportedController, folder: Path, avoid_stack: bool = True) 
 def test_program_text(exp: ExportedController) -> str:
     """C source of ``test_<stem>.c``: replay an input table, check, time (median ns/step).
 
-    The program is the template ``export_test_program.c`` (next to this module) with the
+    The program is the template ``test_program.c`` (next to this module) with the
     controller's stem, macro prefix and output names filled in.
     """
     names = ",\n  ".join(f'"{n}"' for n in exp.output_names)

@@ -22,13 +22,14 @@ from suspension_study.models.controllers import ControllerError
 from suspension_study.models.parameters import ParameterError
 from suspension_study.models.roads import RoadError
 from suspension_study.models.sensors import SensorError
-from suspension_study.study import plugins, signals
-from suspension_study.study.cli_common import common_options
+from suspension_study.study import plugins
+from suspension_study.study.cli.common import common_options
 from suspension_study.study.errors import RunFailed, UserError, describe_os_error
+from suspension_study.study.infra import signals
 
 import suspension_study
 
-#: Subcommand -> its module in suspension_study.study (each has ``register(subparsers,
+#: Subcommand -> its module in suspension_study.study.cli (each has ``register(subparsers,
 #: parents)``), in the order ``study --help`` lists them.
 COMMANDS: dict[str, str] = {
     "simulate": "cmd_simulate",
@@ -49,7 +50,7 @@ COMMANDS: dict[str, str] = {
 
 def command_module(name: str) -> ModuleType:
     """The module of subcommand ``name`` (imported now)."""
-    return importlib.import_module(f"suspension_study.study.{COMMANDS[name]}")
+    return importlib.import_module(f"suspension_study.study.cli.{COMMANDS[name]}")
 
 
 class _Parser(argparse.ArgumentParser):

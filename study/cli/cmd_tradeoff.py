@@ -16,15 +16,15 @@ from pathlib import Path
 from suspension_study.models import registry
 from suspension_study.reports.figures import save
 from suspension_study.reports.tradeoff_figures import ablation_figure, fronts_figure
-from suspension_study.study.cli_common import (
+from suspension_study.study.cli.common import (
     bounded_int,
     out_options,
     positive_float,
     settings_from_args,
 )
 from suspension_study.study.errors import UserError
-from suspension_study.study.output import versions, write_json
-from suspension_study.study.tables import format_table
+from suspension_study.study.infra.output import versions, write_json
+from suspension_study.study.infra.tables import format_table
 from suspension_study.study.tradeoff import COMFORT_METRICS, FRONTS, TradeoffSpec
 
 from suspension_study import api
