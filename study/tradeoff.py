@@ -1052,99 +1052,20 @@ def run_tradeoff(
     stored = _load_points(folder) if resume else {}
     ex = _Executor(workers, scheduler)
     points: dict[tuple[str, str, int], dict[str, Any]] = {}
+    saved = _Saver(folder, log)
     try:
-        anchors = {}
-        for c in spec.controllers:
-            key = (c, "anchor", 0)
-            if key in stored:
-                anchors[c] = stored[key]
-            else:
-                ex.submit(key, (spec, c, None, 0, None, None, None, None))
-        for key, point in ex.finished():
-            _save(folder, point)
-            anchors[key[0]] = point
-            log(_line(point))
+        anchors = _solve_anchors(ex, spec, stored, saved)
         points.update({(c, "anchor", 0): anchors[c] for c in spec.controllers})
-        # the tight end of each front: the front's quantity itself minimised
-        ends: dict[tuple[str, str], dict[str, Any]] = {}
-        for c in spec.controllers:
-            for f in spec.fronts:
-                key = (c, f, -1)
-                if key in stored:
-                    ends[(c, f)] = stored[key]
-                else:
-                    z0 = anchors[c].get("z") or None
-                    ex.submit(key, (spec, c, f, -1, None, z0, None, FRONTS[f].quantity))
-        for key, point in ex.finished():
-            _save(folder, point)
-            ends[(key[0], key[1])] = point
-            log(_line(point))
+        ends = _solve_ends(ex, spec, stored, saved, anchors)
         points.update({(c, f, -1): p for (c, f), p in ends.items()})
         grids = {f: epsilon_grid(spec, f, anchors, passive, ends) for f in spec.fronts}
-        chains = {}
-        for c in spec.controllers:
-            for f in spec.fronts:
-                chain = _Chain(c, f, grids[f], anchors[c], ends[(c, f)])
-                chain.points = {
-                    k[2]: v
-                    for k, v in stored.items()
-                    if k[0] == c and k[1] == f and 0 <= k[2] < len(grids[f])
-                    and _same_bound(v.get("epsilon"), grids[f][k[2]])
-                }  # fmt: skip
-                chains[(c, f)] = chain
+        chains = _chains(spec, grids, anchors, ends, stored)
         for chain in chains.values():
             _submit_next(ex, spec, chain)
         if spec.runs_ablation:
-            # each fixed weight starts from the anchor's design (feasible, tuned with H free)
-            anchor = anchors[ABLATION_CONTROLLER]
-            warm = dict(anchor["gains"]) if anchor["status"] == "ok" else None
-            for i, h in enumerate(spec.ablation):
-                key = (ABLATION_CONTROLLER, "ablation", i)
-                if key in stored:
-                    points[key] = stored[key]
-                else:
-                    held = {"H": float(h)}
-                    job = (spec, ABLATION_CONTROLLER, "ablation", i, None, None, held, None, warm)
-                    ex.submit(key, job)
-        for key, point in ex.finished():
-            c, f, k = key
-            if f == "ablation":
-                points[key] = point
-                _save(folder, point)
-                log(_line(point))
-                continue
-            chain = chains[(c, f)]
-            old = chain.points.get(k)
-            if old is None or _better(point, old):
-                chain.points[k] = point
-                _save(folder, point)
-            log(_line(point))
-            _submit_next(ex, spec, chain)
-        # an anchor that a point of its fronts beats (that point is feasible for the anchor's
-        # problem: the fronts only add a bound) is solved again from that point
-        for c in spec.controllers:
-            best = min(
-                (
-                    p
-                    for ch in chains.values()
-                    if ch.controller == c
-                    for p in ch.points.values()
-                    if p["status"] == "ok"
-                ),
-                key=lambda p: p["cost"],
-                default=None,
-            )
-            a = anchors[c]
-            if best is not None and (a["status"] != "ok" or best["cost"] < a["cost"] - 1e-9):
-                ex.submit((c, "anchor", 0), (spec, c, None, 0, None, best["z"], None, None))
-        for key, point in ex.finished():
-            if _better(point, anchors[key[0]]):
-                point["message"] = (
-                    f"{point['message']}; re-solved from a better point of its fronts"
-                ).strip("; ")
-                anchors[key[0]] = point
-                _save(folder, point)
-                log(_line(point))
+            points.update(_submit_ablation(ex, spec, stored, anchors[ABLATION_CONTROLLER]))
+        points.update(_walk_fronts(ex, spec, chains, saved))
+        _resolve_anchors(ex, spec, chains, anchors, saved)
         points.update({(c, "anchor", 0): anchors[c] for c in spec.controllers})
     except BaseException:
         ex.close(cancel=True)
@@ -1161,6 +1082,135 @@ def run_tradeoff(
     if spec.mc_samples:
         result = replace(result, intervals=scatter_intervals(result, spec.mc_samples))
     return replace(result, wall_s=time.perf_counter() - t0)
+
+
+@dataclass
+class _Saver:
+    """Writes a finished point to ``<folder>/points/`` and logs its line."""
+
+    folder: Path
+    log: Callable[[str], None]
+
+    def __call__(self, point: dict[str, Any]) -> None:
+        _save(self.folder, point)
+        self.log(_line(point))
+
+
+def _solve_anchors(ex: _Executor, spec: TradeoffSpec, stored: dict, saved: _Saver) -> dict:
+    """Each controller's anchor: the tuning at the default limits (stored ones kept)."""
+    anchors = {}
+    for c in spec.controllers:
+        key = (c, "anchor", 0)
+        if key in stored:
+            anchors[c] = stored[key]
+        else:
+            ex.submit(key, (spec, c, None, 0, None, None, None, None))
+    for key, point in ex.finished():
+        saved(point)
+        anchors[key[0]] = point
+    return anchors
+
+
+def _solve_ends(
+    ex: _Executor, spec: TradeoffSpec, stored: dict, saved: _Saver, anchors: dict
+) -> dict[tuple[str, str], dict[str, Any]]:
+    """The tight end of each front: the front's quantity itself minimised, from the anchor."""
+    ends: dict[tuple[str, str], dict[str, Any]] = {}
+    for c in spec.controllers:
+        for f in spec.fronts:
+            key = (c, f, -1)
+            if key in stored:
+                ends[(c, f)] = stored[key]
+            else:
+                z0 = anchors[c].get("z") or None
+                ex.submit(key, (spec, c, f, -1, None, z0, None, FRONTS[f].quantity))
+    for key, point in ex.finished():
+        saved(point)
+        ends[(key[0], key[1])] = point
+    return ends
+
+
+def _chains(
+    spec: TradeoffSpec, grids: dict, anchors: dict, ends: dict, stored: dict
+) -> dict[tuple[str, str], _Chain]:
+    """One warm-started chain per controller and front, holding the stored points of its
+    grid (a stored point of another grid is solved again)."""
+    chains = {}
+    for c in spec.controllers:
+        for f in spec.fronts:
+            chain = _Chain(c, f, grids[f], anchors[c], ends[(c, f)])
+            chain.points = {
+                k[2]: v
+                for k, v in stored.items()
+                if k[0] == c and k[1] == f and 0 <= k[2] < len(grids[f])
+                and _same_bound(v.get("epsilon"), grids[f][k[2]])
+            }  # fmt: skip
+            chains[(c, f)] = chain
+    return chains
+
+
+def _submit_ablation(ex: _Executor, spec: TradeoffSpec, stored: dict, anchor: dict) -> dict:
+    """Submit the AFC-weight ablation; returns its stored points. Each fixed weight starts
+    from the anchor's design (feasible, tuned with H free)."""
+    points = {}
+    warm = dict(anchor["gains"]) if anchor["status"] == "ok" else None
+    for i, h in enumerate(spec.ablation):
+        key = (ABLATION_CONTROLLER, "ablation", i)
+        if key in stored:
+            points[key] = stored[key]
+        else:
+            held = {"H": float(h)}
+            ex.submit(key, (spec, ABLATION_CONTROLLER, "ablation", i, None, None, held, None, warm))
+    return points
+
+
+def _walk_fronts(ex: _Executor, spec: TradeoffSpec, chains: dict, saved: _Saver) -> dict:
+    """Collect the chains' points (each finished point submits its chain's next) and the
+    ablation's; returns the ablation's points (the chains hold theirs)."""
+    points = {}
+    for key, point in ex.finished():
+        c, f, k = key
+        if f == "ablation":
+            points[key] = point
+            saved(point)
+            continue
+        chain = chains[(c, f)]
+        old = chain.points.get(k)
+        if old is None or _better(point, old):
+            chain.points[k] = point
+            _save(saved.folder, point)
+        saved.log(_line(point))
+        _submit_next(ex, spec, chain)
+    return points
+
+
+def _resolve_anchors(
+    ex: _Executor, spec: TradeoffSpec, chains: dict, anchors: dict, saved: _Saver
+) -> None:
+    """An anchor that a point of its fronts beats (that point is feasible for the anchor's
+    problem: the fronts only add a bound) is solved again from that point."""
+    for c in spec.controllers:
+        best = min(
+            (
+                p
+                for ch in chains.values()
+                if ch.controller == c
+                for p in ch.points.values()
+                if p["status"] == "ok"
+            ),
+            key=lambda p: p["cost"],
+            default=None,
+        )
+        a = anchors[c]
+        if best is not None and (a["status"] != "ok" or best["cost"] < a["cost"] - 1e-9):
+            ex.submit((c, "anchor", 0), (spec, c, None, 0, None, best["z"], None, None))
+    for key, point in ex.finished():
+        if _better(point, anchors[key[0]]):
+            point["message"] = (
+                f"{point['message']}; re-solved from a better point of its fronts"
+            ).strip("; ")
+            anchors[key[0]] = point
+            saved(point)
 
 
 def scatter_intervals(

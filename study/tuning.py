@@ -70,7 +70,9 @@ class TuningConfig:
     limits: Limits = field(default_factory=Limits)
 
 
-_LIMIT_KEYS = (
+#: Limits fields a config file's ``[limits]`` holds; the others are set by options
+#: (``--pareto``, ``--max-mean-power``) or are numerical settings.
+FILE_LIMITS = (
     "kind",
     "travel",
     "road_holding",
@@ -80,8 +82,8 @@ _LIMIT_KEYS = (
     "peak_allowance",
     "disk_margin",
     "min_damping",
-    "bounds",
 )
+_LIMIT_KEYS = (*FILE_LIMITS, "bounds")
 #: Limit keys of earlier versions: key -> what to write instead (a clear error, no guess).
 _RENAMED_LIMIT_KEYS = {
     "tyre_lift_off": "lift_off = true|false",
@@ -545,30 +547,9 @@ def tune_one(
         jit=settings.jit,
         should_stop=signals.requested,
     )
-    try:
-        if args.method == "powell":
-            res = solve_powell(
-                problem,
-                loop,
-                passive,
-                max_iter=args.max_iter,
-                max_time=args.max_time,
-                print_level=solve_kw["print_level"],
-            )
-        else:
-            with signals.deferred():  # Ipopt polls the flag: stops, then Interrupted is raised
-                res = solve(
-                    problem,
-                    loop,
-                    passive,
-                    starts=args.starts,
-                    log_file=_log(log_dir, name),
-                    extra_starts=named_starts,
-                    **solve_kw,
-                )
-    except TuningError as exc:
-        raise UserError(str(exc)) from None
+    res = _solve_nominal(problem, loop, passive, args, solve_kw, named_starts, _log(log_dir, name))
     extra: dict[str, Any] = {}
+    sets: tuple[PlantParams, ...] = ()
     if args.robust:
         sets = robust_params(settings.params, args.robust, args.seed, args.scatter)
         robust_problem = replace(
@@ -586,31 +567,96 @@ def tune_one(
                 log_file=_log(log_dir, f"{name}-robust"),
                 **solve_kw,
             )
-        designs = {"nominal": res.gains, "robust": robust.gains}
-        extra["robust"] = {
-            "k": len(sets),
-            "seed": args.seed,
-            "scatter": args.scatter or "Monte Carlo defaults",
-            "sampler": "lhs",
-            "plants": [q.as_dict() for q in sets],
-            "nominal_design": {"status": res.status, "success": res.success, "gains": res.gains},
-            "robust_design": {**robust.to_dict(), "history": None},
-            "side_by_side": {
-                d: {
-                    "cost_on_nominal": problem_cost(problem, loop, passive, gv),
-                    "cost_on_scatter_mean": problem_cost(robust_problem, loop, passive, gv),
-                }
-                for d, gv in designs.items()
-            },
-        }
-        for d, v in extra["robust"]["side_by_side"].items():
-            print(
-                f"   {name} {d} design: cost on nominal {v['cost_on_nominal']:.4f}, "
-                f"mean over the scatter {v['cost_on_scatter_mean']:.4f}"
-            )
+        extra["robust"] = _robust_record(
+            name, (problem, robust_problem), loop, passive, (res, robust), sets, args
+        )
         res = robust
     if args.pareto:
         extra["pareto"] = pareto_sweep(problem, loop, passive, res, args.pareto, solve_kw)
+    per_scenario = _scenario_metrics(name, scenarios, settings, res)
+    stability = _tuned_stability(loop, settings.params, res, cfg.limits, sets, margin_sets, args)
+    if extra:
+        stability = {**stability, "_extra": extra}
+    return res, per_scenario, stability
+
+
+def _solve_nominal(
+    problem: TuningProblem,
+    loop,
+    passive,
+    args: SolverOptions,
+    solve_kw: dict[str, Any],
+    named_starts: list,
+    log_file: Path | None,
+) -> TuningResult:
+    """The tuning at the nominal plant, by Ipopt (stopped by a signal) or Powell."""
+    try:
+        if args.method == "powell":
+            return solve_powell(
+                problem,
+                loop,
+                passive,
+                max_iter=args.max_iter,
+                max_time=args.max_time,
+                print_level=solve_kw["print_level"],
+            )
+        with signals.deferred():  # Ipopt polls the flag: stops, then Interrupted is raised
+            return solve(
+                problem,
+                loop,
+                passive,
+                starts=args.starts,
+                log_file=log_file,
+                extra_starts=named_starts,
+                **solve_kw,
+            )
+    except TuningError as exc:
+        raise UserError(str(exc)) from None
+
+
+def _robust_record(
+    name: str,
+    problems: tuple[TuningProblem, TuningProblem],
+    loop,
+    passive,
+    results: tuple[TuningResult, TuningResult],
+    sets: tuple[PlantParams, ...],
+    args: SolverOptions,
+) -> dict[str, Any]:
+    """The robust tuning's record: its plants, both designs and each one's cost on the
+    nominal plant and over the scatter (printed side by side)."""
+    problem, robust_problem = problems
+    res, robust = results
+    designs = {"nominal": res.gains, "robust": robust.gains}
+    record = {
+        "k": len(sets),
+        "seed": args.seed,
+        "scatter": args.scatter or "Monte Carlo defaults",
+        "sampler": "lhs",
+        "plants": [q.as_dict() for q in sets],
+        "nominal_design": {"status": res.status, "success": res.success, "gains": res.gains},
+        "robust_design": {**robust.to_dict(), "history": None},
+        "side_by_side": {
+            d: {
+                "cost_on_nominal": problem_cost(problem, loop, passive, gv),
+                "cost_on_scatter_mean": problem_cost(robust_problem, loop, passive, gv),
+            }
+            for d, gv in designs.items()
+        },
+    }
+    for d, v in record["side_by_side"].items():
+        print(
+            f"   {name} {d} design: cost on nominal {v['cost_on_nominal']:.4f}, "
+            f"mean over the scatter {v['cost_on_scatter_mean']:.4f}"
+        )
+    return record
+
+
+def _scenario_metrics(
+    name: str, scenarios: tuple[TuningScenario, ...], settings: RunSettings, res: TuningResult
+) -> dict[str, Any]:
+    """Per scenario: the metrics of passive and of the controller before and after tuning
+    (or the error of a run that failed)."""
     per_scenario: dict[str, Any] = {}
     for s in scenarios:
         before = RunSettings(**{**settings.__dict__, "gains": {name: res.start_gains}})
@@ -623,15 +669,28 @@ def tune_one(
             continue
         _, mp = run_controller("passive", s.road, settings)
         per_scenario[s.name] = {"passive": mp, "before": m0, "after": m1}
-    stability = stability_of(loop, settings.params, res.gains)
-    lim = cfg.limits
-    verdict = margin_verdict(loop, settings.params, res.gains, lim.disk_margin, lim.min_damping)
+    return per_scenario
+
+
+def _tuned_stability(
+    loop,
+    params: PlantParams,
+    res: TuningResult,
+    lim: Limits,
+    robust_sets: tuple[PlantParams, ...],
+    margin_sets: tuple[PlantParams, ...],
+    args: SolverOptions,
+) -> dict[str, Any]:
+    """The tuned loop's stability and margin verdict at the nominal plant, at the robust
+    tuning's plants and at the margin plants."""
+    stability = stability_of(loop, params, res.gains)
+    verdict = margin_verdict(loop, params, res.gains, lim.disk_margin, lim.min_damping)
     stability["margins"] = verdict.to_dict()
     stability["verdict"] = verdict.verdict
     stability["verdict_text"] = verdict.summary()
     if args.robust:
         stability["at_robust_plants"] = verdict_at_plants(
-            loop, sets, res.gains, lim.disk_margin, lim.min_damping
+            loop, robust_sets, res.gains, lim.disk_margin, lim.min_damping
         )
     if margin_sets:
         stability["margin_plants"] = {
@@ -644,9 +703,7 @@ def tune_one(
                 loop, margin_sets, res.gains, lim.disk_margin, lim.min_damping
             ),
         }
-    if extra:
-        stability = {**stability, "_extra": extra}
-    return res, per_scenario, stability
+    return stability
 
 
 def _quiet_worker() -> None:

@@ -57,6 +57,15 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
         "gains.toml keeps the sections of controllers not tuned now; a run that fails writes "
         "its record to --out/failed/ and leaves the rest unchanged.",
     )
+    _problem_options(p)
+    _limit_options(p)
+    _run_options(p)
+    out_options(p)
+    p.set_defaults(func=run)
+
+
+def _problem_options(p: argparse.ArgumentParser) -> None:
+    """What is tuned: the controller, its gains, the config file and the cost."""
     p.add_argument(
         "--controller",
         default="af-afc",
@@ -79,6 +88,10 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
         choices=cost_names(),
         help="cost: RMS body acceleration (default) or ISO 2631 Wk-weighted RMS",
     )
+
+
+def _limit_options(p: argparse.ArgumentParser) -> None:
+    """The limits the tuned design must meet."""
     p.add_argument(
         "--limits",
         choices=tuple(LIMIT_KINDS),
@@ -137,6 +150,10 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
         help="smallest damping ratio of the linearised closed-loop poles (default 0.1; "
         "0: no constraint)",
     )
+
+
+def _run_options(p: argparse.ArgumentParser) -> None:
+    """Scenario length, starts, Ipopt, robust and Pareto options, workers."""
     p.add_argument(
         "--duration",
         type=positive_float,
@@ -227,8 +244,6 @@ def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentPar
         "machine); the results do not depend on it",
     )
     p.add_argument("--quiet", action="store_true", help="no Ipopt iteration lines")
-    out_options(p)
-    p.set_defaults(func=run)
 
 
 def _margin_arg(upper: float):

@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+import pandas as pd
 from suspension_study.models import registry
 from suspension_study.reports.figures import save
 from suspension_study.reports.tradeoff_figures import ablation_figure, fronts_figure
@@ -25,6 +26,7 @@ from suspension_study.study.cli.common import (
 from suspension_study.study.errors import UserError
 from suspension_study.study.infra.output import versions, write_json
 from suspension_study.study.infra.tables import format_table
+from suspension_study.study.runs import RunSettings
 from suspension_study.study.tradeoff import COMFORT_METRICS, FRONTS, TradeoffSpec
 
 from suspension_study import api
@@ -179,16 +181,29 @@ def run(args: argparse.Namespace) -> int:
         force=args.force,
     )
     df = api.write_tradeoff(result, out)
-    comfort = "ISO 2631 a_w [m/s²]" if spec.cost == "iso2631_awk" else "RMS body acc. [m/s²]"
-    save(
-        fronts_figure(
-            df, comfort, f"{settings.params.name} parameters, ISO 8608 class C, {spec.duration:g} s"
-        ),
-        out / "fronts.png",
-    )
     ablation = result.ablation()
+    _figures(df, ablation, spec, out)
+    _manifest(args, settings, started, out)
+    print(_fronts_table(df, spec))
+    if not ablation.empty:
+        print("\nAFC-weight ablation (AF-AFC, H fixed, the other gains tuned at the nominal plant)")
+        print(_ablation_table(ablation, spec))
+    bad = df[df["status"].isin(("failed",))]
+    print(f"wrote {args.out}/ ({len(df)} points, {result.wall_s:.0f} s)")
+    return 1 if len(bad) else 0
+
+
+def _figures(df: pd.DataFrame, ablation: pd.DataFrame, spec: TradeoffSpec, out: Path) -> None:
+    """fronts.png and, with an ablation, ablation.png."""
+    comfort = "ISO 2631 a_w [m/s²]" if spec.cost == "iso2631_awk" else "RMS body acc. [m/s²]"
+    title = f"{spec.settings.params.name} parameters, ISO 8608 class C, {spec.duration:g} s"
+    save(fronts_figure(df, comfort, title), out / "fronts.png")
     if not ablation.empty:
         save(ablation_figure(ablation, comfort), out / "ablation.png")
+
+
+def _manifest(args: argparse.Namespace, settings: RunSettings, started: float, out: Path) -> None:
+    """manifest.json: the command, its arguments, the settings, the files and versions."""
     arguments = {k: v for k, v in vars(args).items() if k != "func" and not k.startswith("_")}
     write_json(
         out / "manifest.json",
@@ -212,6 +227,10 @@ def run(args: argparse.Namespace) -> int:
             "wall_s": round(time.time() - started, 3),
         },
     )
+
+
+def _fronts_table(df: pd.DataFrame, spec: TradeoffSpec) -> str:
+    """Every front point: status (dominated marked), comfort, rattle-space use, tyre load."""
     rows = []
     for _, r in df.iterrows():
         if r["front"] == "passive":
@@ -230,51 +249,42 @@ def run(args: argparse.Namespace) -> int:
                 r["verdict"],
             )
         )
-    print(
-        format_table(
-            (
-                "controller",
-                "front",
-                "point (index)",
-                "epsilon [1]",
-                "status",
-                f"{spec.cost} [m/s^2]",
-                "rattle-space use [1]",
-                "RMS dyn. tyre load / static [1]",
-                "margins",
-            ),
-            rows,
-        )
+    header = (
+        "controller",
+        "front",
+        "point (index)",
+        "epsilon [1]",
+        "status",
+        f"{spec.cost} [m/s^2]",
+        "rattle-space use [1]",
+        "RMS dyn. tyre load / static [1]",
+        "margins",
     )
-    if not ablation.empty:
-        rows = [
-            (
-                f"{r['H']:g}",
-                r["plant"],
-                f"{r['cost']:.4f}",
-                f"{r['comfort']:.4g}",
-                "yes" if r["feasible"] else f"no ({_first_names(r['violated'])})",
-                r["verdict"],
-            )
-            for _, r in ablation.iterrows()
-        ]
-        print("\nAFC-weight ablation (AF-AFC, H fixed, the other gains tuned at the nominal plant)")
-        print(
-            format_table(
-                (
-                    "H [1]",
-                    "plant",
-                    "cost [1, passive = 1]",
-                    f"{spec.cost} [m/s^2]",
-                    "meets the limits",
-                    "margins",
-                ),
-                rows,
-            )
+    return format_table(header, rows)
+
+
+def _ablation_table(ablation: pd.DataFrame, spec: TradeoffSpec) -> str:
+    """The AFC-weight ablation: per weight and plant, cost, comfort, limits met, margins."""
+    rows = [
+        (
+            f"{r['H']:g}",
+            r["plant"],
+            f"{r['cost']:.4f}",
+            f"{r['comfort']:.4g}",
+            "yes" if r["feasible"] else f"no ({_first_names(r['violated'])})",
+            r["verdict"],
         )
-    bad = df[df["status"].isin(("failed",))]
-    print(f"wrote {args.out}/ ({len(df)} points, {result.wall_s:.0f} s)")
-    return 1 if len(bad) else 0
+        for _, r in ablation.iterrows()
+    ]
+    header = (
+        "H [1]",
+        "plant",
+        "cost [1, passive = 1]",
+        f"{spec.cost} [m/s^2]",
+        "meets the limits",
+        "margins",
+    )
+    return format_table(header, rows)
 
 
 def _first_names(violated: str, n: int = 3) -> str:

@@ -28,7 +28,7 @@ from suspension_study.optimizers.problem import Limits
 from suspension_study.study.config import gains_file_meta, load_gains_file
 from suspension_study.study.errors import UserError
 from suspension_study.study.infra.output import versions, write_atomically
-from suspension_study.study.tuning import TuningConfig
+from suspension_study.study.tuning import FILE_LIMITS, TuningConfig
 
 
 def _target(path: str | Path, what: str, overwrite: bool) -> Path:
@@ -157,34 +157,20 @@ def save_sensors(sensors: SensorSet, path: str | Path, *, overwrite: bool = Fals
 
 # ------------------------------------------------------------------------------ tuning config
 
-#: Limits fields a config file holds; the others are set by options (``--pareto``,
-#: ``--max-mean-power``) or are numerical settings.
-_FILE_LIMITS = (
-    "kind",
-    "travel",
-    "road_holding",
-    "lift_off",
-    "force",
-    "pressure",
-    "peak_allowance",
-    "disk_margin",
-    "min_damping",
-)
-
 
 def _limits_table(lim: Limits) -> dict[str, Any]:
     default = Limits()
     out: dict[str, Any] = {}
     for f in fields(Limits):
         v = getattr(lim, f.name)
-        if f.name in _FILE_LIMITS or f.name == "bounds":
+        if f.name in FILE_LIMITS or f.name == "bounds":
             continue
         if v != getattr(default, f.name):
             raise UserError(
                 f"config.limits.{f.name}: not a config-file setting (it is an option of "
                 "study optimize); leave it at its default to write the file"
             )
-    for name in _FILE_LIMITS:
+    for name in FILE_LIMITS:
         v = getattr(lim, name)
         if v is None and name == "travel":
             continue  # the plant's rattle space (physical) or passive's peak

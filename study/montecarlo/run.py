@@ -136,17 +136,7 @@ def run_montecarlo(
     t_start = time.monotonic()
     log = log or sys.stdout
     out = Path(out)
-    if workers is not None and (
-        isinstance(workers, bool) or not isinstance(workers, int) or workers < 1
-    ):
-        raise UserError(f"workers: must be an integer >= 1, got {workers!r}")
-    try:  # before anything is written (the rollouts check it again when they are built)
-        spec.settings.sensors.check_run(spec.n_steps, spec.settings.dt)
-    except SensorError as exc:
-        raise UserError(str(exc)) from None
-    if scheduler is not None:
-        # fail fast, before anything is built or written
-        close_client(connect_scheduler(scheduler, scheduler_timeout), scheduler_timeout)
+    _check_inputs(spec, workers, scheduler, scheduler_timeout)
     samples = draw_samples(spec.scatter, spec.n, spec.sampler, spec.seed)
     jobs = build_jobs(spec)
     identity = run_identity(spec, samples, jobs)
@@ -171,12 +161,88 @@ def run_montecarlo(
         + f"; {where}\n"
     )
     log.flush()
-    sample_values = samples.to_pandas()
     bar = Progress(
         samples.n_points,
         sum(t.size for t in tasks) - sum(t.size for t in pending),
         enabled=progress,
     )
+    execution = (scheduler, scheduler_timeout, n_workers)
+    t_setup = _evaluate(spec, out, samples, jobs, key, chunk_size, pending, execution, bar)
+    t_eval = time.monotonic()
+    data = combine_chunks(out, tasks, n_c * n_s)
+    _check_complete(data, samples.n_points, spec)
+    summary = summarise(data, spec.scatter.limits, spec.seed, spec)
+    convergence = convergence_table(data)
+    summary["convergence"] = convergence.to_dict(orient="records")
+    sensitivity = sensitivity_table(data, samples, spec)
+    timings = {
+        "setup": round(t_setup - t_start, 3),
+        "evaluation": round(t_eval - t_setup, 3),
+        "summary": round(time.monotonic() - t_eval, 3),
+    }
+    evaluated = sum(t.size for t in pending)
+    manifest = {
+        "run_hash": key,
+        "identity": identity,
+        "n_points": samples.n_points,
+        "chunks": {"total": len(tasks), "resumed": resumed, "computed": len(pending)},
+        "execution": {
+            "scheduler": scheduler,
+            "workers": None if scheduler else min(n_workers, max(len(pending), 1)),
+            "samples_evaluated": evaluated,
+            "samples_per_s": round(evaluated / timings["evaluation"], 3)
+            if evaluated and timings["evaluation"] > 0
+            else None,
+        },
+    }
+    tables = (data, summary, sensitivity, convergence)
+    _write_results(out, spec, samples, tables, manifest, timings, t_start, arguments)
+    return MonteCarloResult(
+        out=out,
+        samples=data,
+        summary=summary,
+        sensitivity=sensitivity,
+        convergence=convergence,
+        n_points=samples.n_points,
+        chunks_total=len(tasks),
+        chunks_resumed=resumed,
+        timings=timings,
+    )
+
+
+def _check_inputs(
+    spec: MonteCarloSpec, workers: int | None, scheduler: str | None, timeout: float
+) -> None:
+    """Refuse what cannot run before anything is built or written: the worker count, a
+    sensor model the run cannot use, a scheduler that does not answer."""
+    if workers is not None and (
+        isinstance(workers, bool) or not isinstance(workers, int) or workers < 1
+    ):
+        raise UserError(f"workers: must be an integer >= 1, got {workers!r}")
+    try:  # before anything is written (the rollouts check it again when they are built)
+        spec.settings.sensors.check_run(spec.n_steps, spec.settings.dt)
+    except SensorError as exc:
+        raise UserError(str(exc)) from None
+    if scheduler is not None:
+        # fail fast, before anything is built or written
+        close_client(connect_scheduler(scheduler, timeout), timeout)
+
+
+def _evaluate(
+    spec: MonteCarloSpec,
+    out: Path,
+    samples: Any,
+    jobs: Any,
+    key: str,
+    chunk_size: int,
+    pending: list[ChunkTask],
+    execution: tuple[str | None, float, int],
+    bar: Progress,
+) -> float:
+    """Evaluate the pending chunks (Dask, this process or local workers), each written as it
+    arrives; returns when the set-up ended (the evaluation's start)."""
+    scheduler, scheduler_timeout, n_workers = execution
+    sample_values = samples.to_pandas()
 
     def on_result(task: ChunkTask, df: pd.DataFrame) -> None:
         df = _with_sampled_values(df, sample_values, samples.names)
@@ -204,21 +270,22 @@ def run_montecarlo(
         )
         raise
     bar.close()
-    t_eval = time.monotonic()
-    data = combine_chunks(out, tasks, n_c * n_s)
-    _check_complete(data, samples.n_points, spec)
-    limits = spec.scatter.limits
-    summary = summarise(data, limits, spec.seed, spec)
-    convergence = convergence_table(data)
-    summary["convergence"] = convergence.to_dict(orient="records")
-    sensitivity = sensitivity_table(data, samples, spec)
-    t_sum = time.monotonic()
-    timings = {
-        "setup": round(t_setup - t_start, 3),
-        "evaluation": round(t_eval - t_setup, 3),
-        "summary": round(t_sum - t_eval, 3),
-    }
-    evaluated = sum(t.size for t in pending)
+    return t_setup
+
+
+def _write_results(
+    out: Path,
+    spec: MonteCarloSpec,
+    samples: Any,
+    tables: tuple,
+    manifest: dict[str, Any],
+    timings: dict[str, float],
+    t_start: float,
+    arguments: dict[str, Any] | None,
+) -> None:
+    """The run's results beside run.json and chunks/: samples.parquet, the summary, the
+    sensitivity and convergence tables, the figures and the manifest."""
+    data, summary, sensitivity, convergence = tables
     with OutputDir(out, command="montecarlo", keep=("run.json", "chunks")) as od:
         data.to_parquet(od.path("samples.parquet"), index=False)
         write_json(od.path("columns.json"), column_descriptions(samples.names))
@@ -233,37 +300,15 @@ def run_montecarlo(
             od.manifest(
                 "montecarlo",
                 arguments or {},
-                run_hash=key,
-                identity=identity,
-                n_points=samples.n_points,
-                chunks={"total": len(tasks), "resumed": resumed, "computed": len(pending)},
-                execution={
-                    "scheduler": scheduler,
-                    "workers": None if scheduler else min(n_workers, max(len(pending), 1)),
-                    "samples_evaluated": evaluated,
-                    "samples_per_s": round(evaluated / timings["evaluation"], 3)
-                    if evaluated and timings["evaluation"] > 0
-                    else None,
-                },
+                **manifest,
                 timings_s=timings,
                 stability="models.linearize.stability_summaries (batched over each chunk)",
                 settings=spec.settings.describe(),
                 scatter_source=spec.scatter.source,
-                limits=limits.describe(),
+                limits=spec.scatter.limits.describe(),
                 extra_versions=_extra_versions(),
             ),
         )
-    return MonteCarloResult(
-        out=out,
-        samples=data,
-        summary=summary,
-        sensitivity=sensitivity,
-        convergence=convergence,
-        n_points=samples.n_points,
-        chunks_total=len(tasks),
-        chunks_resumed=resumed,
-        timings=timings,
-    )
 
 
 def _extra_versions() -> dict[str, str]:
