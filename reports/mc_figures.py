@@ -6,6 +6,9 @@ model code here.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from pathlib import Path
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -14,8 +17,10 @@ import numpy as np
 import pandas as pd
 from matplotlib.ticker import MaxNLocator
 from suspension_study.models.registry import colour_of, label_of
+from suspension_study.reports.figures import save
 from suspension_study.reports.labels import axis_label, label
 from suspension_study.reports.layout import layout, legend_below
+from suspension_study.study.montecarlo.spec import UNITS
 
 
 def _groups(samples: pd.DataFrame) -> tuple[list[str], list[str]]:
@@ -323,3 +328,14 @@ def mc_scatter_figure(
     )
     layout(fig)
     return fig
+
+
+def save_run_figures(samples: pd.DataFrame, path_of: Callable[[str], Path]) -> None:
+    """The Monte Carlo run's own figures, each saved at ``path_of(name)``.
+
+    ``box_rms_body_acc.png`` and ``ecdf_rms_body_acc.png``: the RMS body acceleration per
+    controller and scenario, as boxes and as empirical distribution functions.
+    """
+    unit = UNITS["rms_body_acc"]
+    save(box_figure(samples, "rms_body_acc", unit), path_of("box_rms_body_acc.png"))
+    save(ecdf_figure(samples, "rms_body_acc", unit), path_of("ecdf_rms_body_acc.png"))

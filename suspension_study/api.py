@@ -757,6 +757,8 @@ def montecarlo(
         chunk_size=chunk_size,
     )
     check_sample_size(spec.n, spec.sampler)
+    from suspension_study.reports.mc_figures import save_run_figures
+
     return run_montecarlo(
         spec,
         out,
@@ -767,6 +769,7 @@ def montecarlo(
         progress=progress,
         arguments=arguments,
         force=force,
+        draw=save_run_figures,
     )
 
 

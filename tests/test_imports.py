@@ -30,9 +30,6 @@ RANK = {"models": 0, "optimizers": 1, "study": 2, "reports": 3, "api": 4, "cli":
 
 #: (importing module, imported module) -> why the import still goes the wrong way.
 KNOWN: dict[tuple[str, str], str] = {
-    ("study.montecarlo.run", "reports.figures"): "the Monte Carlo run draws its box and ECDF "
-    "figures itself; the figures should be handed in by the caller (the API or the command)",
-    ("study.montecarlo.run", "reports.mc_figures"): "the same: the Monte Carlo run's figures",
     ("study.pipeline", "reports.loader"): "study run's report cache key reads the study folder "
     "through the report's loader; goes with the report assembly below",
     ("study.report_builder", "reports.html"): "the report assembly lives in study/ "

@@ -25,6 +25,7 @@ from suspension_study.models.parameters import PARAM_NAMES, get_params, params_f
 from suspension_study.models.roads import ROADS, make_road, register_road
 from suspension_study.models.sensors import load_sensors
 from suspension_study.models.simulator import simulate
+from suspension_study.reports.mc_figures import save_run_figures
 from suspension_study.study import montecarlo as mc
 from suspension_study.study.cli import main
 from suspension_study.study.errors import UserError
@@ -58,6 +59,7 @@ def make_spec(**kw) -> mc.MonteCarloSpec:
 def run(spec: mc.MonteCarloSpec, out: Path, **kw) -> mc.MonteCarloResult:
     kw.setdefault("workers", 1)
     kw.setdefault("progress", False)
+    kw.setdefault("draw", save_run_figures)
     return mc.run_montecarlo(spec, out, log=open(os.devnull, "w"), **kw)
 
 

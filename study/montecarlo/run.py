@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -101,6 +102,7 @@ def run_montecarlo(
     log: TextIO | None = None,
     arguments: dict[str, Any] | None = None,
     force: bool = False,
+    draw: Callable[[pd.DataFrame, Callable[[str], Path]], None] | None = None,
 ) -> MonteCarloResult:
     """Run (or finish) a Monte Carlo study and write its outputs into ``out``.
 
@@ -127,6 +129,10 @@ def run_montecarlo(
         Command-line arguments for the manifest.
     force : bool
         ``out`` may hold another command's run: it is replaced (by default refused).
+    draw : callable, optional
+        ``draw(samples, path_of)`` writes the run's figures (the API passes
+        :func:`reports.mc_figures.save_run_figures`); ``path_of(name)`` is where file
+        ``name`` goes in the staged folder.
 
     Raises
     ------
@@ -196,7 +202,7 @@ def run_montecarlo(
         },
     }
     tables = (data, summary, sensitivity, convergence)
-    _write_results(out, spec, samples, tables, manifest, timings, t_start, arguments)
+    _write_results(out, spec, samples, tables, manifest, timings, t_start, arguments, draw)
     return MonteCarloResult(
         out=out,
         samples=data,
@@ -282,9 +288,10 @@ def _write_results(
     timings: dict[str, float],
     t_start: float,
     arguments: dict[str, Any] | None,
+    draw: Callable | None,
 ) -> None:
     """The run's results beside run.json and chunks/: samples.parquet, the summary, the
-    sensitivity and convergence tables, the figures and the manifest."""
+    sensitivity and convergence tables, the figures (``draw``) and the manifest."""
     data, summary, sensitivity, convergence = tables
     with OutputDir(out, command="montecarlo", keep=("run.json", "chunks")) as od:
         data.to_parquet(od.path("samples.parquet"), index=False)
@@ -293,7 +300,8 @@ def _write_results(
         summary_rows(summary).to_csv(od.path("summary.csv"), index=False)
         sensitivity.to_csv(od.path("sensitivity.csv"), index=False)
         convergence.to_csv(od.path("convergence.csv"), index=False)
-        _figures(data, od)
+        if draw is not None:
+            draw(data, od.path)
         timings["total"] = round(time.monotonic() - t_start, 3)
         write_json(
             od.path("manifest.json"),
@@ -393,14 +401,6 @@ def column_descriptions(names: tuple[str, ...]) -> dict[str, dict[str, str]]:
         }
     )
     return cols
-
-
-def _figures(data: pd.DataFrame, od: OutputDir) -> None:
-    from suspension_study.reports.figures import save
-    from suspension_study.reports.mc_figures import box_figure, ecdf_figure
-
-    save(box_figure(data, "rms_body_acc", UNITS["rms_body_acc"]), od.path("box_rms_body_acc.png"))
-    save(ecdf_figure(data, "rms_body_acc", UNITS["rms_body_acc"]), od.path("ecdf_rms_body_acc.png"))
 
 
 def summary_text(result: MonteCarloResult) -> str:
