@@ -52,10 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=1, help="runs of each build (default 1)")
     ap.add_argument("--markdown", metavar="FILE", help="also write the table as Markdown")
     args = ap.parse_args(argv)
-    from suspension_study.reports.html.document import build_documents
-    from suspension_study.reports.loader import load_study
-    from suspension_study.reports.pdf import render_pdf
-    from suspension_study.study.report_builder import (
+    from suspension_study.reports.builder import (
         _attach_views,
         _figure_key_base,
         build_report,
@@ -64,7 +61,10 @@ def main(argv: list[str] | None = None) -> int:
         report_context,
         section_keys,
     )
-    from suspension_study.study.report_data import CACHE
+    from suspension_study.reports.html.document import build_documents
+    from suspension_study.reports.loader import load_study
+    from suspension_study.reports.pdf import render_pdf
+    from suspension_study.reports.view_data import CACHE
 
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "study"

@@ -1,6 +1,6 @@
 """Control views from tables: loop-gain Bode, S and T, Nyquist with the disk, scattered Bode.
 
-Inputs are the long tables of :mod:`study.report_data` (``loops``: ``controller, loop,
+Inputs are the long tables of :mod:`reports.view_data` (``loops``: ``controller, loop,
 freq_hz, re, im`` of the loop transfer L, negative feedback 1 + L; ``scatter_bode``:
 ``controller, sample, freq_hz, mag``) and the margins of ``margins.json``. Nothing here
 evaluates a model: S = 1/(1 + L) and T = L/(1 + L) are computed from the stored L.

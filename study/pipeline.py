@@ -55,12 +55,7 @@ from suspension_study.study import eta, plugins
 from suspension_study.study.config import load_gains_file, load_params
 from suspension_study.study.errors import RunFailed, UserError
 from suspension_study.study.infra.output import claim_out, discard_folder, versions, write_json
-from suspension_study.study.report_builder import (
-    build_report,
-    git_commit,
-    load_average,
-    machine_description,
-)
+from suspension_study.study.infra.provenance import git_commit, load_average, machine_description
 from suspension_study.study.scenarios import DEFAULT_SCENARIOS, compare_args
 
 
@@ -463,18 +458,32 @@ def _file_problem(path: Path) -> str | None:
 # ------------------------------------------------------------------------------ report reuse
 
 
-def _report_key(out: Path, pdf: bool) -> str:
+@dataclass(frozen=True)
+class ReportBuilder:
+    """How ``study run`` builds its report, handed in by the command line (as the step
+    executor is): the pipeline knows the report's folder and cache, not its code.
+
+    Attributes
+    ----------
+    build : callable
+        ``build(study_folder, report_folder, pdf) -> written paths``.
+    sections : callable
+        ``sections(study_folder) -> {section: digest}`` of the results each section reads
+        (the report folder left out): the report's cache key.
+    """
+
+    build: Callable[[Path, Path, bool], list[Path]]
+    sections: Callable[[Path], dict[str, str]]
+
+
+def _report_key(out: Path, pdf: bool, report: ReportBuilder) -> str:
     """Digest of everything the report reads: result folders, code, versions, PDF or not.
 
     The run record (run.json) is left out: a reused report shows the step table of the
     run that built it, whose results are the same files.
     """
-    from suspension_study.reports.loader import load_study
-    from suspension_study.study.report_builder import section_keys
-
-    study = load_study(out, exclude=(out / "report",))
     data = {
-        "sections": section_keys(study),
+        "sections": report.sections(out),
         "version": package_version(),
         "versions": versions(("matplotlib", "pandas", "weasyprint")),
         "pdf": pdf,
@@ -875,6 +884,7 @@ def run_study(
     args: StudySpec,
     execute: Executor,
     parse: Callable[[list[str]], Any] | None = None,
+    report: ReportBuilder | None = None,
 ) -> int:
     """Run (or reuse) every step of the study into ``args.out``, then build the report.
 
@@ -888,6 +898,9 @@ def run_study(
     parse : callable, optional
         ``parse(argv) -> argparse.Namespace`` of a step's command line (the real parser,
         for the sizes of the ETA; without it the sizes assume the commands' defaults).
+    report : ReportBuilder, optional
+        Builds the report (the command line hands in :data:`reports.builder.STUDY_REPORT`);
+        without it the report step is skipped and says so.
 
     Returns
     -------
@@ -960,14 +973,15 @@ def run_study(
         _write_run_record(out, started, own_argv, outcomes)
     label = f"[{total}/{total}]"
     print(progress(len(steps) + 1), flush=True)
-    if "report" in skip:
-        print(f"{label} skip report (--skip)")
-        outcomes.append(StepOutcome("report", "skipped", message="--skip"))
+    if "report" in skip or report is None:
+        why = "--skip" if "report" in skip else "no report builder was handed in"
+        print(f"{label} skip report ({why})")
+        outcomes.append(StepOutcome("report", "skipped", message=why))
         _write_run_record(out, started, own_argv, outcomes)
     else:
         _write_run_record(out, started, own_argv, outcomes)
         t0 = _now()
-        report_key = _report_key(out, not args.no_pdf)
+        report_key = _report_key(out, not args.no_pdf, report)
         try:
             if "report" not in again and _report_reusable(
                 out / "report", report_key, not args.no_pdf
@@ -976,7 +990,7 @@ def run_study(
                 outcomes.append(StepOutcome("report", "reused", 0, 0.0, hash=report_key))
             else:
                 print(f"{label} report: building ...", flush=True)
-                written = build_report(out, out / "report", pdf=not args.no_pdf)
+                written = report.build(out, out / "report", not args.no_pdf)
                 claim_out(out / "report", "report").adopt(files=[STEP_RECORD])
                 write_json(out / "report" / STEP_RECORD, {"step": "report", "hash": report_key})
                 wall = round(_now() - t0, 3)

@@ -1133,8 +1133,10 @@ def _solve_ends(
 def _chains(
     spec: TradeoffSpec, grids: dict, anchors: dict, ends: dict, stored: dict
 ) -> dict[tuple[str, str], _Chain]:
-    """One warm-started chain per controller and front, holding the stored points of its
-    grid (a stored point of another grid is solved again)."""
+    """One warm-started chain per controller and front.
+
+    Each holds the stored points of its grid (a stored point of another grid is solved again).
+    """
     chains = {}
     for c in spec.controllers:
         for f in spec.fronts:
@@ -1150,8 +1152,10 @@ def _chains(
 
 
 def _submit_ablation(ex: _Executor, spec: TradeoffSpec, stored: dict, anchor: dict) -> dict:
-    """Submit the AFC-weight ablation; returns its stored points. Each fixed weight starts
-    from the anchor's design (feasible, tuned with H free)."""
+    """Submit the AFC-weight ablation; returns its stored points.
+
+    Each fixed weight starts from the anchor's design (feasible, tuned with H free).
+    """
     points = {}
     warm = dict(anchor["gains"]) if anchor["status"] == "ok" else None
     for i, h in enumerate(spec.ablation):
@@ -1165,8 +1169,10 @@ def _submit_ablation(ex: _Executor, spec: TradeoffSpec, stored: dict, anchor: di
 
 
 def _walk_fronts(ex: _Executor, spec: TradeoffSpec, chains: dict, saved: _Saver) -> dict:
-    """Collect the chains' points (each finished point submits its chain's next) and the
-    ablation's; returns the ablation's points (the chains hold theirs)."""
+    """Collect the chains' points and the ablation's; returns the ablation's.
+
+    Each finished point of a chain submits the chain's next; the chains hold their points.
+    """
     points = {}
     for key, point in ex.finished():
         c, f, k = key
@@ -1187,8 +1193,10 @@ def _walk_fronts(ex: _Executor, spec: TradeoffSpec, chains: dict, saved: _Saver)
 def _resolve_anchors(
     ex: _Executor, spec: TradeoffSpec, chains: dict, anchors: dict, saved: _Saver
 ) -> None:
-    """An anchor that a point of its fronts beats (that point is feasible for the anchor's
-    problem: the fronts only add a bound) is solved again from that point."""
+    """Solve an anchor again from the best point of its fronts when that point beats it.
+
+    That point is feasible for the anchor's problem: the fronts only add a bound.
+    """
     for c in spec.controllers:
         best = min(
             (

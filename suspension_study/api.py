@@ -40,6 +40,7 @@ from suspension_study.models.sensors import SensorSet
 from suspension_study.models.sensors import load_sensors as _load_sensors
 from suspension_study.models.simulator import SimResult
 from suspension_study.optimizers.result import TuningResult
+from suspension_study.reports.builder import build_report
 from suspension_study.study import force_tracking as _force_tracking
 from suspension_study.study import identification as _identification
 from suspension_study.study.config import load_params as _load_params
@@ -53,7 +54,6 @@ from suspension_study.study.montecarlo import MonteCarloResult, MonteCarloSpec, 
 from suspension_study.study.montecarlo.backends import SCHEDULER_TIMEOUT
 from suspension_study.study.montecarlo.sampling import Scatter, check_sample_size, load_scatter
 from suspension_study.study.optimize_run import OptimizeRun, OptimizeSpec, run_optimize
-from suspension_study.study.report_builder import build_report
 from suspension_study.study.runs import RunSettings, build_road, run_controller
 from suspension_study.study.scenarios import DEFAULT_SCENARIOS, tuning_scenarios
 from suspension_study.study.sweep import SweepResult, SweepSpec, run_sweep

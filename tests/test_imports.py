@@ -29,18 +29,7 @@ TOP = ("models", "optimizers", "study", "reports")
 RANK = {"models": 0, "optimizers": 1, "study": 2, "reports": 3, "api": 4, "cli": 5}
 
 #: (importing module, imported module) -> why the import still goes the wrong way.
-KNOWN: dict[tuple[str, str], str] = {
-    ("study.pipeline", "reports.loader"): "study run's report cache key reads the study folder "
-    "through the report's loader; goes with the report assembly below",
-    ("study.report_builder", "reports.html"): "the report assembly lives in study/ "
-    "(report_builder, report_data); it belongs to reports/ with the pipeline handed the "
-    "builder by the command line, as it is handed the step executor (issue 26, item 2)",
-    ("study.report_builder", "reports.html.document"): "the report assembly, as above",
-    ("study.report_builder", "reports.loader"): "the report assembly, as above",
-    ("study.report_builder", "reports.pdf"): "the report assembly, as above",
-    ("study.report_builder", "reports.results_md"): "the report assembly, as above",
-    ("study.report_data", "reports.loader"): "the report assembly, as above",
-}
+KNOWN: dict[tuple[str, str], str] = {}
 
 
 def module_name(path: Path) -> str:

@@ -401,8 +401,8 @@ def test_quick_report_settling_matches_the_metric(quick):
 
 
 def test_quick_results_md_holds_no_placeholder(quick):
+    from suspension_study.reports.builder import report_context
     from suspension_study.reports.loader import load_study
-    from suspension_study.study.report_builder import report_context
 
     study = load_study(quick["root"])
     specs = hc.gain_specs(report_context(study, quick["root"]))

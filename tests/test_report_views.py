@@ -1,6 +1,6 @@
 """The report's control views and figure fitting, checked against independent references.
 
-- The loop responses the report stores (study.report_data) must agree with the margins
+- The loop responses the report stores (reports.view_data) must agree with the margins
   python-control computed in ``study linear`` (margins.json): |L| = 0 dB at the recorded
   gain crossover and phase -180 deg at the recorded phase crossover.
 - The exclusion disk drawn on the Nyquist plot must be the image of the disk margin: every
@@ -27,8 +27,8 @@ import pytest
 from suspension_study.reports.control_figures import exclusion_disk
 from suspension_study.reports.html.drawing import MIN_TEXT_PT, PAGE_WIDTH_PT, fit_to_page
 from suspension_study.reports.loader import load_study
+from suspension_study.reports.view_data import CACHE, control_views
 from suspension_study.study.cli import main
-from suspension_study.study.report_data import CACHE, control_views
 
 
 @pytest.fixture(scope="module")
@@ -226,7 +226,7 @@ def test_views_computed_in_the_background_equal_the_ones_computed_here(linear_st
     sections; what the linear section reads is what control_views gives here."""
     import shutil
 
-    from suspension_study.study.report_builder import _ViewsInBackground
+    from suspension_study.reports.builder import _ViewsInBackground
 
     root = tmp_path / "s"
     shutil.copytree(linear_study, root, ignore=shutil.ignore_patterns(CACHE))
@@ -242,8 +242,8 @@ def test_views_computed_in_the_background_equal_the_ones_computed_here(linear_st
 def test_views_that_fail_in_the_background_become_a_note(linear_study, tmp_path, monkeypatch):
     import shutil
 
-    from suspension_study.study import report_data
-    from suspension_study.study.report_builder import _ViewsInBackground
+    from suspension_study.reports import view_data as report_data
+    from suspension_study.reports.builder import _ViewsInBackground
 
     def broken(study):
         raise ValueError("no loop here")

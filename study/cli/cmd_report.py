@@ -1,6 +1,6 @@
 """``study report``: report.html and report.pdf from the results in a study folder.
 
-A thin shell over :func:`study.report_builder.build_report`: exit 2 for a folder without
+A thin shell over :func:`reports.builder.build_report`: exit 2 for a folder without
 results or one whose results come from different parameter sets.
 """
 
@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 
-from suspension_study.study.report_builder import build_report
+from suspension_study.reports.builder import build_report
 
 
 def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentParser]) -> None:

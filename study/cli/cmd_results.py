@@ -1,6 +1,6 @@
 """``study results``: the README's measured tables (docs/RESULTS.md) from a study folder.
 
-A thin shell over :func:`study.report_builder.build_results`: nothing is simulated, every
+A thin shell over :func:`reports.builder.build_results`: nothing is simulated, every
 number comes from the result files; the header names the commit and machine of the run.
 """
 
@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 
-from suspension_study.study.report_builder import build_results
+from suspension_study.reports.builder import build_results
 
 
 def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentParser]) -> None:

@@ -10,6 +10,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from suspension_study.reports.builder import STUDY_REPORT
 from suspension_study.study.cli.common import positive_float, positive_int
 from suspension_study.study.pipeline import Executor, StudySpec, run_study
 
@@ -123,4 +124,4 @@ def spec_from_args(args: argparse.Namespace) -> StudySpec:
 def run(args: argparse.Namespace, execute: Executor, parse: Any = None) -> int:
     """Run the study; ``execute`` runs one ``study`` command line and ``parse`` parses one
     (both from :mod:`study.cli`)."""
-    return run_study(spec_from_args(args), execute, parse)
+    return run_study(spec_from_args(args), execute, parse, report=STUDY_REPORT)

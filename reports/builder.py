@@ -23,6 +23,7 @@ from suspension_study.models.parameters import PARAM_DESCRIPTIONS, PARAM_UNITS, 
 from suspension_study.reports.html import SECTIONS, Missing, ReportContext
 from suspension_study.reports.html.document import build_documents
 from suspension_study.reports.loader import Study, load_study
+from suspension_study.reports.view_data import CACHE
 from suspension_study.study.errors import RunFailed, UserError
 from suspension_study.study.infra.output import (
     claim_out,
@@ -30,7 +31,8 @@ from suspension_study.study.infra.output import (
     versions,
     write_atomically,
 )
-from suspension_study.study.report_data import CACHE
+from suspension_study.study.infra.provenance import git_commit, machine_description
+from suspension_study.study.pipeline import ReportBuilder
 from suspension_study.study.scenarios import DEFAULT_SCENARIOS, compare_args
 
 #: Report file names.
@@ -407,7 +409,7 @@ def _figure_key_base() -> str:
 
 def _attach_views(study: Study) -> None:
     """Control-view tables for the report (cached; a failure only leaves them out)."""
-    from suspension_study.study.report_data import control_views
+    from suspension_study.reports.view_data import control_views
 
     try:
         views = control_views(study)
@@ -421,7 +423,7 @@ def _attach_views(study: Study) -> None:
 class _ViewsInBackground(dict):
     """``study.views`` while a forked process computes them; the first read waits for them.
 
-    The views (loop responses and scattered-plant Bode, :mod:`study.report_data`) are
+    The views (loop responses and scattered-plant Bode, :mod:`reports.view_data`) are
     read by the linear section only, so the context and the sections before it are built
     meanwhile on the other core. Without fork, or with the views in their cache already,
     they are attached at once (:func:`_attach_views`).
@@ -429,8 +431,8 @@ class _ViewsInBackground(dict):
 
     def __init__(self, study: Study) -> None:
         super().__init__()
+        from suspension_study.reports.view_data import views_cached
         from suspension_study.study.infra import forking
-        from suspension_study.study.report_data import views_cached
 
         self._study = study
         self._proc = None
@@ -476,7 +478,7 @@ class _ViewsInBackground(dict):
 
 def _views_child(conn: object, study: Study) -> None:
     """The views' process: compute (and cache) them, send ("ok", views) or ("error", text)."""
-    from suspension_study.study.report_data import control_views
+    from suspension_study.reports.view_data import control_views
 
     try:
         answer: tuple = ("ok", control_views(study))
@@ -511,50 +513,6 @@ def _print_sections(study: Study, missing: list[Missing]) -> None:
 
 
 # ------------------------------------------------------------------------------ RESULTS.md
-
-
-def git_commit(where: Path | None = None) -> str:
-    """``git rev-parse HEAD`` of the source tree (with '+dirty' for local changes), or 'unknown'."""
-    import subprocess
-
-    cwd = where or Path(__file__).resolve().parent
-    try:
-        head = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=10
-        )
-        if head.returncode != 0:
-            return "unknown"
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=cwd,
-            capture_output=True,
-            text=True,
-            timeout=10,
-        )
-        return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-
-
-def machine_description() -> str:
-    """Platform, processor and CPU count of this machine."""
-    import os
-    import platform
-
-    cpu = platform.processor() or platform.machine()
-    return (
-        f"{platform.platform()}, {cpu}, {os.cpu_count()} CPUs, Python {platform.python_version()}"
-    )
-
-
-def load_average() -> str:
-    """The 1/5/15-minute load averages ('unavailable' where the OS has none)."""
-    import os
-
-    try:
-        return ", ".join(f"{v:.2f}" for v in os.getloadavg())
-    except (OSError, AttributeError):
-        return "unavailable"
 
 
 def build_results(source: str | Path, out: str | Path) -> Path:
@@ -606,3 +564,17 @@ def build_results(source: str | Path, out: str | Path) -> Path:
     text = results_markdown(study, specs, provenance)
     write_atomically({target: text.encode("utf-8")})
     return target
+
+
+def section_digests(out: Path) -> dict[str, str]:
+    """What each section of the report of study folder ``out`` reads, as digests (the
+    report folder itself left out): ``study run``'s cache key of its report step."""
+    return section_keys(load_study(out, exclude=(out / "report",)))
+
+
+def _build_study_report(out: Path, report: Path, pdf: bool) -> list[Path]:
+    return build_report(out, report, pdf=pdf)
+
+
+#: The report ``study run`` builds, handed to :func:`study.pipeline.run_study`.
+STUDY_REPORT = ReportBuilder(build=_build_study_report, sections=section_digests)
