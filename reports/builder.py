@@ -32,8 +32,14 @@ from suspension_study.study.infra.output import (
     write_atomically,
 )
 from suspension_study.study.infra.provenance import git_commit, machine_description
-from suspension_study.study.pipeline import ReportBuilder
-from suspension_study.study.scenarios import DEFAULT_SCENARIOS, compare_args
+from suspension_study.study.pipeline import (
+    OUTPUT_ONLY,
+    SENSOR_ROAD,
+    SENSORS,
+    ReportBuilder,
+    plan_steps,
+)
+from suspension_study.study.scenarios import DEFAULT_SCENARIOS
 
 #: Report file names.
 HTML_NAME = "report.html"
@@ -84,138 +90,71 @@ def _params_arg(study: Study) -> str:
     return "paper"
 
 
+def _step_parts(study: Study) -> dict[str, tuple[str, str, bool]]:
+    """``study run``'s step -> (report section, what it gives, whether the study has it)."""
+    parts = {
+        "force": ("force-tracking", "force-tracking results", study.force is not None),
+        "optimize": ("optimisation", "tuning results", study.optimize is not None),
+        "linear": ("linear", "linear-analysis results", study.linear is not None),
+        "sensors-compare": (
+            "sensors-power",
+            f"the comparison on the {SENSOR_ROAD} road with {SENSORS} sensors",
+            bool(study.sensor_comparisons),
+        ),
+        "sensors-linear": (
+            "sensors-power",
+            f"the margins with {SENSORS} sensors",
+            study.sensor_linear is not None,
+        ),
+        "montecarlo": ("monte-carlo", "Monte Carlo results", study.montecarlo is not None),
+        "tradeoff": ("tradeoff", "trade-off fronts", study.tradeoff is not None),
+    }
+    for kind in ("nominal", "tuned"):
+        for road in DEFAULT_SCENARIOS:
+            parts[f"compare-{kind}-{road}"] = (
+                "time-responses",
+                f"the comparison on the {road} road with {kind} gains",
+                study.comparison(road, kind == "tuned") is not None,
+            )
+    return parts
+
+
 def missing_parts(study: Study, root: Path) -> list[Missing]:
-    """The sections (or parts) without results and the commands that would produce them."""
+    """The sections (or parts) without results and the commands that would produce them.
+
+    The commands are ``study run``'s own steps (:func:`study.pipeline.plan_steps`, at the
+    study's scenario length when its comparisons share one), with this study's parameter
+    set and, for the steps that take them, its tuned gains.
+    """
     params = _params_arg(study)
     pa = [] if params == "paper" else ["--params", params]
     gains = root / "optimize" / "gains.toml"
     if study.optimize is not None:
         gains = study.optimize.folder.path / "gains.toml"
-    ga = ["--gains", str(gains)]
-
-    def cmd(*argv: str) -> str:
-        return shlex.join(["study", *argv])
-
     durations = {c.duration for c in study.comparisons if c.duration is not None}
-    da = ["--duration", f"{durations.pop():g}"] if len(durations) == 1 else []
-    if da == ["--duration", "5"]:
-        da = []
+    duration = durations.pop() if len(durations) == 1 else None
     out: list[Missing] = []
     if not study.comparisons:
         out.append(
             Missing(
                 "summary",
                 "comparison results for the headline table",
-                cmd("run", "--out", str(root), *pa),
+                shlex.join(["study", "run", "--out", str(root), *pa]),
             )
         )
-    if study.force is None:
-        out.append(
-            Missing(
-                "force-tracking",
-                "force-tracking results",
-                cmd("force-tracking", *pa, "--out", str(root / "force")),
-            )
-        )
-    for kind in ("nominal", "tuned"):
-        for road in DEFAULT_SCENARIOS:
-            if study.comparison(road, kind == "tuned") is not None:
-                continue
-            road_args = compare_args(road)
-            extra = ga if kind == "tuned" else []
-            after = " (after the tuning)" if kind == "tuned" and not gains.is_file() else ""
-            out.append(
-                Missing(
-                    "time-responses",
-                    f"the comparison on the {road} road with {kind} gains{after}",
-                    cmd(
-                        "compare",
-                        *road_args,
-                        *da,
-                        *pa,
-                        *extra,
-                        "--out",
-                        str(root / f"compare-{kind}-{road}"),
-                    ),
-                )
-            )
-    if study.optimize is None:
-        out.append(
-            Missing(
-                "optimisation",
-                "tuning results",
-                cmd("optimize", "--controller", "all", *pa, "--out", str(root / "optimize")),
-            )
-        )
-    if study.linear is None:
-        extra = ga if gains.is_file() else []
-        out.append(
-            Missing(
-                "linear",
-                "linear-analysis results",
-                cmd("linear", "--controller", "all", *pa, *extra, "--out", str(root / "linear")),
-            )
-        )
-    if not study.sensor_comparisons:
-        from suspension_study.study.pipeline import SENSOR_ROAD, SENSORS
-
-        extra = ga if gains.is_file() else []
-        out.append(
-            Missing(
-                "sensors-power",
-                f"the comparison on the {SENSOR_ROAD} road with {SENSORS} sensors",
-                cmd(
-                    "compare",
-                    *compare_args(SENSOR_ROAD),
-                    *da,
-                    *pa,
-                    *extra,
-                    "--sensors",
-                    SENSORS,
-                    "--out",
-                    str(root / "sensors-compare"),
-                ),
-            )
-        )
-    if study.sensor_linear is None:
-        from suspension_study.study.pipeline import SENSORS
-
-        extra = ga if gains.is_file() else []
-        out.append(
-            Missing(
-                "sensors-power",
-                f"the margins with {SENSORS} sensors",
-                cmd(
-                    "linear",
-                    "--controller",
-                    "all",
-                    *pa,
-                    *extra,
-                    "--sensors",
-                    SENSORS,
-                    "--out",
-                    str(root / "sensors-linear"),
-                ),
-            )
-        )
-    if study.montecarlo is None:
-        extra = ga if gains.is_file() else []
-        out.append(
-            Missing(
-                "monte-carlo",
-                "Monte Carlo results",
-                cmd("montecarlo", "--n", "500", *pa, *extra, "--out", str(root / "montecarlo")),
-            )
-        )
-    if study.tradeoff is None:
-        extra = ga if gains.is_file() else []
-        out.append(
-            Missing(
-                "tradeoff",
-                "trade-off fronts",
-                cmd("tradeoff", *pa, *extra, "--out", str(root / "tradeoff")),
-            )
-        )
+    parts = _step_parts(study)
+    steps = plan_steps(None if duration == 5 else duration, None, 500, False, False)
+    for step in steps:
+        if step.name not in parts or parts[step.name][2]:
+            continue
+        section, what, _ = parts[step.name]
+        argv = ["study", step.command, *(a for a in step.argv if a not in OUTPUT_ONLY), *pa]
+        if step.tuned and (step.needs_gains or gains.is_file()):
+            argv += ["--gains", str(gains)]
+        if step.needs_gains and not gains.is_file():
+            what += " (after the tuning)"
+        argv += ["--out", str(root / step.name)]
+        out.append(Missing(section, what, shlex.join(argv)))
     return out
 
 
