@@ -36,9 +36,7 @@ from __future__ import annotations
 
 import math
 import numbers
-import tomllib
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -416,38 +414,20 @@ DEFAULT = _default_set()
 PRESETS: dict[str, SensorSet] = {"ideal": IDEAL, "default": DEFAULT}
 
 
-def load_sensors(spec: str | Path | SensorSet | None) -> SensorSet:
-    """A sensor set from a preset name (``ideal``, ``default``), a TOML file or a set.
+def sensors_from_table(data: dict[str, Any], name: str) -> SensorSet:
+    """A sensor set from the parsed tables of a sensors file (plain data, no I/O).
 
-    The TOML file has one table per signal with any of the fields :data:`FIELDS`, e.g.::
-
-        [body_acc]
-        noise_rms = 0.05      # m/s^2
-        delay = 2             # control periods
-
-    A file may start from a preset with a top-level ``base = "default"`` (else ``ideal``).
+    ``data`` has one table per signal with any of the fields :data:`FIELDS`, e.g.
+    ``{"body_acc": {"noise_rms": 0.05, "delay": 2}}``, and optionally ``base`` (a preset
+    to start from, default ``ideal``); ``name`` names the set and each changed sensor's
+    source (``file <name>``).
 
     Raises
     ------
     SensorError
-        Unknown preset, unreadable file, unknown signal or field, bad value.
+        Unknown base, unknown signal or field.
     """
-    if spec is None:
-        return IDEAL
-    if isinstance(spec, SensorSet):
-        return spec
-    text = str(spec)
-    if text in PRESETS:
-        return PRESETS[text]
-    path = Path(text)
-    if not path.is_file():
-        raise SensorError(
-            f"sensors: {text!r} is neither a preset ({', '.join(PRESETS)}) nor a TOML file"
-        )
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise SensorError(f"sensors: cannot read {text}: {exc}") from None
+    data = dict(data)
     base_name = data.pop("base", "ideal")
     if base_name not in PRESETS:
         raise SensorError(f"sensors.base: must be one of {', '.join(PRESETS)}, got {base_name!r}")
@@ -466,9 +446,9 @@ def load_sensors(spec: str | Path | SensorSet | None) -> SensorSet:
                     f"sensors.{signal}.{k}: unknown field (allowed: {', '.join(FIELDS)})"
                 )
         specs[signal] = replace(
-            specs.get(signal, SensorSpec(signal)), **table, source=f"file {path.name}"
+            specs.get(signal, SensorSpec(signal)), **table, source=f"file {name}"
         )
-    return SensorSet(path.name, tuple(specs.values()))
+    return SensorSet(name, tuple(specs.values()))
 
 
 def noise_rows(n_steps: int, seed: int = 0) -> np.ndarray:

@@ -20,6 +20,9 @@ from suspension_study.models.parameters import (
     PlantParams,
     get_params,
 )
+from suspension_study.models.sensors import IDEAL as IDEAL_SENSORS
+from suspension_study.models.sensors import PRESETS as SENSOR_PRESETS
+from suspension_study.models.sensors import SensorError, SensorSet, sensors_from_table
 from suspension_study.study.errors import UserError
 
 
@@ -160,3 +163,39 @@ def gains_file_meta(path: str | Path | None) -> dict[str, Any]:
     if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
         raise UserError(f"gains.meta.dt: must be a number > 0 s, got {dt!r}")
     return dict(meta)
+
+
+def load_sensors(spec: str | Path | SensorSet | None) -> SensorSet:
+    """A sensor set from a preset name (``ideal``, ``default``), a TOML file or a set.
+
+    The TOML file has one table per signal with any of the fields
+    :data:`models.sensors.FIELDS`, e.g.::
+
+        [body_acc]
+        noise_rms = 0.05      # m/s^2
+        delay = 2             # control periods
+
+    A file may start from a preset with a top-level ``base = "default"`` (else ``ideal``).
+
+    Raises
+    ------
+    SensorError
+        Unknown preset, unreadable file, unknown signal or field, bad value.
+    """
+    if spec is None:
+        return IDEAL_SENSORS
+    if isinstance(spec, SensorSet):
+        return spec
+    text = str(spec)
+    if text in SENSOR_PRESETS:
+        return SENSOR_PRESETS[text]
+    path = Path(text)
+    if not path.is_file():
+        raise SensorError(
+            f"sensors: {text!r} is neither a preset ({', '.join(SENSOR_PRESETS)}) nor a TOML file"
+        )
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise SensorError(f"sensors: cannot read {text}: {exc}") from None
+    return sensors_from_table(data, path.name)

@@ -37,13 +37,13 @@ from suspension_study.models.linearize import stability_summary as _stability_su
 from suspension_study.models.parameters import PlantParams
 from suspension_study.models.roads import Road
 from suspension_study.models.sensors import SensorSet
-from suspension_study.models.sensors import load_sensors as _load_sensors
 from suspension_study.models.simulator import SimResult
 from suspension_study.optimizers.result import TuningResult
 from suspension_study.reports.builder import build_report
 from suspension_study.study import force_tracking as _force_tracking
 from suspension_study.study import identification as _identification
 from suspension_study.study.config import load_params as _load_params
+from suspension_study.study.config import load_sensors as _load_sensors
 from suspension_study.study.errors import UserError
 from suspension_study.study.export.run import ExportResult, ExportSpec, export_controller
 from suspension_study.study.force_tracking import ForceTracking, ForceTrackingSpec

@@ -23,11 +23,11 @@ from suspension_study.models.catalog import make_loop
 from suspension_study.models.metrics import ride_metrics
 from suspension_study.models.parameters import PARAM_NAMES, get_params, params_from_vector
 from suspension_study.models.roads import ROADS, make_road, register_road
-from suspension_study.models.sensors import load_sensors
 from suspension_study.models.simulator import simulate
 from suspension_study.reports.mc_figures import save_run_figures
 from suspension_study.study import montecarlo as mc
 from suspension_study.study.cli import main
+from suspension_study.study.config import load_sensors
 from suspension_study.study.errors import UserError
 from suspension_study.study.montecarlo import evaluation as mc_evaluation
 from suspension_study.study.montecarlo.sampling import (

@@ -25,11 +25,11 @@ from suspension_study.models.sensors import (
     SensorError,
     SensorSet,
     SensorSpec,
-    load_sensors,
     measure,
     noise_rows,
 )
 from suspension_study.models.simulator import simulate
+from suspension_study.study.config import load_sensors
 
 from tests.test_cli import run_main
 

@@ -17,8 +17,13 @@ from suspension_study.models.roads import (
     road_names,
     road_title,
 )
-from suspension_study.models.sensors import SensorError, SensorSet, load_sensors
-from suspension_study.study.config import gains_file_meta, load_gains_file, load_params
+from suspension_study.models.sensors import SensorError, SensorSet
+from suspension_study.study.config import (
+    gains_file_meta,
+    load_gains_file,
+    load_params,
+    load_sensors,
+)
 from suspension_study.study.errors import UserError
 from suspension_study.study.runs import RunSettings
 from suspension_study.study.scenarios import ROAD_FLAGS, road_flag

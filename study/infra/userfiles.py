@@ -2,7 +2,7 @@
 
 The commands read four kinds of TOML file and write two of them; each reader lives beside
 what it reads (:func:`study.config.load_gains_file`, :func:`study.config.load_params`,
-:func:`models.sensors.load_sensors`, :func:`study.tuning.load_tuning_config`). This module
+:func:`study.config.load_sensors`, :func:`study.tuning.load_tuning_config`). This module
 holds the writers, so that a notebook writes exactly the file a command reads (and reads
 exactly the file a command wrote): a value written and read back is the value given
 (tests/test_userfiles.py). Formats by example: docs/API.md, "Files".
