@@ -166,7 +166,9 @@ def idle_hydraulic_power(road: Road, settings: RunSettings) -> float:
     return _IDLE[key]
 
 
-#: The largest number of RK4 sub-steps the command line accepts (cli_common.MAX_SUBSTEPS).
+#: Largest RK4 sub-step count (``--substeps``, and the stable step search): every sub-step
+#: is unrolled into the compiled step function, so its size (memory, compile time) grows
+#: linearly with it.
 MAX_SUBSTEPS = 256
 #: A gain this many times beyond its tuning range (in decades for log-scaled gains, in
 #: range widths for linear ones) is warned about: no tuning would have produced it.

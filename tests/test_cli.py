@@ -1,7 +1,7 @@
 """The ``study simulate`` command: output folder contents, help texts and bad input.
 
 Most runs call :func:`study.cli.main` in-process (fast, stderr captured by pytest); the help
-texts and one bad-input case run as real subprocesses (``python -m study.cli``) so that the
+texts and one bad-input case run as real subprocesses (``python -m suspension_study``) so that the
 exit code and the absence of a traceback are those a user sees.
 """
 
@@ -76,7 +76,7 @@ def run_main(argv: list[str]) -> tuple[int, str, str]:
 
 
 def run_subprocess(argv: list[str], cwd: Path | None = None) -> subprocess.CompletedProcess:
-    """Run ``python -m study.cli ARGV`` with this interpreter."""
+    """Run ``python -m suspension_study ARGV`` with this interpreter."""
     return subprocess.run(
         [sys.executable, "-m", "suspension_study", *argv],
         capture_output=True,
@@ -486,7 +486,7 @@ def test_the_shell_commands_call_the_public_api() -> None:
 
 def test_one_subcommand_parser_is_the_full_parsers_subparser():
     """A command line naming a subcommand is parsed by a parser holding that subcommand alone
-    (study/cli/__init__.py imports its module only): its help and its defaults are the full
+    (study/cli/root.py imports its module only): its help and its defaults are the full
     parser's."""
     from suspension_study.study import cli
 
@@ -497,6 +497,21 @@ def test_one_subcommand_parser_is_the_full_parsers_subparser():
         (action,) = (a for a in alone._actions if isinstance(a, argparse._SubParsersAction))
         assert list(action.choices) == [name]
         assert action.choices[name].format_help() == full[name].format_help()
+
+
+def test_the_console_script_loads_nothing_heavy_before_its_signal_handlers():
+    """Importing the entry point (done before the handlers are installed) loads neither
+    CasADi, numpy nor the composition root: a Ctrl-C during the slow imports that follow is
+    then the handlers' one line, never a traceback."""
+    code = (
+        "import sys; import suspension_study.study.cli.entry; "
+        "print(sorted(m for m in ('casadi', 'numpy', 'pandas', "
+        "'suspension_study.study.cli.root', 'suspension_study.models') if m in sys.modules))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout.strip()
+    assert out == "[]", out
 
 
 def test_study_report_does_not_load_the_other_commands():

@@ -138,7 +138,7 @@ def violations() -> dict[tuple[str, str], list[str]]:
 
 def test_the_scan_reads_every_kind_of_import():
     """The scan is live: it sees module-level, function-level, from- and relative imports."""
-    found = {t for _, t in imports(REPO / "study" / "cli" / "__init__.py")}
+    found = {t for _, t in imports(REPO / "study" / "cli" / "root.py")}
     assert {"models.controllers", "study.infra.signals", "study.plugins"} <= found
     inner = {t for _, t in imports(REPO / "study" / "tuning.py")}
     assert "study.infra.forking" in inner  # imported inside a function

@@ -36,6 +36,16 @@ def _modules() -> list[str]:
     return out
 
 
+def test_every_folder_of_python_files_is_a_package() -> None:
+    """setup.py finds sub-packages by their ``__init__.py``: a folder of modules without one
+    would be left out of a non-editable install (the slow test below builds the wheel)."""
+    for top in TOP:
+        for folder in {f.parent for f in (REPO / top).rglob("*.py")}:
+            assert (folder / "__init__.py").is_file(), (
+                f"{folder.relative_to(REPO)} has no __init__.py"
+            )
+
+
 @pytest.mark.slow
 def test_wheel_installs_every_subpackage_and_the_command(tmp_path: Path) -> None:
     src = tmp_path / "src"  # a copy: setuptools writes build/ and *.egg-info into the tree

@@ -25,7 +25,7 @@ from suspension_study.study.config import (
     load_sensors,
 )
 from suspension_study.study.errors import UserError
-from suspension_study.study.runs import RunSettings
+from suspension_study.study.runs import MAX_SUBSTEPS, RunSettings
 from suspension_study.study.scenarios import ROAD_FLAGS, road_flag
 
 
@@ -89,9 +89,6 @@ def bounded_int(low: int, high: int, why: str = ""):
 
 #: Largest seed numpy's generators take here (a 64-bit unsigned integer).
 MAX_SEED = 2**63 - 1
-#: Largest RK4 sub-step count: every sub-step is unrolled into the compiled step function,
-#: so the step's size (memory, compile time) grows linearly with it.
-MAX_SUBSTEPS = 256
 #: Largest number of samples of one simulated run (duration/dt): about 2.8 h at 1 kHz;
 #: each sample holds some 20 float64 outputs per controller, ~1.6 GB at this limit.
 MAX_RUN_SAMPLES = 10_000_000

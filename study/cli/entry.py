@@ -16,7 +16,7 @@ def main(argv: list[str] | None = None) -> int:
     """Install the signal handlers, import the command line and run it."""
     try:
         signals.install()
-        from suspension_study.study.cli import main as cli_main
+        from suspension_study.study.cli.root import main as cli_main
     except KeyboardInterrupt as exc:
         signals.handled()
         sys.stderr.write("study: interrupted during start-up\n")
