@@ -949,25 +949,13 @@ def run_study(
     for k, step in enumerate(steps, start=1):
         label = f"[{k}/{total}]"
         print(progress(k), flush=True)
-        if step.name in skip:
-            print(f"{label} skip {step.name} (--skip)", flush=True)
-            outcomes.append(StepOutcome(step.name, "skipped", message="--skip"))
-            continue
-        argv = [step.command, *step.argv, "--params", args.params]
-        inputs = dict(params_inputs)
-        if step.tuned and gains_path.is_file():
-            argv += ["--gains", str(gains_path)]
-            inputs["gains"] = gains_digest(gains_path)
-        elif step.needs_gains:
-            msg = f"no tuned gains ({gains_path} does not exist)"
+        gains = gains_path if step.tuned and gains_path.is_file() else None
+        if step.name in skip or (gains is None and step.needs_gains):
+            msg = "--skip" if step.name in skip else f"no tuned gains ({gains_path} does not exist)"
             print(f"{label} skip {step.name} ({msg})", flush=True)
             outcomes.append(StepOutcome(step.name, "skipped", message=msg))
             continue
-        argv += ["--out", str(out / step.name)]
-        key = step_hash(argv, out, inputs)
-        outcome = run_step(
-            step, argv, out / step.name, key, inputs, step.name in again, label, execute
-        )
+        outcome = _run_planned(step, args.params, params_inputs, gains, out, again, label, execute)
         outcomes.append(outcome)
         _account(plan, done, history, step.name, outcome)
         _write_run_record(out, started, own_argv, outcomes)
@@ -977,36 +965,12 @@ def run_study(
         why = "--skip" if "report" in skip else "no report builder was handed in"
         print(f"{label} skip report ({why})")
         outcomes.append(StepOutcome("report", "skipped", message=why))
-        _write_run_record(out, started, own_argv, outcomes)
     else:
         _write_run_record(out, started, own_argv, outcomes)
-        t0 = _now()
-        report_key = _report_key(out, not args.no_pdf, report)
-        try:
-            if "report" not in again and _report_reusable(
-                out / "report", report_key, not args.no_pdf
-            ):
-                print(f"{label} reuse report (its result files and code are unchanged)")
-                outcomes.append(StepOutcome("report", "reused", 0, 0.0, hash=report_key))
-            else:
-                print(f"{label} report: building ...", flush=True)
-                written = report.build(out, out / "report", not args.no_pdf)
-                claim_out(out / "report", "report").adopt(files=[STEP_RECORD])
-                write_json(out / "report" / STEP_RECORD, {"step": "report", "hash": report_key})
-                wall = round(_now() - t0, 3)
-                outcomes.append(StepOutcome("report", "ran", 0, wall, hash=report_key))
-                _account(plan, done, history, "report", outcomes[-1])
-                print(f"{label} report: wrote {', '.join(str(p) for p in written)}", flush=True)
-        except (UserError, RunFailed) as exc:
-            print(
-                f"{label} report: FAILED: {exc} (a step whose result files are damaged runs "
-                "again with --rerun STEP)",
-                flush=True,
-            )
-            outcomes.append(
-                StepOutcome("report", "failed", 1, round(_now() - t0, 3), message=str(exc))
-            )
-        _write_run_record(out, started, own_argv, outcomes)
+        outcomes.append(_report_step(report, out, not args.no_pdf, "report" in again, label))
+        if outcomes[-1].status == "ran":
+            _account(plan, done, history, "report", outcomes[-1])
+    _write_run_record(out, started, own_argv, outcomes)
     failed = [o for o in outcomes if o.status == "failed"]
     wall = _now() - started
     if failed:
@@ -1017,3 +981,52 @@ def run_study(
     with contextlib.suppress(OSError):
         sys.stdout.flush()
     return 0
+
+
+def _run_planned(
+    step: Step,
+    params: str,
+    params_inputs: dict[str, str],
+    gains: Path | None,
+    out: Path,
+    again: set[str],
+    label: str,
+    execute: Executor,
+) -> StepOutcome:
+    """Run (or reuse) one planned step: its command line with the study's parameter set,
+    the tuned gains where it takes them, and its folder; the cache key over all of it."""
+    argv = [step.command, *step.argv, "--params", params]
+    inputs = dict(params_inputs)
+    if gains is not None:
+        argv += ["--gains", str(gains)]
+        inputs["gains"] = gains_digest(gains)
+    argv += ["--out", str(out / step.name)]
+    key = step_hash(argv, out, inputs)
+    return run_step(step, argv, out / step.name, key, inputs, step.name in again, label, execute)
+
+
+def _report_step(
+    report: ReportBuilder, out: Path, pdf: bool, rerun: bool, label: str
+) -> StepOutcome:
+    """Build the report, or reuse it when what it reads is unchanged; a failure is the
+    step's outcome (with the way to repair it), never an exception."""
+    t0 = _now()
+    report_key = _report_key(out, pdf, report)
+    try:
+        if not rerun and _report_reusable(out / "report", report_key, pdf):
+            print(f"{label} reuse report (its result files and code are unchanged)")
+            return StepOutcome("report", "reused", 0, 0.0, hash=report_key)
+        print(f"{label} report: building ...", flush=True)
+        written = report.build(out, out / "report", pdf)
+        claim_out(out / "report", "report").adopt(files=[STEP_RECORD])
+        write_json(out / "report" / STEP_RECORD, {"step": "report", "hash": report_key})
+        outcome = StepOutcome("report", "ran", 0, round(_now() - t0, 3), hash=report_key)
+        print(f"{label} report: wrote {', '.join(str(p) for p in written)}", flush=True)
+        return outcome
+    except (UserError, RunFailed) as exc:
+        print(
+            f"{label} report: FAILED: {exc} (a step whose result files are damaged runs "
+            "again with --rerun STEP)",
+            flush=True,
+        )
+        return StepOutcome("report", "failed", 1, round(_now() - t0, 3), message=str(exc))
