@@ -108,10 +108,26 @@ def _tradeoff(study: Study, ctx: ReportContext, figs: Figures) -> str:
     finding = cc.tradeoff_default_finding(study)
     if finding:
         out.append(f'<p class="finding">{esc(finding)}</p>')
-    anchors = df[df["front"] == "anchor"]
     iv = tr.intervals if tr.intervals is not None else pd.DataFrame()
+    out.append(_anchors_table(df, iv, ident, comfort_label))
+    out.append(_equal_bound_tables(study, df, meta, comfort_label))
+    out.append(_intervals_table(iv))
+    out.append(
+        table(
+            ["controller", "front", "points", *_STATUSES, "dominated"],
+            _status_rows(df),
+            caption="Every point of every front and its status (nothing is dropped).",
+        )
+    )
+    out.append(_ablation(study, comfort_label, figs))
+    return "".join(out)
+
+
+def _anchors_table(df: pd.DataFrame, iv: pd.DataFrame, ident: dict, comfort_label: str) -> str:
+    """The designs at the default limits (with their Monte Carlo interval) and the
+    references (passive, the untuned AF-AFC, the paper's design)."""
     rows = []
-    for _, r in anchors.iterrows():
+    for _, r in df[df["front"] == "anchor"].iterrows():
         ci = (
             iv[(iv["controller"] == r["controller"]) & (iv["front"] == "anchor")] if len(iv) else iv
         )
@@ -149,25 +165,28 @@ def _tradeoff(study: Study, ctx: ReportContext, figs: Figures) -> str:
                     "-",
                 ]
             )
-    out.append(
-        table(
-            [
-                "design",
-                "status",
-                comfort_label,
-                "rattle-space use [1]",
-                "RMS dyn. tyre load / static [1]",
-                "tyre unloading / static [1]",
-                "peak force [N]",
-                "Monte Carlo mean [95 % CI] [m/s²]",
-                "margins",
-            ],
-            rows,
-            caption="The designs at the default limits (the anchors) and the references, on the "
-            "fronts' random road; Monte Carlo over the default scatter "
-            f"({esc(ident.get('mc_samples', '?'))} plants, random sampler, seed 0).",
-        )
+    return table(
+        [
+            "design",
+            "status",
+            comfort_label,
+            "rattle-space use [1]",
+            "RMS dyn. tyre load / static [1]",
+            "tyre unloading / static [1]",
+            "peak force [N]",
+            "Monte Carlo mean [95 % CI] [m/s²]",
+            "margins",
+        ],
+        rows,
+        caption="The designs at the default limits (the anchors) and the references, on the "
+        "fronts' random road; Monte Carlo over the default scatter "
+        f"({esc(ident.get('mc_samples', '?'))} plants, random sampler, seed 0).",
     )
+
+
+def _equal_bound_tables(study: Study, df: pd.DataFrame, meta: dict, comfort_label: str) -> str:
+    """Per front: the comfort of every controller at each shared bound, with the finding."""
+    out = []
     for front, what in (("rattle", "rattle-space use"), ("road_holding", "RMS dynamic tyre load")):
         grid = (meta.get("grids") or {}).get(front)
         if not grid:
@@ -185,49 +204,43 @@ def _tradeoff(study: Study, ctx: ReportContext, figs: Figures) -> str:
                 "point is not ok).",
             )
         )
-    if len(iv):
-        sub = iv[iv["front"] != "anchor"]
-        if len(sub):
-            out.append(
-                table(
-                    [
-                        "controller",
-                        "front",
-                        "point",
-                        "n",
-                        "mean [m/s²]",
-                        "95 % CI low [m/s²]",
-                        "95 % CI high [m/s²]",
-                        "unstable",
-                        "diverged or failed",
-                    ],
-                    [
-                        [
-                            name_of(r["controller"]),
-                            r["front"],
-                            int(r["index"]),
-                            int(r["n"]),
-                            r["comfort_mean"],
-                            r["comfort_ci_low"],
-                            r["comfort_ci_high"],
-                            int(r["unstable"]),
-                            int(r["failed"]),
-                        ]
-                        for _, r in sub.iterrows()
-                    ],
-                    caption="Monte Carlo of the comfort at three points of each front (loosest, "
-                    "middle and tightest ok point), the same scattered plants for every design.",
-                )
-            )
-    out.append(
-        table(
-            ["controller", "front", "points", *_STATUSES, "dominated"],
-            _status_rows(df),
-            caption="Every point of every front and its status (nothing is dropped).",
-        )
-    )
-    out.append(_ablation(study, comfort_label, figs))
     return "".join(out)
+
+
+def _intervals_table(iv: pd.DataFrame) -> str:
+    """Monte Carlo intervals of the comfort at three points of each front ('' without)."""
+    sub = iv[iv["front"] != "anchor"] if len(iv) else iv
+    if not len(sub):
+        return ""
+    return table(
+        [
+            "controller",
+            "front",
+            "point",
+            "n",
+            "mean [m/s²]",
+            "95 % CI low [m/s²]",
+            "95 % CI high [m/s²]",
+            "unstable",
+            "diverged or failed",
+        ],
+        [
+            [
+                name_of(r["controller"]),
+                r["front"],
+                int(r["index"]),
+                int(r["n"]),
+                r["comfort_mean"],
+                r["comfort_ci_low"],
+                r["comfort_ci_high"],
+                int(r["unstable"]),
+                int(r["failed"]),
+            ]
+            for _, r in sub.iterrows()
+        ],
+        caption="Monte Carlo of the comfort at three points of each front (loosest, "
+        "middle and tightest ok point), the same scattered plants for every design.",
+    )
 
 
 def _fronts_figure(df: pd.DataFrame, comfort_label: str):
