@@ -45,10 +45,45 @@ def _montecarlo(study: Study, ctx: ReportContext, figs: Figures) -> str:
     if mc is None:
         return ""
     summ = mc.summary
-    out = []
+    out = [_description(mc, summ)]
+    scatter = (mc.folder.manifest.get("identity") or {}).get("scatter") or {}
+    params = scatter.get("params") if isinstance(scatter, dict) else None
+    if isinstance(params, dict) and params:
+        out.append(_scatter_table(params))
+    mc_text = _mc_html(study)
+    if mc_text:
+        out.append(f'<div class="verdict">{mc_text}</div>')
+    groups = summ.get("groups", {})
+    if groups:
+        out.append(_mc_stats_tables(groups, ctx, summ))
+        out.append(_mc_exceedance_table(groups))
+    pairs = summ.get("pairwise") or []
+    if pairs:
+        out.append(_paired_table(pairs))
+    samples = mc.samples
+    if samples is not None and {"controller", "scenario"} <= set(samples.columns):
+        out.append(_distribution_figures(samples, ctx, summ, figs))
+    elif samples is None:
+        out.append(note("samples.parquet is missing: no distributions can be drawn."))
+    sens = mc.sensitivity
+    if sens is not None and not sens.empty and {"metric", "parameter"} <= set(sens.columns):
+        out.append(_sensitivity_figures(sens, figs))
+    out.append(_sensitivity_views(study, figs))
+    conv = mc.convergence
+    if conv is not None and not conv.empty and {"n", "mean", "metric"} <= set(conv.columns):
+        out.append(
+            figs.safe(
+                lambda: mc_convergence_figure(conv),
+                "Convergence of the Monte Carlo estimates against the number of samples.",
+            )
+        )
+    return "".join(out)
+
+
+def _description(mc, summ: Mapping[str, Any]) -> str:
+    """The run in words: samples, sampler, seed, run length, gains, scatter and limits."""
     run = summ.get("run", {})
     lim = summ.get("limits", {}) or mc.folder.manifest.get("limits", {})
-    scatter = (mc.folder.manifest.get("identity") or {}).get("scatter") or {}
     desc = (
         f"<p>{fmt(summ.get('n_points'))} sampled plants ({esc(run.get('sampler', '?'))} "
         f"sampling, seed {esc(run.get('seed', '?'))}, {fmt(run.get('duration_s'))} s per run, "
@@ -62,87 +97,75 @@ def _montecarlo(study: Study, ctx: ReportContext, figs: Figures) -> str:
             f"{fmt(lim.get('tyre_load_ratio'))} (lift-off), actuator force "
             f"{fmt(lim.get('force'))} N."
         )
-    out.append(desc + "</p>")
-    params = scatter.get("params") if isinstance(scatter, dict) else None
-    if isinstance(params, dict) and params:
-        rows = [
-            [
-                k,
-                v.get("dist"),
-                v.get("lower"),
-                v.get("upper"),
-                v.get("nominal"),
-                v.get("unit", ""),
-            ]
-            for k, v in params.items()
-            if isinstance(v, dict)
+    return desc + "</p>"
+
+
+def _scatter_table(params: Mapping[str, Any]) -> str:
+    """The scattered quantities: distribution, bounds, nominal value, unit."""
+    rows = [
+        [
+            k,
+            v.get("dist"),
+            v.get("lower"),
+            v.get("upper"),
+            v.get("nominal"),
+            v.get("unit", ""),
         ]
-        out.append(
-            table(
-                ["quantity", "distribution", "lower", "upper", "nominal", "unit"],
-                rows,
-                caption="Scattered quantities.",
-                cls="small",
-            )
-        )
-    mc_text = _mc_html(study)
-    if mc_text:
-        out.append(f'<div class="verdict">{mc_text}</div>')
-    groups = summ.get("groups", {})
-    if groups:
-        out.append(_mc_stats_tables(groups, ctx, summ))
-        out.append(_mc_exceedance_table(groups))
-    pairs = summ.get("pairwise") or []
-    if pairs:
-        out.append(_paired_table(pairs))
-    samples = mc.samples
-    if samples is not None and {"controller", "scenario"} <= set(samples.columns):
-        for m in MC_METRICS:
-            if m not in samples:
-                continue
-            unit = _mc_unit(ctx, summ, m)
-            out.append(
-                figs.safe(
-                    lambda m=m, unit=unit: box_figure(samples, m, unit),
-                    f"Distribution of the {label(m)} per controller and scenario (boxes P25-P75, "
-                    "whiskers P5-P95).",
-                )
-            )
-            out.append(
-                figs.safe(
-                    lambda m=m, unit=unit: ecdf_figure(samples, m, unit),
-                    f"Empirical CDF of the {label(m)} per controller and scenario (identical "
-                    "distributions drawn once and named together).",
-                )
-            )
-    elif samples is None:
-        out.append(note("samples.parquet is missing: no distributions can be drawn."))
-    sens = mc.sensitivity
-    if sens is not None and not sens.empty and {"metric", "parameter"} <= set(sens.columns):
-        value = "spearman_rho" if "spearman_rho" in sens else None
-        if value is not None:
-            out.append(
-                figs.safe(
-                    lambda: parameter_sensitivity_figure(sens, "rms_body_acc", value),
-                    "Sensitivity of the RMS body acceleration: Spearman rank correlation with "
-                    "each sampled quantity.",
-                )
-            )
-            out.append(_top_sensitivity_table(sens, value))
-        if "ST" in sens and sens["ST"].notna().any():
-            out.append(
-                figs.safe(
-                    lambda: parameter_sensitivity_figure(sens, "rms_body_acc", "ST"),
-                    "Total-order Sobol indices of the RMS body acceleration.",
-                )
-            )
-    out.append(_sensitivity_views(study, figs))
-    conv = mc.convergence
-    if conv is not None and not conv.empty and {"n", "mean", "metric"} <= set(conv.columns):
+        for k, v in params.items()
+        if isinstance(v, dict)
+    ]
+    return table(
+        ["quantity", "distribution", "lower", "upper", "nominal", "unit"],
+        rows,
+        caption="Scattered quantities.",
+        cls="small",
+    )
+
+
+def _distribution_figures(
+    samples: pd.DataFrame, ctx: ReportContext, summ: Mapping[str, Any], figs: Figures
+) -> str:
+    """Boxes and empirical CDFs of each Monte Carlo metric per controller and scenario."""
+    out = []
+    for m in MC_METRICS:
+        if m not in samples:
+            continue
+        unit = _mc_unit(ctx, summ, m)
         out.append(
             figs.safe(
-                lambda: mc_convergence_figure(conv),
-                "Convergence of the Monte Carlo estimates against the number of samples.",
+                lambda m=m, unit=unit: box_figure(samples, m, unit),
+                f"Distribution of the {label(m)} per controller and scenario (boxes P25-P75, "
+                "whiskers P5-P95).",
+            )
+        )
+        out.append(
+            figs.safe(
+                lambda m=m, unit=unit: ecdf_figure(samples, m, unit),
+                f"Empirical CDF of the {label(m)} per controller and scenario (identical "
+                "distributions drawn once and named together).",
+            )
+        )
+    return "".join(out)
+
+
+def _sensitivity_figures(sens: pd.DataFrame, figs: Figures) -> str:
+    """Spearman rank correlations (with the top table) and, for a Saltelli run, Sobol ST."""
+    out = []
+    value = "spearman_rho" if "spearman_rho" in sens else None
+    if value is not None:
+        out.append(
+            figs.safe(
+                lambda: parameter_sensitivity_figure(sens, "rms_body_acc", value),
+                "Sensitivity of the RMS body acceleration: Spearman rank correlation with "
+                "each sampled quantity.",
+            )
+        )
+        out.append(_top_sensitivity_table(sens, value))
+    if "ST" in sens and sens["ST"].notna().any():
+        out.append(
+            figs.safe(
+                lambda: parameter_sensitivity_figure(sens, "rms_body_acc", "ST"),
+                "Total-order Sobol indices of the RMS body acceleration.",
             )
         )
     return "".join(out)
