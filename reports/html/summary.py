@@ -62,79 +62,11 @@ def _summary(study: Study, ctx: ReportContext, figs: Figures) -> str:
     findings: list[str] = []
     comps, tuned_run = _headline_comparisons(study)
     if comps:
-        controllers = [c for c in registry.headline_order() if any(c in cm.metrics for cm in comps)]
-        header = ["controller", "gains"]
-        for cm in comps:
-            header.append(f"{_short_road(cm.road)}: RMS a / a_w [m/s²]")
-        rows = []
-        for c in controllers:
-            kind, _ = _gains_kind(study, c, tuned_run)
-            row: list[Any] = [name_of(c), kind]
-            for cm in comps:
-                ref = cm.metrics.get("passive", {})
-                lines = []
-                for metric in ("rms_body_acc", "iso2631_awk"):
-                    v = cm.metrics.get(c, {}).get(metric)
-                    if v is None:
-                        lines.append("-")
-                        continue
-                    p = pct_change(v, ref.get(metric)) if c != "passive" else float("nan")
-                    lines.append(f"{fmt(v)}" + (f" ({fmt_pct(p)})" if finite(p) else ""))
-                row.append(
-                    Raw('<span class="numcell">' + "<br>".join(esc(x) for x in lines) + "</span>")
-                )
-            rows.append(row)
-        which = "tuned gains where tuning succeeded" if tuned_run else "nominal gains"
-        out.append(
-            table(
-                header,
-                rows,
-                caption=f"Headline comparison ({which}): RMS body acceleration (RMS a, upper "
-                "line) and ISO 2631-1 Wk-weighted RMS a_w (lower line) in m/s², with % change "
-                "against passive.",
-                cls="headline",
-            )
-        )
-        findings += _summary_sentences(study, comps, tuned_run)
-        change = {
-            _short_road(cm.road): {
-                c: pct_change(cm.metrics[c]["rms_body_acc"], cm.metrics["passive"]["rms_body_acc"])
-                for c in controllers
-                if c in cm.metrics and c != "passive" and "passive" in cm.metrics
-            }
-            for cm in comps
-        }
-        if any(change.values()):
-            out.append(
-                figs.safe(
-                    lambda: headline_figure(change, "RMS body acceleration"),
-                    f"Change of the RMS body acceleration against passive ({which}).",
-                )
-            )
+        parts, findings = _headline(study, comps, tuned_run, figs)
+        out += parts
     else:
         out.append("<p>No comparison results were found, so there is no headline table.</p>")
-    tuning = _tuning_sentences(study, bool(comps) and tuned_run)
-    if tuning:
-        findings.append(" ".join(tuning))
-    lin = _linear_sentences(study)
-    if lin:
-        findings.append(" ".join(lin))
-    mc = _mc_html(study)
-    if mc:
-        findings.append(mc)
-    for text in (
-        cc.tradeoff_default_finding(study),
-        cc.tradeoff_front_finding(study, "rattle") if study.tradeoff is not None else "",
-        cc.tradeoff_front_finding(study, "road_holding") if study.tradeoff is not None else "",
-        cc.afc_finding(study),
-        cc.sensor_finding(study),
-        cc.power_finding(study),
-    ):
-        if text:
-            findings.append(esc(text))
-    gap = hc.full_state_finding(study)
-    if gap:
-        findings.append(gap)
+    findings += _other_findings(study, bool(comps) and tuned_run)
     out.append(hc.best_table(study))
     out.append(hc.full_state_table(study))
     out.append(hc.margins_table(study))
@@ -164,6 +96,93 @@ def _summary(study: Study, ctx: ReportContext, figs: Figures) -> str:
             + " (see the notes in those sections).</p>"
         )
     return "".join(out)
+
+
+def _headline(
+    study: Study, comps: list[Comparison], tuned_run: bool, figs: Figures
+) -> tuple[list[str], list[str]]:
+    """The headline table (RMS a and a_w per road, % against passive) and its figure, and
+    the summary's sentences about them."""
+    out: list[str] = []
+    controllers = [c for c in registry.headline_order() if any(c in cm.metrics for cm in comps)]
+    header = ["controller", "gains"]
+    for cm in comps:
+        header.append(f"{_short_road(cm.road)}: RMS a / a_w [m/s²]")
+    rows = []
+    for c in controllers:
+        kind, _ = _gains_kind(study, c, tuned_run)
+        row: list[Any] = [name_of(c), kind]
+        for cm in comps:
+            ref = cm.metrics.get("passive", {})
+            lines = []
+            for metric in ("rms_body_acc", "iso2631_awk"):
+                v = cm.metrics.get(c, {}).get(metric)
+                if v is None:
+                    lines.append("-")
+                    continue
+                p = pct_change(v, ref.get(metric)) if c != "passive" else float("nan")
+                lines.append(f"{fmt(v)}" + (f" ({fmt_pct(p)})" if finite(p) else ""))
+            row.append(
+                Raw('<span class="numcell">' + "<br>".join(esc(x) for x in lines) + "</span>")
+            )
+        rows.append(row)
+    which = "tuned gains where tuning succeeded" if tuned_run else "nominal gains"
+    out.append(
+        table(
+            header,
+            rows,
+            caption=f"Headline comparison ({which}): RMS body acceleration (RMS a, upper "
+            "line) and ISO 2631-1 Wk-weighted RMS a_w (lower line) in m/s², with % change "
+            "against passive.",
+            cls="headline",
+        )
+    )
+    findings = _summary_sentences(study, comps, tuned_run)
+    change = {
+        _short_road(cm.road): {
+            c: pct_change(cm.metrics[c]["rms_body_acc"], cm.metrics["passive"]["rms_body_acc"])
+            for c in controllers
+            if c in cm.metrics and c != "passive" and "passive" in cm.metrics
+        }
+        for cm in comps
+    }
+    if any(change.values()):
+        out.append(
+            figs.safe(
+                lambda: headline_figure(change, "RMS body acceleration"),
+                f"Change of the RMS body acceleration against passive ({which}).",
+            )
+        )
+    return out, findings
+
+
+def _other_findings(study: Study, tuned: bool) -> list[str]:
+    """The summary's findings beyond the headline: tuning, linear margins, Monte Carlo,
+    trade-off fronts, AFC, sensors, power and how much of a full-state result survives."""
+    findings: list[str] = []
+    tuning = _tuning_sentences(study, tuned)
+    if tuning:
+        findings.append(" ".join(tuning))
+    lin = _linear_sentences(study)
+    if lin:
+        findings.append(" ".join(lin))
+    mc = _mc_html(study)
+    if mc:
+        findings.append(mc)
+    for text in (
+        cc.tradeoff_default_finding(study),
+        cc.tradeoff_front_finding(study, "rattle") if study.tradeoff is not None else "",
+        cc.tradeoff_front_finding(study, "road_holding") if study.tradeoff is not None else "",
+        cc.afc_finding(study),
+        cc.sensor_finding(study),
+        cc.power_finding(study),
+    ):
+        if text:
+            findings.append(esc(text))
+    gap = hc.full_state_finding(study)
+    if gap:
+        findings.append(gap)
+    return findings
 
 
 def subject_of(names: Iterable[str]) -> str | None:
