@@ -56,7 +56,12 @@ def power_figure_table(study: Study) -> pd.DataFrame:
 
 
 def _sensors_power(study: Study, ctx: ReportContext, figs: Figures) -> str:
-    out = []
+    return _power_part(study, figs) + _sensor_part(study)
+
+
+def _power_part(study: Study, figs: Figures) -> str:
+    """Hydraulic power: the table of the power comparison, its finding and its figure."""
+    out: list[str] = []
     cm = cc.power_comparison(study)
     if cm is not None:
         kind = "tuned" if cm.tuned else "nominal"
@@ -98,6 +103,12 @@ def _sensors_power(study: Study, ctx: ReportContext, figs: Figures) -> str:
                     "sensors; dashed: full-state controllers.",
                 )
             )
+    return "".join(out)
+
+
+def _sensor_part(study: Study) -> str:
+    """Ideal against default sensors: the same runs with the sensor model, and the margins."""
+    out: list[str] = []
     pair = cc.sensor_pair(study)
     out.append("<h3>Ideal against default sensors</h3>")
     if pair is None:
