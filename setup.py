@@ -3,7 +3,8 @@
 The sub-packages stay at the repository's top level (``models/``, ``optimizers/``, ``study/``,
 ``reports/``) and install as ``suspension_study.models`` and so on, so nothing generic lands in
 site-packages. Sub-packages are discovered, never listed by hand, so a new one cannot be left
-out of a non-editable install.
+out of a non-editable install. The links ``suspension_study/models -> ../models`` and so on
+are for editors and readers (docs/ARCHITECTURE.md); this mapping does not need them.
 """
 
 from setuptools import find_packages, setup

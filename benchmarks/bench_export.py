@@ -37,6 +37,7 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
+
 from suspension_study.models import registry
 from suspension_study.models.catalog import make_loop
 from suspension_study.study.config import load_gains_file, load_params

@@ -34,6 +34,7 @@ from pathlib import Path
 
 import control
 import numpy as np
+
 from suspension_study.models import hinf
 from suspension_study.models.catalog import make_controller, make_loop
 from suspension_study.models.linearize import loop_margins, stability_summaries

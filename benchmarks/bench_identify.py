@@ -34,6 +34,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+
 from suspension_study.models.catalog import make_loop
 from suspension_study.models.parameters import get_params
 from suspension_study.models.roads import make_road

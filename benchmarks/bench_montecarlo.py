@@ -50,6 +50,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from scipy.integrate import solve_ivp
+
 from suspension_study.models import registry
 from suspension_study.models.catalog import make_loop
 from suspension_study.models.metrics import ride_metrics

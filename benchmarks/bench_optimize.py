@@ -38,6 +38,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 from scipy import optimize
+
 from suspension_study.models import registry
 from suspension_study.models.parameters import get_params
 from suspension_study.optimizers.ipopt import FEAS_TOL, solve

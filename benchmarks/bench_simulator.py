@@ -47,6 +47,7 @@ from pathlib import Path
 import control
 import numpy as np
 from scipy.integrate import solve_ivp
+
 from suspension_study.models.catalog import make_loop
 from suspension_study.models.parameters import PARAMETER_SETS, PlantParams, get_params
 from suspension_study.models.plant import EPS_P, EPS_XV, P_SCALE

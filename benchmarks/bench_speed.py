@@ -63,6 +63,7 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
+
 from suspension_study.models.batched_rollout import (
     DEFAULT_FLAGS,
     DEFAULT_LANES,

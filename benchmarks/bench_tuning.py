@@ -43,6 +43,7 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
+
 from suspension_study.models import registry
 from suspension_study.models.batched_rollout import batched_rollout
 from suspension_study.models.linearize.batch import stability_summaries
@@ -267,13 +268,14 @@ def bench_cli(args) -> None:
             )
             try:
                 # the package as installed from REV: suspension_study/ with its subpackages
-                # (models, optimizers, reports, study live at the repository's root)
+                # (models, optimizers, reports, study live at the repository's root; a
+                # revision with the links of docs/ARCHITECTURE.md brings its own)
                 pkg = Path(tmp) / "pkg" / "suspension_study"
                 pkg.mkdir(parents=True)
                 for f in (wt / "suspension_study").iterdir():
-                    (pkg / f.name).symlink_to(f)
+                    (pkg / f.name).symlink_to(f.resolve())
                 for sub in ("models", "optimizers", "reports", "study"):
-                    if (wt / sub / "__init__.py").exists():
+                    if (wt / sub / "__init__.py").exists() and not (pkg / sub).exists():
                         (pkg / sub).symlink_to(wt / sub)
                 env_b = {**env, "PYTHONPATH": str(pkg.parent)}
                 probe = "import suspension_study.optimizers.ipopt as m; print(m.__file__)"

@@ -8,9 +8,8 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from suspension_study.models import controllers as ctl
-
 import suspension_study as ss
+from suspension_study.models import controllers as ctl
 
 
 def main() -> None:

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+
 from suspension_study.models.batched_rollout import BatchedRollout, KernelError, kernel_source
 
 #: Compiler flags of the sensitivity kernel: as the Monte Carlo's, but without fused

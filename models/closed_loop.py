@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+
 from suspension_study.models.controllers import Controller
 from suspension_study.models.parameters import PARAM_NAMES, G, PlantParams
 from suspension_study.models.plant import (

@@ -40,6 +40,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+
 from suspension_study.models import fuzzy
 from suspension_study.models.force_loop import PAPER_FORCE_LOOP, ForceLoopDesign, design_force_loop
 from suspension_study.models.parameters import PlantParams, get_params

@@ -47,6 +47,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
 from suspension_study.models.parameters import PlantParams
 
 #: Force scale and command limit of the normalised PI, N.

@@ -72,6 +72,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
+
 from suspension_study.models import controllers as c
 from suspension_study.models import outer_plant, state_space
 from suspension_study.models.force_loop import design_force_loop

@@ -39,6 +39,7 @@ import math
 import casadi as ca
 import numpy as np
 import scipy.linalg
+
 from suspension_study.models import controllers as c
 from suspension_study.models import outer_plant
 from suspension_study.models.force_loop import ForceLoopDesign

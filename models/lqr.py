@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+
 from suspension_study.models.parameters import PlantParams
 from suspension_study.models.plant import quarter_car
 

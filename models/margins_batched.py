@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
+
 from suspension_study.models.closed_loop import ClosedLoop
 from suspension_study.models.linearize import margin_grid
 from suspension_study.models.margins_symbolic import (

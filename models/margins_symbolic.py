@@ -56,6 +56,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 import scipy.linalg
+
 from suspension_study.models.closed_loop import ClosedLoop
 from suspension_study.models.linearize import (
     _compiled,

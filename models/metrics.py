@@ -27,6 +27,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+
 from suspension_study.models.parameters import G
 
 __all__ = [

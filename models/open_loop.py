@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+
 from suspension_study.models.closed_loop import DEFAULT_SUBSTEPS, OUTPUT_NAMES, _rk4
 from suspension_study.models.parameters import PARAM_NAMES, G, PlantParams
 from suspension_study.models.plant import (

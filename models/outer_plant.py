@@ -38,6 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+
 from suspension_study.models.parameters import PlantParams
 from suspension_study.models.sensors import SENSOR_SIGNALS, SensorSet, SensorSpec
 

@@ -43,6 +43,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import casadi as ca
+
 from suspension_study.models.parameters import PARAM_NAMES, TYRES, G
 from suspension_study.models.smooth import smooth_ramp
 

@@ -36,6 +36,7 @@ from functools import partial
 from typing import Any
 
 import numpy as np
+
 from suspension_study.models.names import name_problem
 
 __all__ = [

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 import pandas as pd
+
 from suspension_study.models.batched_rollout import KernelError, batched_rollout
 from suspension_study.models.closed_loop import ClosedLoop
 from suspension_study.models.parameters import PlantParams

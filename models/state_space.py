@@ -22,6 +22,7 @@ from collections.abc import Callable
 
 import casadi as ca
 import numpy as np
+
 from suspension_study.models import controllers as c
 from suspension_study.models.force_loop import ForceLoopDesign
 

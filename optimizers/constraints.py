@@ -22,6 +22,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import casadi as ca
+
 from suspension_study.models.margins_symbolic import KS_RHO, ks_max
 from suspension_study.models.metrics import (
     ACTUATOR_METRIC_UNITS,

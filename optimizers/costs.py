@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+
 from suspension_study.models import metrics
 from suspension_study.models.names import name_problem
 

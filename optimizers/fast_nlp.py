@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+
 from suspension_study.models.batched_rollout import BatchedRollout, KernelError, kernel_source
 from suspension_study.models.batched_sensitivity import (
     EXACT_FLAGS,

@@ -52,6 +52,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 import pandas as pd
+
 from suspension_study.models.open_loop import (
     OPEN_LOOP_OUTPUTS,
     OpenLoop,

@@ -10,6 +10,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+
 from suspension_study.models.closed_loop import ClosedLoop
 from suspension_study.optimizers.callback import IterationCallback
 from suspension_study.optimizers.fast_nlp import FastNlp, FastPathUnavailable, fast_functions

@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from suspension_study.models.closed_loop import ClosedLoop
 from suspension_study.models.linearize import (
     eigen_table,

@@ -14,6 +14,7 @@ import time
 import casadi as ca
 import numpy as np
 from scipy import optimize
+
 from suspension_study.models.closed_loop import ClosedLoop
 from suspension_study.optimizers.ipopt import judged
 from suspension_study.optimizers.problem import (

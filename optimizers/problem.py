@@ -59,6 +59,7 @@ from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
+
 from suspension_study.models.closed_loop import ClosedLoop
 from suspension_study.models.controllers import Controller
 from suspension_study.models.margins_symbolic import N_FREQ, margin_expressions

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
 from suspension_study.models import registry
 from suspension_study.models.metrics import METRIC_UNITS
 from suspension_study.reports import phrases

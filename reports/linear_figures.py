@@ -8,6 +8,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
+
 from suspension_study.models.registry import colour_of, label_of
 from suspension_study.reports.layout import layout
 

@@ -16,6 +16,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 from matplotlib.ticker import MaxNLocator
+
 from suspension_study.models.registry import colour_of, label_of
 from suspension_study.reports.figures import save
 from suspension_study.reports.labels import axis_label, label

@@ -12,6 +12,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 from matplotlib.lines import Line2D
+
 from suspension_study.models.registry import colour_of, label_of
 
 #: The panels: front -> (x column, x label).

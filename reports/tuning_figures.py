@@ -13,6 +13,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import pandas as pd
+
 from suspension_study.models.registry import colour_of
 from suspension_study.optimizers.result import FEAS_TOL
 from suspension_study.reports.layout import layout

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+
 from suspension_study.models.catalog import make_loop
 from suspension_study.models.linearize import (
     LinearisationError,

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+
 from suspension_study.models.roads import Road
 from suspension_study.models.simulator import SimResult
 from suspension_study.study.errors import UserError

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import pandas as pd
+
 from suspension_study.models.parameters import PARAM_NAMES
 from suspension_study.optimizers.identify import (
     IdentifyError,

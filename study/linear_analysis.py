@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+
 from suspension_study.models.catalog import make_loop
 from suspension_study.models.controllers import ControllerError
 from suspension_study.models.linearize import (

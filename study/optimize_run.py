@@ -18,6 +18,7 @@ from typing import Any
 
 import pandas as pd
 import tomli_w
+
 from suspension_study.optimizers.result import TuningResult
 from suspension_study.study.infra import gainsfile
 from suspension_study.study.infra.output import OutputDir, versions, write_json

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
 from suspension_study.models.catalog import make_loop
 from suspension_study.models.closed_loop import DEFAULT_SUBSTEPS
 from suspension_study.models.controllers import ControllerError

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import pandas as pd
+
 from suspension_study.models import registry
 from suspension_study.models.parameters import LIMIT_NAMES, PARAM_NAMES, ParameterError
 from suspension_study.models.roads import Road

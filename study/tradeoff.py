@@ -47,6 +47,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 import pandas as pd
+
 from suspension_study.models import registry
 from suspension_study.models.parameters import PlantParams
 from suspension_study.models.simulator import SimulationError, simulate

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from suspension_study.models import registry
 from suspension_study.models.catalog import make_loop
 from suspension_study.models.controllers import Controller
@@ -433,6 +434,7 @@ def robust_params(
 def problem_cost(problem: TuningProblem, loop, passive_loop, gains: dict[str, float]) -> float:
     """Cost of ``problem`` at a full gain set (used to compare designs side by side)."""
     import casadi as ca
+
     from suspension_study.optimizers.problem import build_nlp
 
     parts = build_nlp(problem, loop, passive_loop)

@@ -14,11 +14,11 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+
+import suspension_study as ss
 from suspension_study.models import registry
 from suspension_study.study.cli import main
 from suspension_study.study.errors import UserError
-
-import suspension_study as ss
 
 REPO = Path(__file__).resolve().parents[1]
 

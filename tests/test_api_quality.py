@@ -1,11 +1,11 @@
 """Habits on the public API: type-checked with mypy, numpy docstrings checked.
 
 The API modules are the ``suspension_study`` package files and the registries
-(:data:`API_FILES`). mypy runs on a tree of symbolic links that lays the top-level folders
-out as ``suspension_study/models`` and so on, the way the package installs (mypy cannot
-follow the editable install's import hook). Imported modules are analysed for their types
-but not reported (``follow_imports = silent``); third-party packages without stubs (casadi,
-control, SALib) are ``Any``.
+(:data:`API_FILES`). mypy runs on the repository itself, through the symbolic links
+``suspension_study/models -> ../models`` and so on that lay the folders out the way the
+package installs (docs/ARCHITECTURE.md, "One import name"). Imported modules are analysed
+for their types but not reported (``follow_imports = silent``); third-party packages without
+stubs (casadi, control, SALib) are ``Any``.
 """
 
 from __future__ import annotations
@@ -21,7 +21,6 @@ import suspension_study as ss
 from suspension_study import api
 
 REPO = Path(__file__).resolve().parents[1]
-TOP = ("models", "optimizers", "study", "reports")
 
 #: The public API: the package front, the extension-point tables and the modules of the
 #: plain-data specs and results the API functions take and return.
@@ -46,27 +45,16 @@ API_FILES = (
 )
 
 
-def _installed_layout(tmp: Path) -> Path:
-    pkg = tmp / "suspension_study"
-    pkg.mkdir()
-    for f in (REPO / "suspension_study").glob("*.py"):
-        (pkg / f.name).symlink_to(f)
-    for top in TOP:
-        (pkg / top).symlink_to(REPO / top, target_is_directory=True)
-    return tmp
-
-
 def _as_installed(path: str) -> str:
     return path if path.startswith("suspension_study/") else f"suspension_study/{path}"
 
 
-def test_mypy_on_the_public_api(tmp_path):
-    root = _installed_layout(tmp_path)
+def test_mypy_on_the_public_api():
     files = [_as_installed(f) for f in API_FILES]
     res = subprocess.run(
         [sys.executable, "-m", "mypy", "--config-file", str(REPO / "pyproject.toml"),
          "--python-executable", sys.executable, "--no-incremental", *files],
-        cwd=root, capture_output=True, text=True, env={**os.environ, "MYPYPATH": ""},
+        cwd=REPO, capture_output=True, text=True, env={**os.environ, "MYPYPATH": ""},
     )  # fmt: skip
     assert res.returncode == 0, res.stdout + res.stderr
     assert "Success" in res.stdout
@@ -74,12 +62,11 @@ def test_mypy_on_the_public_api(tmp_path):
 
 def test_mypy_catches_a_misuse(tmp_path):
     """The check is live: a wrong argument type to ss.simulate is an error."""
-    root = _installed_layout(tmp_path)
-    (root / "probe.py").write_text("import suspension_study as ss\nss.simulate(1)\n")
+    (tmp_path / "probe.py").write_text("import suspension_study as ss\nss.simulate(1)\n")
     res = subprocess.run(
         [sys.executable, "-m", "mypy", "--config-file", str(REPO / "pyproject.toml"),
-         "--python-executable", sys.executable, "--no-incremental", "probe.py"],
-        cwd=root, capture_output=True, text=True,
+         "--python-executable", sys.executable, "--no-incremental", str(tmp_path / "probe.py")],
+        cwd=REPO, capture_output=True, text=True,
     )  # fmt: skip
     assert res.returncode == 1 and 'Argument 1 to "simulate"' in res.stdout, res.stdout
 

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+
 from suspension_study.study.cli import main
 from suspension_study.study.infra.output import MARKER, claim_out
 

@@ -16,11 +16,11 @@ from types import SimpleNamespace
 import numpy as np
 import pandas as pd
 import pytest
+
+import suspension_study as ss
 from suspension_study.models import registry
 from suspension_study.study.cli import main
 from suspension_study.study.infra.tables import UNITS, with_unit
-
-import suspension_study as ss
 
 #: First-column and text columns that hold no number (no unit expected).
 TEXT_COLUMNS = {"controller", "metric", "unit", "status", "success", "margins", "kind", "signal"}

@@ -28,6 +28,7 @@ import pandas as pd
 import pytest
 import scipy.linalg
 from scipy.integrate import cumulative_trapezoid
+
 from suspension_study.models import fuzzy, registry
 from suspension_study.models.catalog import make_controller, make_loop
 from suspension_study.models.controllers import (
@@ -43,7 +44,6 @@ from suspension_study.models.simulator import simulate
 from suspension_study.study import cli
 from suspension_study.study.force_tracking import run_force_tracking
 from suspension_study.study.runs import RunSettings, run_controller
-
 from tests import fdcheck
 
 PAPER = get_params("paper")

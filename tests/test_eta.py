@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+
 from suspension_study.study import eta, pipeline
 from suspension_study.study.cli import main, parse_step
 from suspension_study.study.infra.output import OutputDir

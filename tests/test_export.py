@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from suspension_study.models import fuzzy
 from suspension_study.models.catalog import make_controller
 from suspension_study.models.parameters import get_params

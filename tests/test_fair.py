@@ -12,6 +12,7 @@ from __future__ import annotations
 import control
 import numpy as np
 import pytest
+
 from suspension_study.models.catalog import make_loop
 from suspension_study.models.force_loop import DM_TARGET, PM_TARGET_DEG, design_force_loop
 from suspension_study.models.linearize import loop_margins

@@ -7,6 +7,7 @@ from dataclasses import replace
 import casadi as ca
 import numpy as np
 import pytest
+
 from suspension_study.models import registry
 from suspension_study.models.batched_rollout import BatchedRollout, kernel_source
 from suspension_study.models.batched_sensitivity import EXACT_FLAGS, lane_plan

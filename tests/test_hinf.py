@@ -13,6 +13,7 @@ import math
 import control
 import numpy as np
 import pytest
+
 from suspension_study.models import hinf, lqg, outer_plant, registry
 from suspension_study.models.catalog import make_controller, make_loop
 from suspension_study.models.force_loop import design_force_loop
@@ -48,6 +49,7 @@ def test_output_feedback_controllers_read_only_measurable_signals():
     assert registry.entry("lqr").full_state
     # the step itself never reads the road or the absolute body displacement
     import casadi as ca
+
     from suspension_study.models.controllers import MEAS_NAMES
 
     for name in ("hinf", "lqg"):
@@ -321,6 +323,7 @@ def test_tuning_derivative_through_the_design_matches_central_differences():
     is not chained through the design (zero, the wrong sign, a wrong step) or mixes
     entries."""
     import casadi as ca
+
     from suspension_study.optimizers.problem import (
         Decision,
         TuningProblem,

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+
 from suspension_study.models.catalog import make_loop
 from suspension_study.models.open_loop import (
     OPEN_LOOP_OUTPUTS,

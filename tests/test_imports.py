@@ -180,3 +180,54 @@ def test_no_command_module_imports_another():
         me = module_name(path)
         others = {t for _, t in imports(path) if t.startswith("study.cli.cmd_") and t != me}
         assert not others, f"{me} imports {sorted(others)}"
+
+
+def test_the_import_name_lays_the_folders_out_on_disk():
+    """``suspension_study/models`` and so on are symbolic links to the top-level folders
+    (relative, tracked by git), so ``suspension_study.models.plant`` is the file
+    ``suspension_study/models/plant.py`` to an editor, a type checker or a reader."""
+    import subprocess
+
+    tracked = subprocess.run(
+        ["git", "ls-files", "-s", *(f"{PACKAGE}/{top}" for top in TOP)],
+        cwd=REPO, capture_output=True, text=True, check=False,
+    ).stdout.split("\n")  # fmt: skip
+    modes = {line.split("\t")[-1]: line.split()[0] for line in tracked if line}
+    for top in TOP:
+        link = REPO / PACKAGE / top
+        assert link.is_symlink(), f"{link} is not a symbolic link"
+        assert Path(link.readlink()) == Path("..") / top, link.readlink()
+        assert link.resolve() == (REPO / top).resolve()
+        if modes:  # a git checkout: the link is committed as a link (mode 120000)
+            assert modes.get(f"{PACKAGE}/{top}") == "120000", modes
+
+
+def _dotted_file(dotted: str) -> Path | None:
+    base = REPO / Path(*dotted.split("."))
+    for candidate in (base.with_suffix(".py"), base / "__init__.py"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def test_every_import_of_the_package_follows_to_its_file():
+    """Every ``suspension_study.x.y`` the code, tests, benchmarks and examples import is the
+    path ``suspension_study/x/y.py`` (or a package's ``__init__.py``) from the repository's
+    root (for ``from suspension_study.x import name``, the module ``suspension_study.x``)."""
+    sources = [*package_files()]
+    for extra in ("tests", "benchmarks", "examples"):
+        sources += sorted((REPO / extra).rglob("*.py"))
+    checked = 0
+    for path in sources:
+        for node in ast.walk(ast.parse(path.read_text())):
+            names: list[str] = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names if a.name.split(".")[0] == PACKAGE]
+            elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+                if node.module.split(".")[0] == PACKAGE:
+                    names = [node.module]
+            for dotted in names:
+                found = _dotted_file(dotted)
+                assert found is not None, f"{path.relative_to(REPO)}:{node.lineno}: {dotted}"
+                checked += 1
+    assert checked > 300, checked

@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import scipy.linalg
+
 from suspension_study.models import linearize as lin
 from suspension_study.models import registry
 from suspension_study.models.catalog import make_loop

@@ -11,6 +11,7 @@ import casadi as ca
 import control
 import numpy as np
 import pytest
+
 from suspension_study.models.catalog import make_loop
 from suspension_study.models.linearize import eigen_table, linearise, loop_transfers
 from suspension_study.models.margins_symbolic import (
@@ -22,7 +23,6 @@ from suspension_study.models.margins_symbolic import (
 )
 from suspension_study.models.parameters import get_params
 from suspension_study.models.smooth import CLIP_WIDTH, smooth_clip
-
 from tests import fdcheck
 
 PARAMS = get_params("paper")

@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 import pytest
+
 from suspension_study.models.metrics import (
     COMFORT_BANDS,
     METRIC_DESCRIPTIONS,

@@ -15,6 +15,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
+
 from suspension_study.models import metrics
 from suspension_study.models.parameters import PARAM_NAMES, PARAMETER_SETS
 from suspension_study.optimizers.costs import COSTS

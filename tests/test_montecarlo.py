@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+
 from suspension_study.models import registry
 from suspension_study.models.catalog import make_loop
 from suspension_study.models.metrics import ride_metrics

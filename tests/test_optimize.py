@@ -9,6 +9,7 @@ from dataclasses import replace
 import casadi as ca
 import numpy as np
 import pytest
+
 from suspension_study.models.catalog import make_loop
 from suspension_study.models.parameters import get_params
 from suspension_study.models.roads import make_road
@@ -23,7 +24,6 @@ from suspension_study.optimizers.problem import (
 from suspension_study.optimizers.result import FEAS_TOL
 from suspension_study.study.cli import main
 from suspension_study.study.infra.output import claim_out
-
 from tests import fdcheck
 
 PARAMS = get_params("paper")
@@ -525,6 +525,7 @@ def test_margin_verdict_calls_fragile_and_unstable_by_name():
     margin ~0.13 (python-control disk_margins on the loop transfer agrees to 1e-3) -> fragile,
     with the reason; the designed nominal is robust; Kp = 10 -> unstable."""
     import control
+
     from suspension_study.models.force_loop import PAPER_FORCE_LOOP
     from suspension_study.models.linearize import loop_transfers
     from suspension_study.optimizers.margins import margin_verdict

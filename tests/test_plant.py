@@ -22,6 +22,7 @@ import control
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
+
 from suspension_study.models.catalog import make_loop
 from suspension_study.models.parameters import PARAM_NAMES, get_params
 from suspension_study.models.plant import EPS_P, EPS_XV, P_SCALE, X_SCALE, quarter_car

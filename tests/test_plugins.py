@@ -28,11 +28,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+
+import suspension_study as ss
 from suspension_study.models import controllers as c
 from suspension_study.models.parameters import get_params
 from suspension_study.study import pipeline, plugins
-
-import suspension_study as ss
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 from scipy import optimize
+
 from suspension_study.models.catalog import make_loop
 from suspension_study.models.metrics import POWER_METRIC_UNITS, hydraulic_power_metrics
 from suspension_study.models.parameters import get_params
@@ -88,6 +89,7 @@ def test_mean_power_limit_must_be_positive():
 
 def test_mean_power_constraint_is_the_metric_over_the_limit():
     import casadi as ca
+
     from suspension_study.models.simulator import simulate
     from suspension_study.optimizers.problem import build_nlp
 
@@ -119,6 +121,7 @@ def test_tuning_under_sensor_noise_uses_the_same_rollout():
     """With a measurement model the tuning's rollout carries the loop's sensor parameters and
     the noise of seed 0: its power constraint equals the metric of ``simulate`` (seed 0)."""
     import casadi as ca
+
     from suspension_study.models.sensors import DEFAULT
     from suspension_study.models.simulator import simulate
     from suspension_study.optimizers.problem import build_nlp

@@ -34,6 +34,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+
+import suspension_study as ss
 from suspension_study.models import registry
 from suspension_study.models.controllers import ControllerError
 from suspension_study.models.roads import ROADS, RoadError, register_road
@@ -50,8 +52,6 @@ from suspension_study.study.errors import UserError
 from suspension_study.study.infra import output
 from suspension_study.study.scenarios import SCENARIOS, register_scenario
 from suspension_study.study.sweep import SweepSpec
-
-import suspension_study as ss
 
 ROOT = Path(__file__).resolve().parents[1]
 

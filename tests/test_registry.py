@@ -17,6 +17,8 @@ import casadi as ca
 import numpy as np
 import pandas as pd
 import pytest
+
+import suspension_study as ss
 from suspension_study.models import registry
 from suspension_study.models.catalog import make_loop
 from suspension_study.models.controllers import (
@@ -32,8 +34,6 @@ from suspension_study.models.parameters import PARAMETER_SETS
 from suspension_study.models.roads import make_road
 from suspension_study.models.simulator import simulate
 from suspension_study.study.cli import main
-
-import suspension_study as ss
 
 NAME = "outside-skyhook"
 LABEL = "outside skyhook"

@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import pytest
+
 from suspension_study.study import cli
 from suspension_study.study.errors import UserError
 from suspension_study.study.infra import gainsfile, output

@@ -18,6 +18,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
+
 from suspension_study.reports.html import SECTIONS
 from suspension_study.study.cli import main
 from suspension_study.study.infra.output import MARKER
@@ -511,11 +512,10 @@ def test_sensor_comparison_matches_a_direct_api_simulation(study):
     the minimum (measured: up to 3e-5 apart); the sensors' filters and delays change the
     margins by 2 to 20 %, so a margin of the wrong sensor model fails.
     """
+    import suspension_study as ss
     from suspension_study.reports import conclusions as cc
     from suspension_study.reports.loader import load_study
     from suspension_study.study.config import load_gains_file
-
-    import suspension_study as ss
 
     root = study["root"]
     loaded = load_study(root, exclude=(root / "report",))

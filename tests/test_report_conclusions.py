@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+
 from suspension_study.reports import conclusions as cc
 from suspension_study.reports.loader import (
     Comparison,

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+
 from suspension_study.models import registry
 from suspension_study.optimizers.result import outcome_text, outcome_word
 from suspension_study.reports import conclusions as cc

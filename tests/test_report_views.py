@@ -24,6 +24,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 import pytest
+
 from suspension_study.reports.control_figures import exclusion_disk
 from suspension_study.reports.html.drawing import MIN_TEXT_PT, PAGE_WIDTH_PT, fit_to_page
 from suspension_study.reports.loader import load_study
@@ -211,6 +212,7 @@ def test_a_worker_that_dies_costs_its_figures_not_the_report():
 def test_png_prints_at_png_dpi_across_the_column():
     """A figure's PNG has PNG_DPI x the column width in pixels, whatever its own width."""
     from PIL import Image
+
     from suspension_study.reports.html.drawing import PNG_DPI, _prepare, render_png
 
     for width in (6.0, 11.0):

@@ -17,6 +17,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+
 from suspension_study.models import roads
 from suspension_study.models.roads import ROADS, RoadError, make_road, register_road
 from suspension_study.reports.html.common import _short_road, road_label

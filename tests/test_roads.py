@@ -14,6 +14,7 @@ import math
 import numpy as np
 import pytest
 from scipy import signal
+
 from suspension_study.models.roads import ISO8608_CLASSES, ROAD_NAMES, Road, RoadError, make_road
 
 N0 = 0.1  # cycles/m, ISO 8608 reference spatial frequency

@@ -12,6 +12,7 @@ import casadi as ca
 import numpy as np
 import pytest
 from scipy import signal
+
 from suspension_study.models import registry
 from suspension_study.models.catalog import make_controller, make_loop
 from suspension_study.models.controllers import MEAS_NAMES
@@ -30,7 +31,6 @@ from suspension_study.models.sensors import (
 )
 from suspension_study.models.simulator import simulate
 from suspension_study.study.config import load_sensors
-
 from tests.test_cli import run_main
 
 TS = 1e-3

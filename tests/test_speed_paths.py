@@ -20,6 +20,7 @@ import pickle
 import casadi as ca
 import numpy as np
 import pytest
+
 from suspension_study.models.batched_rollout import (
     BatchedRollout,
     KernelError,

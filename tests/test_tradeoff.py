@@ -14,6 +14,7 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
+
 from suspension_study.models.parameters import get_params
 from suspension_study.study import tradeoff as tr
 from suspension_study.study.errors import UserError

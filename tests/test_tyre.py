@@ -12,6 +12,7 @@ import control
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
+
 from suspension_study.models.catalog import make_loop
 from suspension_study.models.metrics import ride_metrics
 from suspension_study.models.parameters import G, get_params

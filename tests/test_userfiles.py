@@ -19,13 +19,13 @@ from dataclasses import fields
 from pathlib import Path
 
 import pytest
+
+import suspension_study as ss
 from suspension_study.models.parameters import LIMIT_NAMES, PARAM_NAMES, get_params
 from suspension_study.models.sensors import DEFAULT, SensorSet, SensorSpec
 from suspension_study.optimizers.problem import Bound, Limits
 from suspension_study.study.errors import UserError
 from suspension_study.study.tuning import TuningConfig
-
-import suspension_study as ss
 
 REPO = Path(__file__).resolve().parents[1]
 

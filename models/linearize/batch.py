@@ -30,6 +30,7 @@ from dataclasses import dataclass, fields
 import casadi as ca
 import numpy as np
 import pandas as pd
+
 from suspension_study.models.closed_loop import ClosedLoop
 from suspension_study.models.linearize.margins import _SUMMARY_GRID, margin_grid
 from suspension_study.models.linearize.model import (

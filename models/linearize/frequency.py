@@ -6,6 +6,7 @@ from collections.abc import Sequence
 
 import numpy as np
 import pandas as pd
+
 from suspension_study.models.linearize.model import PATHS, LinearisationError, LinearModel
 from suspension_study.models.metrics import wk_magnitude, wk_weighting_tf
 

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
+
 from suspension_study.models.closed_loop import ClosedLoop
 from suspension_study.models.linearize.frequency import _check_freq
 from suspension_study.models.linearize.model import (

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 import pandas as pd
+
 from suspension_study.models.closed_loop import ClosedLoop, _rk4
 from suspension_study.models.controllers import MEAS_NAMES, force_tracking
 from suspension_study.models.parameters import PARAM_NAMES, PlantParams

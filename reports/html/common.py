@@ -18,6 +18,7 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
+
 from suspension_study.models import registry, roads
 from suspension_study.reports.loader import finite
 

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 import matplotlib.pyplot as plt
+
 from suspension_study.reports.html.common import (
     CSS,
     SECTIONS,

@@ -6,6 +6,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import pandas as pd
+
 from suspension_study.reports.html.common import (
     MC_METRICS,
     Figures,

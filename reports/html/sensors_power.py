@@ -7,6 +7,7 @@ every number is from the comparison and linear-analysis files of the run.
 from __future__ import annotations
 
 import pandas as pd
+
 from suspension_study.reports import conclusions as cc
 from suspension_study.reports.html.common import (
     Figures,

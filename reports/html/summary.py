@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+
 from suspension_study.models import registry
 from suspension_study.optimizers.result import outcome_word
 from suspension_study.reports import conclusions as cc

@@ -8,6 +8,7 @@ Every number is from the ``study tradeoff`` folder (``fronts.parquet``, ``fronts
 from __future__ import annotations
 
 import pandas as pd
+
 from suspension_study.reports import conclusions as cc
 from suspension_study.reports.html.common import Figures, ReportContext, esc, fmt, name_of, table
 from suspension_study.reports.loader import Study, finite

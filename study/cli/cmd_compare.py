@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 
+from suspension_study import api
 from suspension_study.models import registry
 from suspension_study.reports.figures import mass_figure, response_figure, save
 from suspension_study.study.cli.common import (
@@ -19,8 +20,6 @@ from suspension_study.study.cli.common import (
 from suspension_study.study.errors import UserError
 from suspension_study.study.infra.output import OutputDir, write_json
 from suspension_study.study.infra.tables import format_table, with_unit
-
-from suspension_study import api
 
 #: What ``--sensor-parts`` writes: part -> controller -> comfort metrics (m/s^2).
 SENSOR_PARTS_FILE = "sensor_parts.json"

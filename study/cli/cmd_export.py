@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from suspension_study import api
 from suspension_study.models import registry
 from suspension_study.study.cli.common import (
     MAX_RUN_SAMPLES,
@@ -14,8 +15,6 @@ from suspension_study.study.cli.common import (
 )
 from suspension_study.study.export import codegen as ex
 from suspension_study.study.export.run import DEFAULT_STEPS, ExportSpec
-
-from suspension_study import api
 
 
 def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentParser]) -> None:

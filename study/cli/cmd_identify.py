@@ -12,6 +12,8 @@ import time
 
 import numpy as np
 import tomli_w
+
+from suspension_study import api
 from suspension_study.models.parameters import PARAM_NAMES, PARAM_UNITS
 from suspension_study.optimizers.identify import (
     FIT_SIGNALS,
@@ -31,8 +33,6 @@ from suspension_study.study.errors import UserError
 from suspension_study.study.identification import IdentifySpec, check_fit
 from suspension_study.study.infra.output import OutputDir, write_json
 from suspension_study.study.infra.tables import format_table
-
-from suspension_study import api
 
 OUTPUT_FILES = (
     "params.toml",

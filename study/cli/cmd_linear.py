@@ -11,6 +11,8 @@ from __future__ import annotations
 import argparse
 
 import pandas as pd
+
+from suspension_study import api
 from suspension_study.models import registry
 from suspension_study.models.linearize import PATHS, LinearisationError, check_paths
 from suspension_study.models.roads import road_names
@@ -28,8 +30,6 @@ from suspension_study.study.errors import UserError
 from suspension_study.study.infra.output import OutputDir, write_json
 from suspension_study.study.infra.tables import format_table
 from suspension_study.study.linear_analysis import LinearSpec, frequency_grid
-
-from suspension_study import api
 
 
 def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentParser]) -> None:

@@ -9,6 +9,7 @@ import argparse
 import os
 import sys
 
+from suspension_study import api
 from suspension_study.models import registry
 from suspension_study.study.cli.common import (
     check_samples,
@@ -22,8 +23,6 @@ from suspension_study.study.montecarlo import summary_text
 from suspension_study.study.montecarlo.backends import SCHEDULER_TIMEOUT
 from suspension_study.study.montecarlo.sampling import SAMPLERS
 from suspension_study.study.scenarios import DEFAULT_SCENARIOS, SCENARIOS
-
-from suspension_study import api
 
 DESCRIPTION = """\
 Sample plant parameters (and optionally the ISO 8608 road class and speed), run every

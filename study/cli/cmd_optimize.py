@@ -9,6 +9,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from suspension_study import api
 from suspension_study.models import registry
 from suspension_study.optimizers.costs import COSTS, cost_names
 from suspension_study.optimizers.problem import LIMIT_KINDS
@@ -32,8 +33,6 @@ from suspension_study.study.tuning import (
     describe_limits,
     load_tuning_config,
 )
-
-from suspension_study import api
 
 #: Largest scenario length (samples) a tuning problem is built for: the rollout is
 #: differentiated, so memory grows with the samples times the state size (~17 min at 1 kHz).

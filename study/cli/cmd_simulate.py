@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from suspension_study import api
 from suspension_study.models import registry
 from suspension_study.reports.figures import response_figure, save
 from suspension_study.study.cli.common import (
@@ -15,8 +16,6 @@ from suspension_study.study.cli.common import (
 )
 from suspension_study.study.infra.output import OutputDir, write_json
 from suspension_study.study.infra.tables import metrics_table
-
-from suspension_study import api
 
 
 def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentParser]) -> None:

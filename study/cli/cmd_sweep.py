@@ -20,6 +20,8 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
+
+from suspension_study import api
 from suspension_study.models import registry
 from suspension_study.models.parameters import LIMIT_NAMES, LIMIT_UNITS, PARAM_NAMES, PARAM_UNITS
 from suspension_study.reports.figures import save
@@ -33,8 +35,6 @@ from suspension_study.study.errors import UserError
 from suspension_study.study.infra.output import OutputDir, write_json
 from suspension_study.study.infra.tables import format_table, with_unit
 from suspension_study.study.sweep import COLUMNS, SweepSpec, check_param
-
-from suspension_study import api
 
 
 def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentParser]) -> None:

@@ -14,6 +14,8 @@ import time
 from pathlib import Path
 
 import pandas as pd
+
+from suspension_study import api
 from suspension_study.models import registry
 from suspension_study.reports.figures import save
 from suspension_study.reports.tradeoff_figures import ablation_figure, fronts_figure
@@ -28,8 +30,6 @@ from suspension_study.study.infra.output import versions, write_json
 from suspension_study.study.infra.tables import format_table
 from suspension_study.study.runs import RunSettings
 from suspension_study.study.tradeoff import COMFORT_METRICS, FRONTS, TradeoffSpec
-
-from suspension_study import api
 
 
 def register(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentParser]) -> None:

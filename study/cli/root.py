@@ -18,6 +18,7 @@ import sys
 import traceback
 from types import ModuleType
 
+import suspension_study
 from suspension_study.models.controllers import ControllerError
 from suspension_study.models.parameters import ParameterError
 from suspension_study.models.roads import RoadError
@@ -26,8 +27,6 @@ from suspension_study.study import plugins
 from suspension_study.study.cli.common import common_options
 from suspension_study.study.errors import RunFailed, UserError, describe_os_error
 from suspension_study.study.infra import signals
-
-import suspension_study
 
 #: Subcommand -> its module in suspension_study.study.cli (each has ``register(subparsers,
 #: parents)``), in the order ``study --help`` lists them.

@@ -42,6 +42,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+
 from suspension_study.models import registry
 from suspension_study.models.closed_loop import OUTPUT_UNITS, ClosedLoop
 from suspension_study.models.controllers import MEAS_NAMES, Controller

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+
 from suspension_study.models import registry
 from suspension_study.models.catalog import make_loop
 from suspension_study.models.controllers import ControllerError

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+
 from suspension_study.optimizers.identify import FIT_SIGNALS, MAX_RECORD_SAMPLES, Record
 from suspension_study.study.errors import UserError
 

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import tomli_w
+
 from suspension_study.models import registry
 from suspension_study.models.parameters import LIMIT_NAMES, PARAM_NAMES, PlantParams
 from suspension_study.models.sensors import SensorSet

@@ -13,6 +13,7 @@ from collections.abc import Callable
 from typing import Any, TextIO
 
 import pandas as pd
+
 from suspension_study.study.errors import RunFailed, UserError
 from suspension_study.study.montecarlo.evaluation import (
     ChunkTask,

@@ -15,6 +15,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 import pandas as pd
+
 from suspension_study.models import metrics as model_metrics
 from suspension_study.models.batched_rollout import (
     DEFAULT_LANES,

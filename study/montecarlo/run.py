@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 import pandas as pd
+
 from suspension_study.models.metrics import METRIC_DESCRIPTIONS, POWER_METRIC_DESCRIPTIONS
 from suspension_study.models.parameters import PARAM_UNITS
 from suspension_study.models.sensors import SensorError, param_unit

@@ -76,6 +76,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pandas as pd
 from scipy import special
+
 from suspension_study.models.parameters import PARAM_NAMES, PARAM_UNITS, PlantParams
 from suspension_study.models.roads import ISO8608_CLASSES, ROADS
 from suspension_study.models.sensors import IDEAL, SensorSet, param_unit

@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+
 from suspension_study.models import registry
 from suspension_study.models.roads import ISO8608_CLASSES
 from suspension_study.study.montecarlo.sampling import (

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import pandas as pd
+
 from suspension_study.study.errors import RunFailed, UserError
 from suspension_study.study.infra.output import atomic_paths, claim_out, write_json
 from suspension_study.study.montecarlo.evaluation import ChunkTask, _one_line
