@@ -746,6 +746,81 @@ def identify(
     """
     t0 = time.perf_counter()
     prob.check()
+    fit = _fit_in_stages(prob, max_iter, print_level, max_time, jit, t0)
+    nlp, theta, x0, law = fit.nlp, fit.theta, fit.x0, prob.start.tyre
+    loop = build_open_loop(prob.record.dt, prob.n_sub, prob.smooth, law)
+    p_fit = nlp.params_of(theta)
+    status, cost = fit.status, fit.cost
+    success = status in SUCCESS_STATUSES and math.isfinite(cost)
+    fitted = prob.start.with_values(
+        name=f"identified-{prob.record.name}",
+        **{n: float(p_fit[i]) for n, i in zip(prob.fit, nlp.fit_idx, strict=True)},
+    )
+    cov, dirs = _covariance(loop, prob, nlp, theta, x0)
+    std = np.sqrt(np.clip(np.diag(cov), 0, np.inf))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(std, std)
+    corr[~np.isfinite(corr)] = np.nan
+    np.fill_diagonal(corr, 1.0)
+    estimates, warnings = _estimates(prob, p_fit[nlp.fit_idx], std, corr)
+    for d in dirs:
+        warnings.append(
+            f"flat direction: the fitted signals do not change along {_direction_text(d)}"
+        )
+    ts = _timeseries(loop, prob, nlp, fitted, x0, fit.x_init)
+    nr_fit, nr_val, nr_start, lag1 = _fit_quality(prob, ts, warnings)
+    message = "" if success else f"Ipopt did not converge ({status})"
+    return IdentifyResult(
+        params=fitted,
+        estimates=tuple(estimates),
+        correlation=corr,
+        status=status,
+        success=success,
+        iterations=fit.iterations,
+        wall_s=time.perf_counter() - t0,
+        cost_initial=fit.cost_initial,
+        cost_final=cost,
+        nrmse_fit=nr_fit,
+        nrmse_validation=nr_val,
+        nrmse_start=nr_start,
+        residual_lag1=lag1,
+        warnings=warnings,
+        x0=x0,
+        segments=nlp.m,
+        timeseries=ts,
+        tyre=law,
+        stages=fit.stages,
+        min_contact_ratio=fit.min_contact_ratio,
+        message=message,
+    )
+
+
+@dataclass
+class _StagedFit:
+    """The solution of :func:`_fit_in_stages`: the problem last solved and its optimum."""
+
+    nlp: _Nlp
+    theta: np.ndarray
+    x0: np.ndarray
+    x_init: np.ndarray
+    status: str
+    cost: float
+    cost_initial: float
+    iterations: int
+    stages: tuple[str, ...]
+    min_contact_ratio: float
+
+
+def _fit_in_stages(
+    prob: IdentifyProblem,
+    max_iter: int,
+    print_level: int,
+    max_time: float | None,
+    jit: bool,
+    t0: float,
+) -> _StagedFit:
+    """Solve with the linear tyre, then again with the record's tyre law from that optimum
+    when the fitted trajectory leaves firm contact (module docstring)."""
     rec = prob.record
     law = prob.start.tyre
     first = build_open_loop(rec.dt, prob.n_sub, prob.smooth, "linear")
@@ -770,7 +845,6 @@ def identify(
     cost0 = float(nlp.cost_fn(nlp.z0, nlp.data_value))
     zopt, cost, status, iterations = _solve(nlp, nlp.z0, opts, print_level, jit)
     stages = ["linear"]
-    loop = build_open_loop(rec.dt, prob.n_sub, prob.smooth, law)
     theta, x0 = zopt[: nlp.nth], zopt[nlp.nth : nlp.nth + nlp.nx] * nlp.x_scale
     contact, firm = _contact(first, prob, nlp.params_of(theta), x0)
     if law != "linear" and not firm:
@@ -780,6 +854,7 @@ def identify(
                 f"refitting with the {law} tyre",
                 flush=True,
             )
+        loop = build_open_loop(rec.dt, prob.n_sub, prob.smooth, law)
         nlp = _Nlp(prob, loop, xs_start)
         if max_time is not None:
             opts["ipopt.max_wall_time"] = max(float(max_time) - (time.perf_counter() - t0), 1.0)
@@ -788,23 +863,21 @@ def identify(
         stages.append(law)
         theta, x0 = zopt[: nlp.nth], zopt[nlp.nth : nlp.nth + nlp.nx] * nlp.x_scale
         contact, _ = _contact(loop, prob, nlp.params_of(theta), x0)
-    p_fit = nlp.params_of(theta)
-    success = status in SUCCESS_STATUSES and math.isfinite(cost)
-    fitted = prob.start.with_values(
-        name=f"identified-{rec.name}",
-        **{n: float(p_fit[i]) for n, i in zip(prob.fit, nlp.fit_idx, strict=True)},
+    return _StagedFit(
+        nlp, theta, x0, x_init, status, cost, cost0, iterations, tuple(stages), contact
     )
-    cov, dirs = _covariance(loop, prob, nlp, theta, x0)
-    std = np.sqrt(np.clip(np.diag(cov), 0, np.inf))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        corr = cov / np.outer(std, std)
-    corr[~np.isfinite(corr)] = np.nan
-    np.fill_diagonal(corr, 1.0)
+
+
+def _estimates(
+    prob: IdentifyProblem, values: np.ndarray, std: np.ndarray, corr: np.ndarray
+) -> tuple[list[ParameterEstimate], list[str]]:
+    """The estimate of each fitted parameter with its 95 % interval, and the warnings: not
+    identifiable (with its most correlated partner), at a search bound, interval cut."""
     estimates = []
     warnings = []
     for j, name in enumerate(prob.fit):
         lo, hi = prob.bounds_of(name)
-        v = float(p_fit[nlp.fit_idx[j]])
+        v = float(values[j])
         sd = float(std[j])
         at_bound = bool(min(abs(math.log(v / lo)), abs(math.log(hi / v))) < 1e-3)
         ok = bool(math.isfinite(sd) and sd <= IDENTIFIABLE_STD_LOG)
@@ -847,11 +920,15 @@ def identify(
                 f"{'s' if cut == 'both' else ''} [{lo:g}, {hi:g}] {unit}; it is cut there "
                 f"([{ci_lo:.6g}, {ci_hi:.6g}] {unit})"
             )
-    for d in dirs:
-        warnings.append(
-            f"flat direction: the fitted signals do not change along {_direction_text(d)}"
-        )
-    ts = _timeseries(loop, prob, nlp, fitted, x0, x_init)
+    return estimates, warnings
+
+
+def _fit_quality(
+    prob: IdentifyProblem, ts: pd.DataFrame, warnings: list[str]
+) -> tuple[dict[str, float], dict[str, float], dict[str, float], dict[str, float]]:
+    """NRMSE of the fit, the validation part and the start, and the residuals' lag-1
+    autocorrelation, per fitted signal; a warning (appended) where the residuals are not
+    white."""
     fit_mask = ts["part"] == "fit"
     nr_fit, nr_val, nr_start = {}, {}, {}
     for s in prob.signals:
@@ -868,30 +945,7 @@ def identify(
                 "model does not explain the record (local minimum, model error) or the noise "
                 "is coloured; the 95 % intervals assume white noise"
             )
-    message = "" if success else f"Ipopt did not converge ({status})"
-    return IdentifyResult(
-        params=fitted,
-        estimates=tuple(estimates),
-        correlation=corr,
-        status=status,
-        success=success,
-        iterations=iterations,
-        wall_s=time.perf_counter() - t0,
-        cost_initial=cost0,
-        cost_final=cost,
-        nrmse_fit=nr_fit,
-        nrmse_validation=nr_val,
-        nrmse_start=nr_start,
-        residual_lag1=lag1,
-        warnings=warnings,
-        x0=x0,
-        segments=nlp.m,
-        timeseries=ts,
-        tyre=law,
-        stages=tuple(stages),
-        min_contact_ratio=contact,
-        message=message,
-    )
+    return nr_fit, nr_val, nr_start, lag1
 
 
 def _timeseries(
