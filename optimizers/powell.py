@@ -41,6 +41,83 @@ def exact_penalty(cost: float, g: np.ndarray) -> float:
     return float(cost) + PENALTY * float(np.sum(np.maximum(g - 1.0, 0.0)))
 
 
+class _Stop(Exception):
+    """The wall-time budget ran out inside a Powell iteration."""
+
+
+class _Penalised:
+    """The objective Powell minimises (:func:`exact_penalty` of the true cost and
+    constraints), with the best point seen, the wall-time budget checked at every
+    evaluation, and the iteration history and console line of the callback."""
+
+    def __init__(
+        self,
+        fg: ca.Function,
+        z0: np.ndarray,
+        name: str,
+        t0: float,
+        max_time: float | None,
+        print_level: int,
+    ) -> None:
+        self.fg, self.name, self.t0 = fg, name, t0
+        self.max_time, self.print_level = max_time, print_level
+        self.best_z, self.best_v = z0, np.inf
+        self.history: list[dict] = []
+
+    def evaluate(self, z: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        """(cost, constraints, scenario costs) at ``z``."""
+        f, g, sc = (np.array(v).ravel() for v in self.fg(z))
+        return float(f[0]), g, sc
+
+    def __call__(self, z: np.ndarray) -> float:
+        # a Powell iteration is a sweep of line searches and can take far longer than the
+        # budget, so the time limit is checked at every evaluation
+        if self.max_time is not None and time.perf_counter() - self.t0 > self.max_time:
+            raise _Stop
+        f, g, _ = self.evaluate(z)
+        v = exact_penalty(f, g)
+        if v < self.best_v:
+            self.best_z, self.best_v = np.array(z, float), v
+        return v
+
+    def callback(self, zk: np.ndarray) -> None:
+        """One history row (and console line) per Powell iteration."""
+        f, g, _ = self.evaluate(zk)
+        viol = float(max(0.0, np.max(g, initial=-np.inf) - 1.0))
+        k = len(self.history)
+        self.history.append(
+            {
+                "start": 0,
+                "iter": k,
+                "objective": f,
+                "inf_pr": viol,
+                "inf_du": float("nan"),
+                "wall_s": time.perf_counter() - self.t0,
+                "violation": viol,
+            }
+        )
+        if self.print_level > 0:
+            print(
+                f"   {self.name} powell iter {k:3d}  cost {f:.6f}  constraint violation {viol:.3e}",
+                flush=True,
+            )
+
+
+def _verdict(
+    success: bool, feasible: bool, feasible0: bool, converged: bool, violated: list
+) -> str:
+    """The result's message: what it violates, that it is worse than the start, or that it
+    is feasible but not converged ("" for a converged success)."""
+    if success:
+        if converged:
+            return ""
+        than = "no worse than the start" if feasible0 else "the start was infeasible"
+        return f"feasible ({than}), but not converged"
+    if not feasible:
+        return "result violates " + describe_violations(violated)
+    return "result is worse than the start"
+
+
 def solve_powell(
     problem: TuningProblem,
     loop: ClosedLoop,
@@ -60,62 +137,18 @@ def solve_powell(
     fg = ca.Function(
         "cost_constraints", [parts.z], [parts.cost, parts.constraints, parts.scenario_costs]
     )
-    bounds = [d.z_bounds for d in problem.decisions]
     z0 = problem.start_z()
-
-    def evaluate(z):
-        f, g, sc = (np.array(v).ravel() for v in fg(z))
-        return float(f[0]), g, sc
-
-    class _Stop(Exception):
-        pass
-
-    best = {"z": z0, "v": np.inf}
-
-    def penalised(z):
-        # the time limit is checked at every evaluation: a Powell iteration is a sweep of
-        # line searches and can take far longer than the budget
-        if max_time is not None and time.perf_counter() - t0 > max_time:
-            raise _Stop
-        f, g, _ = evaluate(z)
-        v = exact_penalty(f, g)
-        if v < best["v"]:
-            best["z"], best["v"] = np.array(z, float), v
-        return v
-
-    history: list[dict] = []
-
-    def callback(zk):
-        f, g, _ = evaluate(zk)
-        viol = float(max(0.0, np.max(g, initial=-np.inf) - 1.0))
-        k = len(history)
-        history.append(
-            {
-                "start": 0,
-                "iter": k,
-                "objective": f,
-                "inf_pr": viol,
-                "inf_du": float("nan"),
-                "wall_s": time.perf_counter() - t0,
-                "violation": viol,
-            }
-        )
-        if print_level > 0:
-            print(
-                f"   {problem.controller.name} powell iter {k:3d}  cost {f:.6f}  "
-                f"constraint violation {viol:.3e}",
-                flush=True,
-            )
-
-    f0, g0, s0 = evaluate(z0)
+    objective = _Penalised(fg, z0, problem.controller.name, t0, max_time, print_level)
+    history = objective.history
+    f0, g0, s0 = objective.evaluate(z0)
     status = "Powell: "
     try:
         res = optimize.minimize(
-            penalised,
+            objective,
             z0,
             method="Powell",
-            bounds=bounds,
-            callback=callback,
+            bounds=[d.z_bounds for d in problem.decisions],
+            callback=objective.callback,
             options={"maxiter": int(max_iter), "xtol": 1e-4, "ftol": 1e-6},
         )
         z = np.asarray(res.x, float)
@@ -123,27 +156,16 @@ def solve_powell(
         converged = bool(res.success) and len(history) < max_iter
         n_it = int(res.nit)
     except _Stop:
-        z = best["z"]
+        z = objective.best_z
         status += "maximum wall time exceeded"
         converged, n_it = False, len(history)
-    f, g, sc = evaluate(z)
+    f, g, sc = objective.evaluate(z)
     feasible0 = is_feasible(g0)
     feasible = is_feasible(g)
     improved = (not feasible0) or f <= f0 + 1e-12
     success = feasible and improved and np.isfinite(f)
     values, limits, violated = judged(parts, z)
-    msg = (
-        ""
-        if success
-        else (
-            "result violates " + describe_violations(violated)
-            if not feasible
-            else "result is worse than the start"
-        )
-    )
-    if success and not converged:
-        than = "no worse than the start" if feasible0 else "the start was infeasible"
-        msg = f"feasible ({than}), but not converged"
+    msg = _verdict(success, feasible, feasible0, converged, violated)
     return TuningResult(
         controller=problem.controller.name,
         status=status,
