@@ -16,6 +16,7 @@ import pandas as pd
 
 from suspension_study.models import registry
 from suspension_study.models.catalog import make_loop
+from suspension_study.models.closed_loop import ClosedLoop
 from suspension_study.models.controllers import ControllerError
 from suspension_study.models.simulator import SimulationError
 from suspension_study.study.config import gains_file_meta
@@ -133,6 +134,64 @@ def _check(c_out: np.ndarray, rec: ex.Recording, exp, res: dict) -> dict[str, An
     return check
 
 
+def _bake(
+    names: list[str], settings: RunSettings
+) -> tuple[dict[str, ClosedLoop], dict[str, ex.ExportedController]]:
+    """The closed loop and the gains-baked controller of each name (a bad gain is a
+    :class:`UserError` naming its table)."""
+    loops, exported = {}, {}
+    try:
+        for name in names:
+            loops[name] = make_loop(
+                name, settings.params, settings.dt, settings.n_sub, settings.smooth
+            )
+            exported[name] = ex.bake(loops[name].controller, settings.gains.get(name))
+    except ControllerError as exc:
+        where = f"gains.{name}." if settings.gains.get(name) else ""
+        raise UserError(f"{where}{exc}") from None
+    return loops, exported
+
+
+def _compile_and_time(
+    spec: ExportSpec,
+    folder: Path,
+    exported: dict[str, ex.ExportedController],
+    names: list[str],
+    rec: ex.Recording,
+    rows: dict[str, ex.CostRow],
+    compiler: str,
+) -> tuple[dict[str, Any], str]:
+    """Compile and run the test program in ``folder`` (its outputs checked against the
+    recorded run, its timings put in the exported controller's row) and, with
+    ``spec.compare``, time the other controllers' C the same way. Returns the check and
+    the compiler's warnings."""
+    exp = exported[spec.controller]
+    inputs, reference = folder / "inputs.csv", folder / "reference.csv"
+    try:
+        exe, warnings = ex.compile_test(folder, exp.stem, compiler)
+        outputs = folder / "outputs.csv"
+        res = ex.run_test(exe, inputs, outputs, reference, spec.min_time)
+        c_out = ex.read_table(outputs)
+    except RuntimeError as exc:
+        raise RunFailed(str(exc)) from None
+    finally:
+        for f in (folder / f"test_{exp.stem}", folder / "outputs.csv"):
+            f.unlink(missing_ok=True)
+    check = _check(c_out, rec, exp, res)
+    mine = rows[spec.controller]
+    mine.ns_median, mine.ns_min = res.get("ns_per_step_median"), res.get("ns_per_step_min")
+    mine.reps = res.get("timing_reps")
+    if spec.compare:
+        for name in names[1:]:
+            try:
+                t = ex.time_exported(exported[name], rec.y, rec.ref, compiler, spec.min_time)
+            except RuntimeError as exc:
+                raise RunFailed(str(exc)) from None
+            rows[name].ns_median, rows[name].ns_min = t.ns_median, t.ns_min
+            rows[name].reps = t.reps
+    return check, warnings
+
+
 def export_controller(
     spec: ExportSpec,
     out: str | Path,
@@ -168,14 +227,7 @@ def export_controller(
 
     compared = registry.export_compared_names()
     names = [spec.controller, *(n for n in compared if n != spec.controller)]
-    loops, exported = {}, {}
-    try:
-        for name in names:
-            loops[name] = make_loop(name, params, settings.dt, settings.n_sub, settings.smooth)
-            exported[name] = ex.bake(loops[name].controller, settings.gains.get(name))
-    except ControllerError as exc:
-        where = f"gains.{name}." if settings.gains.get(name) else ""
-        raise UserError(f"{where}{exc}") from None
+    loops, exported = _bake(names, settings)
     exp = exported[spec.controller]
     gains = settings.gains.get(spec.controller)
     compiler = ex.find_compiler() if spec.compile else None
@@ -192,40 +244,18 @@ def export_controller(
         ex.write_table(inputs, ex.input_names(), np.column_stack([rec.y, rec.ref]))
         ex.write_table(reference, exp.output_names, rec.outputs)
 
-        rows = {}
-        for name, e in exported.items():
-            rows[name] = ex.CostRow(
+        rows = {
+            name: ex.CostRow(
                 name,
                 ex.count_ops(e.function),
                 ex.count_ops(e.graph_function),
                 python_ns=ex.python_call_ns(e.function, e.controller.x0, rec.y[0], 0.0),
             )
+            for name, e in exported.items()
+        }
         check, warnings = None, ""
         if compiler:
-            try:
-                exe, warnings = ex.compile_test(folder, exp.stem, compiler)
-                outputs = folder / "outputs.csv"
-                res = ex.run_test(exe, inputs, outputs, reference, spec.min_time)
-                c_out = ex.read_table(outputs)
-            except RuntimeError as exc:
-                raise RunFailed(str(exc)) from None
-            finally:
-                for f in (folder / f"test_{exp.stem}", folder / "outputs.csv"):
-                    f.unlink(missing_ok=True)
-            check = _check(c_out, rec, exp, res)
-            mine = rows[spec.controller]
-            mine.ns_median, mine.ns_min = res.get("ns_per_step_median"), res.get("ns_per_step_min")
-            mine.reps = res.get("timing_reps")
-            if spec.compare:
-                for name in names[1:]:
-                    try:
-                        t = ex.time_exported(
-                            exported[name], rec.y, rec.ref, compiler, spec.min_time
-                        )
-                    except RuntimeError as exc:
-                        raise RunFailed(str(exc)) from None
-                    rows[name].ns_median, rows[name].ns_min = t.ns_median, t.ns_min
-                    rows[name].reps = t.reps
+            check, warnings = _compile_and_time(spec, folder, exported, names, rec, rows, compiler)
         ordered = [rows[n] for n in compared if n in rows] + [
             r for n, r in rows.items() if n not in compared
         ]
