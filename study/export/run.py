@@ -137,8 +137,10 @@ def _check(c_out: np.ndarray, rec: ex.Recording, exp, res: dict) -> dict[str, An
 def _bake(
     names: list[str], settings: RunSettings
 ) -> tuple[dict[str, ClosedLoop], dict[str, ex.ExportedController]]:
-    """The closed loop and the gains-baked controller of each name (a bad gain is a
-    :class:`UserError` naming its table)."""
+    """The closed loop and the gains-baked controller of each name.
+
+    A bad gain is a :class:`UserError` naming its table.
+    """
     loops, exported = {}, {}
     try:
         for name in names:
@@ -161,10 +163,12 @@ def _compile_and_time(
     rows: dict[str, ex.CostRow],
     compiler: str,
 ) -> tuple[dict[str, Any], str]:
-    """Compile and run the test program in ``folder`` (its outputs checked against the
-    recorded run, its timings put in the exported controller's row) and, with
-    ``spec.compare``, time the other controllers' C the same way. Returns the check and
-    the compiler's warnings."""
+    """Compile and run the test program in ``folder``, and time the others' C.
+
+    The test program's outputs are checked against the recorded run and its timings go in
+    the exported controller's row; with ``spec.compare`` the other controllers' C is timed
+    the same way. Returns the check and the compiler's warnings.
+    """
     exp = exported[spec.controller]
     inputs, reference = folder / "inputs.csv", folder / "reference.csv"
     try:
