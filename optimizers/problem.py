@@ -604,12 +604,10 @@ def build_nlp(
     # derived entries (a designed realisation) follow the decisions through the controller's
     # Derivation: a Function with a finite-difference Jacobian (models.controllers)
     g = ca.vertcat(loop.controller.symbolic_gain_vector(g_values), loop.sensors.vector())
-    total_w = sum(s.weight for s in problem.scenarios)
     n_par = len(problem.params)
     cost = 0
-    cons, cons_names, raw, reference, quantities = [], [], [], {}, []
-    values, limits, senses = [], [], []
-    blocks = []
+    rows_of = _ConstraintRows()
+    raw, reference, blocks = [], {}, []
     for s in problem.scenarios:
         w = loop_inputs(loop, s.road)
         n = w.shape[1]
@@ -618,23 +616,7 @@ def build_nlp(
         p_cols = np.column_stack([q.to_vector() for q in problem.params])
         if n_par > 1:  # robust tuning: all parameter sets in one mapped call
             roll = roll.map(n_par)
-        posed, weights = [], []
-        for k, params in enumerate(problem.params):
-            ref = passive_reference(passive_loop, s, params, problem.cost)
-            reference[f"{s.name}#{k}"] = ref
-            if not ref["cost"] > 0:
-                raise TuningError(
-                    f"scenarios.{s.name}: the passive suspension's cost is {ref['cost']:.3g} on "
-                    "this road (a flat road?); the relative cost is undefined"
-                )
-            if problem.limits.kind == "passive-relative" and not ref["peak_susp_defl"] > 0:
-                raise TuningError(
-                    f"limits.travel: the passive travel on {s.name} is 0, a limit relative to "
-                    "it is infeasible"
-                )
-            tag = f"{s.name}#{k}" if n_par > 1 else s.name
-            posed.append(posed_bounds(problem.limits, s, params, ref, tag))
-            weights.append(s.weight / total_w / n_par / ref["cost"])
+        posed, weights = _scenario_bounds(problem, passive_loop, s, reference)
         post, rows = _post_function(loop, problem, s, posed, n)
         block = RolloutBlock(
             s, tuple(problem.params), roll, x0, w, p_cols, rows, post, np.array(weights)
@@ -646,60 +628,123 @@ def build_nlp(
         b_raw, b_cons, b_vals = post(y_all[list(rows), :])
         raw.append(b_raw)
         cost = cost + ca.dot(ca.DM(block.cost_weights), b_raw)
-        cons.append(b_cons)
-        values.append(b_vals)
+        rows_of.cons.append(b_cons)
+        rows_of.values.append(b_vals)
         for k in range(n_par):
-            for b in posed[k]:
-                cons_names.append(b.name)
-                limits.append(b.limit)
-                senses.append("<=")
-                quantities.append(b.quantity)
+            for bound in posed[k]:
+                rows_of.name(bound.name, bound.limit, "<=", bound.quantity)
             if problem.limits.mean_power is not None:
                 tag = f"{s.name}#{k}" if n_par > 1 else s.name
                 mp = problem.limits.mean_power
-                cons_names.append(f"power[{tag}] (mean P_s|Q_L| <= {mp:g} W)")
-                limits.append(float(mp))
-                senses.append("<=")
-                quantities.append("mean_hydraulic_power")
-    lim = problem.limits
-    margin_sets = tuple(problem.params) + tuple(problem.margin_params)
-    margin_cons: list[ca.MX] = []
-    margin_names: list[str] = []
-    if loop.controller.step is not None and (
-        lim.disk_margin is not None or lim.min_damping is not None
-    ):
-        for k, params in enumerate(margin_sets):
-            me = margin_expressions(
-                loop, params.to_vector(), g, lim.disk_margin, lim.min_damping, lim.margin_freqs
-            )
-            tag = "" if len(margin_sets) == 1 else f"#{k}"
-            if k >= len(problem.params):
-                tag = f"#{params.name}"
-            margin_cons.append(me.constraints)
-            margin_names.extend(me.names)
-            cons.append(me.constraints)
-            values.append(me.values)
-            for j, name in enumerate(me.names):
-                cons_names.append(f"{name}{tag} (>= {me.limits[j]:g})")
-                limits.append(me.limits[j])
-                senses.append(">=")
-                quantities.append(name.split("[")[0])
+                rows_of.name(
+                    f"power[{tag}] (mean P_s|Q_L| <= {mp:g} W)",
+                    float(mp),
+                    "<=",
+                    "mean_hydraulic_power",
+                )
+    margin_cons, margin_names = _margin_rows(problem, loop, g, rows_of)
     return NlpParts(
         z=z,
         cost=cost,
-        constraints=ca.vertcat(*cons),
-        constraint_names=tuple(cons_names),
+        constraints=ca.vertcat(*rows_of.cons),
+        constraint_names=tuple(rows_of.names),
         scenario_costs=ca.vertcat(*raw),
         reference=reference,
-        values=ca.vertcat(*values),
-        limits=tuple(limits),
-        senses=tuple(senses),
+        values=ca.vertcat(*rows_of.values),
+        limits=tuple(rows_of.limits),
+        senses=tuple(rows_of.senses),
         margin_constraints=ca.vertcat(*margin_cons),
         margin_names=tuple(margin_names),
         blocks=tuple(blocks),
         gains=g,
-        quantities=tuple(quantities),
+        quantities=tuple(rows_of.quantities),
     )
+
+
+@dataclass
+class _ConstraintRows:
+    """The constraint expressions of an NLP as they are built, and per row its name,
+    limit, sense and quantity."""
+
+    cons: list[ca.MX] = field(default_factory=list)
+    values: list[ca.MX] = field(default_factory=list)
+    names: list[str] = field(default_factory=list)
+    limits: list[float] = field(default_factory=list)
+    senses: list[str] = field(default_factory=list)
+    quantities: list[str] = field(default_factory=list)
+
+    def name(self, name: str, limit: float, sense: str, quantity: str) -> None:
+        """Describe the next constraint row."""
+        self.names.append(name)
+        self.limits.append(limit)
+        self.senses.append(sense)
+        self.quantities.append(quantity)
+
+
+def _scenario_bounds(
+    problem: TuningProblem,
+    passive_loop: ClosedLoop,
+    s: TuningScenario,
+    reference: dict[str, dict[str, float]],
+) -> tuple[list[list[_Posed]], list[float]]:
+    """The posed bounds and the cost weight of each plant on scenario ``s`` (the passive
+    reference of each goes into ``reference``).
+
+    Raises
+    ------
+    TuningError
+        If the passive cost is not positive, or a passive-relative travel limit is 0.
+    """
+    total_w = sum(sc.weight for sc in problem.scenarios)
+    n_par = len(problem.params)
+    posed, weights = [], []
+    for k, params in enumerate(problem.params):
+        ref = passive_reference(passive_loop, s, params, problem.cost)
+        reference[f"{s.name}#{k}"] = ref
+        if not ref["cost"] > 0:
+            raise TuningError(
+                f"scenarios.{s.name}: the passive suspension's cost is {ref['cost']:.3g} on "
+                "this road (a flat road?); the relative cost is undefined"
+            )
+        if problem.limits.kind == "passive-relative" and not ref["peak_susp_defl"] > 0:
+            raise TuningError(
+                f"limits.travel: the passive travel on {s.name} is 0, a limit relative to "
+                "it is infeasible"
+            )
+        tag = f"{s.name}#{k}" if n_par > 1 else s.name
+        posed.append(posed_bounds(problem.limits, s, params, ref, tag))
+        weights.append(s.weight / total_w / n_par / ref["cost"])
+    return posed, weights
+
+
+def _margin_rows(
+    problem: TuningProblem, loop: ClosedLoop, g: ca.MX, rows_of: _ConstraintRows
+) -> tuple[list[ca.MX], list[str]]:
+    """The disk-margin and damping constraints at the tuning's plants and the margin plants
+    (appended to ``rows_of``); returns them again with their names, for the margin-feasible
+    start."""
+    lim = problem.limits
+    margin_sets = tuple(problem.params) + tuple(problem.margin_params)
+    margin_cons: list[ca.MX] = []
+    margin_names: list[str] = []
+    if loop.controller.step is None or (lim.disk_margin is None and lim.min_damping is None):
+        return margin_cons, margin_names
+    for k, params in enumerate(margin_sets):
+        me = margin_expressions(
+            loop, params.to_vector(), g, lim.disk_margin, lim.min_damping, lim.margin_freqs
+        )
+        tag = "" if len(margin_sets) == 1 else f"#{k}"
+        if k >= len(problem.params):
+            tag = f"#{params.name}"
+        margin_cons.append(me.constraints)
+        margin_names.extend(me.names)
+        rows_of.cons.append(me.constraints)
+        rows_of.values.append(me.values)
+        for j, name in enumerate(me.names):
+            rows_of.name(
+                f"{name}{tag} (>= {me.limits[j]:g})", me.limits[j], ">=", name.split("[")[0]
+            )
+    return margin_cons, margin_names
 
 
 def violations(
