@@ -339,7 +339,24 @@ def solve(
     history, runs, best = _solve_starts(
         solver, named, problem.controller.name, phase1, parts, (lbz, ubz, first), evaluate, progress
     )
-    wall = time.perf_counter() - t0
+    start = (z_nominal, f0, g0, s0)
+    return _result(problem, parts, fast_nlp, history, runs, best, start, time.perf_counter() - t0)
+
+
+def _result(
+    problem: TuningProblem,
+    parts: NlpParts,
+    fast_nlp: FastNlp | None,
+    history: list[dict[str, Any]],
+    runs: list[dict[str, Any]],
+    best: tuple | None,
+    start: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    wall: float,
+) -> TuningResult:
+    """The tuning's result from the best start (``best``, None when every start ended at a
+    non-finite cost): never worse than a feasible nominal ``start`` (z, cost, constraints,
+    scenario costs), judged on the true cost and constraints."""
+    z_nominal, f0, g0, s0 = start
     feasible0 = is_feasible(g0)
     if best is None and feasible0:
         best = ((False, True, float(f0[0])), {**runs[0], "feasible": False}, z_nominal, f0, g0, s0)
