@@ -46,61 +46,11 @@ def fronts_figure(df: pd.DataFrame, comfort_label: str, title: str = "") -> plt.
     )
     refs = df[df["front"].isin(tuple(REFERENCE_MARKERS))]
     anchors = df[(df["front"] == "anchor") & (df["status"] == "ok")]
-    shown = pd.concat(
-        [
-            df[df["front"].isin(fronts) & (df["status"] == "ok")],
-            anchors,
-            df[df["front"] == "passive"],
-        ]
-    )["comfort"]
-    shown = shown[np.isfinite(shown)]
-    top = 1.12 * float(shown.max()) if len(shown) else None
-    # a reference point above the fronts is drawn at the top edge; one below them widens
-    # the axis (the untuned AF-AFC can be more comfortable than every tuned design)
-    low = pd.concat([shown, refs["comfort"][np.isfinite(refs["comfort"])]])
-    bottom = 0.9 * float(low.min()) if len(shown) else None
+    bottom, top = _comfort_range(df, fronts, anchors, refs)
     for ax, front in zip(axes[0], fronts, strict=False):
         xcol, xlabel = PANELS[front]
-        d = df[df["front"] == front]
-        for name, g in d.groupby("controller", sort=False):
-            colour = colour_of(name)
-            a = anchors[anchors["controller"] == name]
-            ok = g[(g["status"] == "ok") & ~g["dominated"].astype(bool)]
-            # the anchor is the loose end of the front: the line runs from it
-            line = pd.concat([ok, a]).sort_values(xcol)
-            ax.plot(
-                line[xcol], line["comfort"], "o-", color=colour, ms=4, lw=1.2, label=label_of(name)
-            )
-            dom = g[(g["status"] == "ok") & g["dominated"].astype(bool)]
-            ax.plot(dom[xcol], dom["comfort"], "o", mfc="none", color=colour, ms=5)
-            bad = g[g["status"].isin(("infeasible", "failed"))]
-            ax.plot(
-                bad[xcol],
-                bad["comfort"].clip(upper=top) if top else bad["comfort"],
-                "x",
-                color="0.55",
-                ms=5,
-            )
-            ax.plot(a[xcol], a["comfort"], "o", color=colour, ms=8, mec="k", mew=0.6)
-        for _, r in refs.iterrows():
-            marker = REFERENCE_MARKERS[r["front"]]
-            colour = "k" if r["front"] == "passive" else colour_of(r["controller"])
-            what = "passive" if r["front"] == "passive" else f"{label_of(r['controller'])}, untuned"
-            y = r["comfort"]
-            if top is not None and np.isfinite(y) and y > top:
-                # off the scale of the fronts: drawn at the top edge with its value
-                ax.annotate(
-                    f"{what}: {y:.3g}",
-                    (r[xcol], top),
-                    xytext=(0, -12),
-                    textcoords="offset points",
-                    fontsize=7,
-                    ha="center",
-                )
-                y = top
-            ax.plot(
-                r[xcol], y, marker, color=colour, ms=10, mec="k", mew=0.6, label=what, ls="none"
-            )
+        _draw_front(ax, df[df["front"] == front], anchors, xcol, top)
+        _draw_references(ax, refs, xcol, top)
         if top is not None:
             ax.set_ylim(bottom, top * 1.02)
         ax.set_xlabel(xlabel)
@@ -113,16 +63,89 @@ def fronts_figure(df: pd.DataFrame, comfort_label: str, title: str = "") -> plt.
             fontsize=10,
         )
     axes[0, 0].set_ylabel(comfort_label)
+    _legend(fig, axes, df[df["front"].isin(fronts)], len(anchors) > 0)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def _comfort_range(
+    df: pd.DataFrame, fronts: list[str], anchors: pd.DataFrame, refs: pd.DataFrame
+) -> tuple[float | None, float | None]:
+    """(bottom, top) of the comfort axis: the ok points of the fronts, the anchors and
+    passive set the top; a reference point below them widens the axis (the untuned AF-AFC
+    can be more comfortable than every tuned design), one above is drawn at the top edge."""
+    shown = pd.concat(
+        [
+            df[df["front"].isin(fronts) & (df["status"] == "ok")],
+            anchors,
+            df[df["front"] == "passive"],
+        ]
+    )["comfort"]
+    shown = shown[np.isfinite(shown)]
+    top = 1.12 * float(shown.max()) if len(shown) else None
+    low = pd.concat([shown, refs["comfort"][np.isfinite(refs["comfort"])]])
+    bottom = 0.9 * float(low.min()) if len(shown) else None
+    return bottom, top
+
+
+def _draw_front(
+    ax: plt.Axes, d: pd.DataFrame, anchors: pd.DataFrame, xcol: str, top: float | None
+) -> None:
+    """Each controller's points of one front: the non-dominated ones joined from the anchor
+    (the loose end), dominated ones hollow, infeasible and failed ones grey crosses."""
+    for name, g in d.groupby("controller", sort=False):
+        colour = colour_of(name)
+        a = anchors[anchors["controller"] == name]
+        ok = g[(g["status"] == "ok") & ~g["dominated"].astype(bool)]
+        line = pd.concat([ok, a]).sort_values(xcol)
+        ax.plot(line[xcol], line["comfort"], "o-", color=colour, ms=4, lw=1.2, label=label_of(name))
+        dom = g[(g["status"] == "ok") & g["dominated"].astype(bool)]
+        ax.plot(dom[xcol], dom["comfort"], "o", mfc="none", color=colour, ms=5)
+        bad = g[g["status"].isin(("infeasible", "failed"))]
+        ax.plot(
+            bad[xcol],
+            bad["comfort"].clip(upper=top) if top else bad["comfort"],
+            "x",
+            color="0.55",
+            ms=5,
+        )
+        ax.plot(a[xcol], a["comfort"], "o", color=colour, ms=8, mec="k", mew=0.6)
+
+
+def _draw_references(ax: plt.Axes, refs: pd.DataFrame, xcol: str, top: float | None) -> None:
+    """Passive and the untuned designs; one off the scale of the fronts is drawn at the top
+    edge with its value."""
+    for _, r in refs.iterrows():
+        marker = REFERENCE_MARKERS[r["front"]]
+        colour = "k" if r["front"] == "passive" else colour_of(r["controller"])
+        what = "passive" if r["front"] == "passive" else f"{label_of(r['controller'])}, untuned"
+        y = r["comfort"]
+        if top is not None and np.isfinite(y) and y > top:
+            ax.annotate(
+                f"{what}: {y:.3g}",
+                (r[xcol], top),
+                xytext=(0, -12),
+                textcoords="offset points",
+                fontsize=7,
+                ha="center",
+            )
+            y = top
+        ax.plot(r[xcol], y, marker, color=colour, ms=10, mec="k", mew=0.6, label=what, ls="none")
+
+
+def _legend(fig: plt.Figure, axes: np.ndarray, on_fronts: pd.DataFrame, anchors: bool) -> None:
+    """One legend for the panels: the controllers and references once each, then what the
+    marker styles mean (only those the figure has)."""
     handles, labels = [], []
     for ax in axes[0]:
         for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
             if lab not in labels:
                 handles.append(h)
                 labels.append(lab)
-    # what the marker styles mean (drawn only where the figure has them)
-    on_fronts = df[df["front"].isin(fronts)]
     keys = [
-        (len(anchors) > 0, dict(marker="o", ms=8, mec="k", mew=0.6, color="0.7"),
+        (anchors, dict(marker="o", ms=8, mec="k", mew=0.6, color="0.7"),
          "at the default limits (anchor)"),
         (bool((on_fronts["status"].eq("ok") & on_fronts["dominated"].astype(bool)).any()),
          dict(marker="o", mfc="none", ms=5, color="0.4"), "dominated point"),
@@ -136,10 +159,6 @@ def fronts_figure(df: pd.DataFrame, comfort_label: str, title: str = "") -> plt.
     fig.legend(
         handles, labels, fontsize=8, loc="center left", bbox_to_anchor=(1.0, 0.5), frameon=False
     )
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    return fig
 
 
 def ablation_figure(table: pd.DataFrame, comfort_label: str) -> plt.Figure:
