@@ -223,83 +223,9 @@ def summary_rows(summary: dict[str, Any]) -> pd.DataFrame:
     rows = []
     for c, per in summary["groups"].items():
         for s, g in per.items():
-            pd_ = g["p_diverged_or_failed"]
-            rows.append(
-                {
-                    "kind": "status",
-                    "controller": c,
-                    "scenario": s,
-                    "quantity": "diverged_or_failed",
-                    "n": g["n"],
-                    "mean": pd_["p"],
-                    "ci_low": pd_["ci_low"],
-                    "ci_high": pd_["ci_high"],
-                    **{f"n_{k}": v for k, v in g["status"].items()},
-                }
-            )
-            for m, d in g["metrics"].items():
-                rows.append(
-                    {
-                        "kind": "metric",
-                        "controller": c,
-                        "scenario": s,
-                        "quantity": m,
-                        "unit": d["unit"],
-                        "n": d["n"],
-                        "mean": d["mean"],
-                        "ci_low": d["mean_ci_low"],
-                        "ci_high": d["mean_ci_high"],
-                        "std": d["std"],
-                        "p5": d["p5"],
-                        "p50": d["p50"],
-                        "p95": d["p95"],
-                        "max": d["max"],
-                    }
-                )
-            for name, e in g["exceedance"].items():
-                rows.append(
-                    {
-                        "kind": "exceedance",
-                        "controller": c,
-                        "scenario": s,
-                        "quantity": f"{name}: {e['condition']}",
-                        "unit": "1",
-                        "n": e["n"],
-                        "mean": e["p"],
-                        "ci_low": e["ci_low"],
-                        "ci_high": e["ci_high"],
-                    }
-                )
+            rows.extend(_group_rows(c, s, g))
     for p in summary["pairwise"]:
-        base = {
-            "controller": p["controller"],
-            "scenario": p["scenario"],
-            "reference": p["reference"],
-            "n": p["n"],
-        }
-        rows.append(
-            {
-                "kind": "pairwise",
-                **base,
-                "quantity": f"{p['metric']} win rate",
-                "unit": "1",
-                "mean": p["win_rate"],
-                "ci_low": p["win_ci_low"],
-                "ci_high": p["win_ci_high"],
-            }
-        )
-        rows.append(
-            {
-                "kind": "pairwise",
-                **base,
-                "quantity": f"{p['metric']} paired difference",
-                "unit": p["unit"],
-                "mean": p["mean_diff"],
-                "ci_low": p["diff_ci_low"],
-                "ci_high": p["diff_ci_high"],
-                "p50": p["median_diff"],
-            }
-        )
+        rows.extend(_pairwise_rows(p))
     cols = [
         "kind",
         "controller",
@@ -319,6 +245,90 @@ def summary_rows(summary: dict[str, Any]) -> pd.DataFrame:
         *(f"n_{s}" for s in STATUSES),
     ]
     return pd.DataFrame(rows).reindex(columns=cols)
+
+
+def _group_rows(c: str, s: str, g: dict[str, Any]) -> list[dict[str, Any]]:
+    """The rows of one controller on one scenario: its status, each metric's statistics and
+    each exceedance probability."""
+    pd_ = g["p_diverged_or_failed"]
+    rows = [
+        {
+            "kind": "status",
+            "controller": c,
+            "scenario": s,
+            "quantity": "diverged_or_failed",
+            "n": g["n"],
+            "mean": pd_["p"],
+            "ci_low": pd_["ci_low"],
+            "ci_high": pd_["ci_high"],
+            **{f"n_{k}": v for k, v in g["status"].items()},
+        }
+    ]
+    for m, d in g["metrics"].items():
+        rows.append(
+            {
+                "kind": "metric",
+                "controller": c,
+                "scenario": s,
+                "quantity": m,
+                "unit": d["unit"],
+                "n": d["n"],
+                "mean": d["mean"],
+                "ci_low": d["mean_ci_low"],
+                "ci_high": d["mean_ci_high"],
+                "std": d["std"],
+                "p5": d["p5"],
+                "p50": d["p50"],
+                "p95": d["p95"],
+                "max": d["max"],
+            }
+        )
+    for name, e in g["exceedance"].items():
+        rows.append(
+            {
+                "kind": "exceedance",
+                "controller": c,
+                "scenario": s,
+                "quantity": f"{name}: {e['condition']}",
+                "unit": "1",
+                "n": e["n"],
+                "mean": e["p"],
+                "ci_low": e["ci_low"],
+                "ci_high": e["ci_high"],
+            }
+        )
+    return rows
+
+
+def _pairwise_rows(p: dict[str, Any]) -> list[dict[str, Any]]:
+    """The win rate and the paired difference of one pairwise comparison."""
+    base = {
+        "controller": p["controller"],
+        "scenario": p["scenario"],
+        "reference": p["reference"],
+        "n": p["n"],
+    }
+    return [
+        {
+            "kind": "pairwise",
+            **base,
+            "quantity": f"{p['metric']} win rate",
+            "unit": "1",
+            "mean": p["win_rate"],
+            "ci_low": p["win_ci_low"],
+            "ci_high": p["win_ci_high"],
+        },
+        {
+            "kind": "pairwise",
+            **base,
+            "quantity": f"{p['metric']} paired difference",
+            "unit": p["unit"],
+            "mean": p["mean_diff"],
+            "ci_low": p["diff_ci_low"],
+            "ci_high": p["diff_ci_high"],
+            "p50": p["median_diff"],
+        },
+    ]
 
 
 def convergence_steps(n_points: int) -> list[int]:
