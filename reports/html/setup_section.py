@@ -17,7 +17,7 @@ from suspension_study.reports.html.common import (
     table,
 )
 from suspension_study.reports.html.summary import _mc_scenarios
-from suspension_study.reports.loader import Study
+from suspension_study.reports.loader import Optimization, Study
 
 
 def _used_params(study: Study) -> dict[str, Any]:
@@ -214,11 +214,6 @@ def _cost_text(study: Study) -> str:
     cfg = opt.result.get("config", {})
     lim = cfg.get("limits", {})
     kind = lim.get("kind", "passive-relative" if lim.get("travel") == "passive" else "physical")
-    travel = lim.get("travel_m", lim.get("travel"))
-    allow = lim.get("peak_allowance") or 0.0
-    force = lim.get("force_N", lim.get("force"))
-    params = (opt.result.get("params_values") or {}) if isinstance(opt.result, dict) else {}
-    rattle = params.get("rattle_space")
     items = [
         f"<li>Cost: <code>{esc(cfg.get('cost'))}</code>, the weighted mean over the scenarios "
         "relative to passive (1 = passive); a scenario of weight 0 is a check only.</li>",
@@ -231,74 +226,101 @@ def _cost_text(study: Study) -> str:
         ),
     ]
     if kind == "physical":
-        space = (
-            f"at most {fmt(travel)} m"
-            if travel is not None
-            else "within the parameter set's rattle space"
-            + (
-                f" ({fmt(rattle)} m, {esc(opt.result.get('rattle_space_source', ''))})"
-                if rattle is not None
-                else ""
-            )
-        )
-        items.append(
-            f"<li>Peak suspension travel |z_s - z_u| {space} on every scenario: on the kerb and "
-            "the bump a bump-stop check.</li>"
-        )
-        rh = lim.get("road_holding")
-        if rh:
-            items.append(
-                f"<li>Road holding on the random road: RMS dynamic tyre load &le; {fmt(rh, 3)} of "
-                "the static load (the 3-sigma rule: the dynamic load is nearly Gaussian there, "
-                "so lift-off is a 3-sigma event)"
-                + (
-                    ", and no lift-off (peak k_t (z_u - z_r) &le; static load)"
-                    if lim.get("lift_off")
-                    else ""
-                )
-                + ".</li>"
-            )
-        lifted = lift_off_elsewhere(study)
-        if lifted:
-            items.append(f"<li>{esc(lifted)}</li>")
-        if lim.get("pressure"):
-            items.append("<li>Peak load pressure |p_L| &le; P_s.</li>")
+        items += _physical_limit_items(study, lim)
     else:
-        more = f" by more than {100 * allow:g} %" if allow else ""
-        travel_txt = (
-            f"no larger than passive's on each scenario{more}"
-            if travel in (None, "passive")
-            else f"at most {fmt(travel)} m"
-        )
-        items.append(f"<li>Peak suspension travel {travel_txt}.</li>")
-        if lim.get("lift_off", lim.get("tyre_lift_off")):
-            items.append(
-                "<li>No tyre lift-off (the one-sided unloading k_t (z_u - z_r) below the static "
-                f"load, or no worse than passive{more} where passive lifts off).</li>"
-            )
-        if allow:
-            items.append(
-                f"<li>The {100 * allow:g} % allowance on the peaks referenced to passive: the "
-                "active hardware with its controller switched off already exceeds passive's "
-                "peaks slightly, so without it no skyhook design is feasible (docs/MODEL.md "
-                "sec. 11).</li>"
-            )
+        items += _relative_limit_items(lim)
+    force = lim.get("force_N", lim.get("force"))
     if force is not None:
         items.append(f"<li>Peak actuator force |f_a| &le; {fmt(force)} N.</li>")
-    dm, zeta = lim.get("disk_margin"), lim.get("min_damping")
-    if dm or zeta:
-        where = "at the nominal plant"
-        plants = [(r.get("stability") or {}).get("margin_plants") for r in opt.controllers.values()]
-        mp = next((m for m in plants if m), None)
-        if mp:
-            where += (
-                f" and at {mp['m']} plants drawn from the scatter ({esc(mp['sampler'])}, seed "
-                f"{mp['seed']}, {esc(mp['scatter'])}; not the Monte Carlo's samples)"
-            )
-        parts = []
-        if dm:
-            parts.append(f"disk margin (skew 0) of the force and outer loops &ge; {fmt(dm)}")
-        if zeta:
-            parts.append(f"damping ratio of every closed-loop pole &ge; {fmt(zeta)}")
-        items.append(f"<li>Robustness: {' and '.join(parts)}, {where}.</li>")
+    robust = _robustness_item(opt, lim)
+    if robust:
+        items.append(robust)
     return "<ul>" + "".join(items) + "</ul>"
+
+
+def _physical_limit_items(study: Study, lim: dict[str, Any]) -> list[str]:
+    """The vehicle-data limits: rattle space, road holding, lift-off, pressure."""
+    opt = study.optimize
+    travel = lim.get("travel_m", lim.get("travel"))
+    params = (opt.result.get("params_values") or {}) if isinstance(opt.result, dict) else {}
+    rattle = params.get("rattle_space")
+    space = (
+        f"at most {fmt(travel)} m"
+        if travel is not None
+        else "within the parameter set's rattle space"
+        + (
+            f" ({fmt(rattle)} m, {esc(opt.result.get('rattle_space_source', ''))})"
+            if rattle is not None
+            else ""
+        )
+    )
+    items = [
+        f"<li>Peak suspension travel |z_s - z_u| {space} on every scenario: on the kerb and "
+        "the bump a bump-stop check.</li>"
+    ]
+    rh = lim.get("road_holding")
+    if rh:
+        items.append(
+            f"<li>Road holding on the random road: RMS dynamic tyre load &le; {fmt(rh, 3)} of "
+            "the static load (the 3-sigma rule: the dynamic load is nearly Gaussian there, "
+            "so lift-off is a 3-sigma event)"
+            + (
+                ", and no lift-off (peak k_t (z_u - z_r) &le; static load)"
+                if lim.get("lift_off")
+                else ""
+            )
+            + ".</li>"
+        )
+    lifted = lift_off_elsewhere(study)
+    if lifted:
+        items.append(f"<li>{esc(lifted)}</li>")
+    if lim.get("pressure"):
+        items.append("<li>Peak load pressure |p_L| &le; P_s.</li>")
+    return items
+
+
+def _relative_limit_items(lim: dict[str, Any]) -> list[str]:
+    """The limits relative to passive's own peaks (travel, lift-off, the allowance)."""
+    travel = lim.get("travel_m", lim.get("travel"))
+    allow = lim.get("peak_allowance") or 0.0
+    more = f" by more than {100 * allow:g} %" if allow else ""
+    travel_txt = (
+        f"no larger than passive's on each scenario{more}"
+        if travel in (None, "passive")
+        else f"at most {fmt(travel)} m"
+    )
+    items = [f"<li>Peak suspension travel {travel_txt}.</li>"]
+    if lim.get("lift_off", lim.get("tyre_lift_off")):
+        items.append(
+            "<li>No tyre lift-off (the one-sided unloading k_t (z_u - z_r) below the static "
+            f"load, or no worse than passive{more} where passive lifts off).</li>"
+        )
+    if allow:
+        items.append(
+            f"<li>The {100 * allow:g} % allowance on the peaks referenced to passive: the "
+            "active hardware with its controller switched off already exceeds passive's "
+            "peaks slightly, so without it no skyhook design is feasible (docs/MODEL.md "
+            "sec. 11).</li>"
+        )
+    return items
+
+
+def _robustness_item(opt: Optimization, lim: dict[str, Any]) -> str:
+    """The margin and damping constraints and the plants they hold at ("" without them)."""
+    dm, zeta = lim.get("disk_margin"), lim.get("min_damping")
+    if not (dm or zeta):
+        return ""
+    where = "at the nominal plant"
+    plants = [(r.get("stability") or {}).get("margin_plants") for r in opt.controllers.values()]
+    mp = next((m for m in plants if m), None)
+    if mp:
+        where += (
+            f" and at {mp['m']} plants drawn from the scatter ({esc(mp['sampler'])}, seed "
+            f"{mp['seed']}, {esc(mp['scatter'])}; not the Monte Carlo's samples)"
+        )
+    parts = []
+    if dm:
+        parts.append(f"disk margin (skew 0) of the force and outer loops &ge; {fmt(dm)}")
+    if zeta:
+        parts.append(f"damping ratio of every closed-loop pole &ge; {fmt(zeta)}")
+    return f"<li>Robustness: {' and '.join(parts)}, {where}.</li>"
