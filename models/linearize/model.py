@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 
 from suspension_study.models.closed_loop import ClosedLoop, _rk4
-from suspension_study.models.controllers import MEAS_NAMES, force_tracking
+from suspension_study.models.controllers import MEAS_NAMES, Controller, force_tracking
 from suspension_study.models.parameters import PARAM_NAMES, PlantParams
 from suspension_study.models.plant import quarter_car
 from suspension_study.models.sensors import measure
@@ -207,8 +207,28 @@ def _compiled(loop: ClosedLoop, frozen: tuple[str, ...]) -> _Compiled:
         return hit
     names = loop.state_names
     keep = np.array([i for i, n in enumerate(names) if n not in frozen], dtype=int)
-    nx = loop.nx
-    x = ca.SX.sym("x", nx)
+    jac = _loop_jacobians(loop, keep)
+    plant_jac = ctrl_jac = pi_jac = None
+    nxp = loop.plant.nx
+    keep_c = np.array([i - nxp for i in keep if nxp <= i < nxp + loop.controller.nxc], dtype=int)
+    outer_c = np.zeros(0, dtype=int)
+    pi_index = np.zeros(0, dtype=int)
+    ctrl = loop.controller
+    if ctrl.step is not None:
+        plant_jac = _plant_period_jacobians(loop)
+        ctrl_jac = _controller_jacobians(loop, keep_c)
+        if ctrl.name != "force-tracking" and all(n in ctrl.gain_names for n in PI_GAINS):
+            pi_jac, pi_index, outer_c = _pi_jacobians(ctrl, keep_c, loop.sample_time)
+    comp = _Compiled(keep, jac, plant_jac, ctrl_jac, pi_jac, keep_c, outer_c, pi_index)
+    _COMPILED[key] = comp
+    _ALIVE.append(loop)  # keep the loop alive while its id is a cache key
+    return comp
+
+
+def _loop_jacobians(loop: ClosedLoop, keep: np.ndarray) -> ca.Function:
+    """(x, p, g) -> A, Bw, C, Dw, x_next, y of the closed loop's period over the kept
+    states, at road, reference and sensor noise 0."""
+    x = ca.SX.sym("x", loop.nx)
     p = ca.SX.sym("p", len(PARAM_NAMES))
     g = ca.SX.sym("g", loop.step.size1_in(3))
     w = ca.SX.sym("w", loop.nw)
@@ -225,93 +245,103 @@ def _compiled(loop: ClosedLoop, frozen: tuple[str, ...]) -> _Compiled:
     ]
     # road, reference and sensor noise 0
     outs = [ca.substitute(e, w, ca.SX.zeros(loop.nw)) for e in outs]
-    jac = ca.Function(
+    return ca.Function(
         f"{loop.step.name()}_lin",
         [x, p, g],
         outs,
         ["x", "p", "g"],
         ["A", "Bw", "C", "Dw", "x_next", "y"],
     )
-    plant_jac = ctrl_jac = pi_jac = None
-    nxp = loop.plant.nx
-    nxc = loop.controller.nxc
-    keep_c = np.array([i - nxp for i in keep if nxp <= i < nxp + nxc], dtype=int)
-    outer_c = np.zeros(0, dtype=int)
-    pi_index = np.zeros(0, dtype=int)
+
+
+def _plant_period_jacobians(loop: ClosedLoop) -> ca.Function:
+    """The "plant" the controller sees over one period, plant and sensors, i_v -> measured
+    signals: (xps, u, p, g) -> Ap, Bp, Cp, meas."""
+    plant = loop.plant
+    nxp = plant.nx
+    p = ca.SX.sym("p", len(PARAM_NAMES))
+    g = ca.SX.sym("g", loop.step.size1_in(3))
+    nxs = len(loop.sensors.state_names)
+    ngc = len(loop.controller.gains)
+    xps = ca.SX.sym("xps", nxp + nxs)
+    xp, xs = xps[:nxp], xps[nxp:]
+    u = ca.SX.sym("u", plant.nu)
+    xp_next = _rk4(plant, xp, u, 0, 0, p, loop.sample_time, loop.n_sub)
+    meas = ca.vertcat(plant.outputs(xp, ca.SX.zeros(plant.nu), 0, p), 0)
+    xs_next = ca.SX(0, 1)
+    if not loop.sensors.ideal:
+        meas, xs_next = measure(
+            meas, xs, ca.SX.zeros(loop.nw - 3), g[ngc:], loop.sensors, loop.sample_time
+        )
+    xps_next = ca.vertcat(xp_next, xs_next)
+    return ca.Function(
+        "plant_period_lin",
+        [xps, u, p, g],
+        [
+            ca.jacobian(xps_next, xps),
+            ca.jacobian(xps_next, u),
+            ca.jacobian(meas, xps),
+            meas,
+        ],
+        ["xps", "u", "p", "g"],
+        ["Ap", "Bp", "Cp", "meas"],
+    )
+
+
+def _controller_jacobians(loop: ClosedLoop, keep_c: np.ndarray) -> ca.Function:
+    """(xc, meas, g) -> Ac, Bc, Cc, Dc, Ca, Da of the controller's step over its kept
+    states (valve current and force command outputs); ``g`` is the loop's gain vector."""
     ctrl = loop.controller
-    if ctrl.step is not None:
-        plant = loop.plant
-        # the "plant" seen by the controller: plant and sensors, i_v -> measured signals
-        nxs = len(loop.sensors.state_names)
-        ngc = len(ctrl.gains)
-        xps = ca.SX.sym("xps", nxp + nxs)
-        xp, xs = xps[:nxp], xps[nxp:]
-        u = ca.SX.sym("u", plant.nu)
-        xp_next = _rk4(plant, xp, u, 0, 0, p, loop.sample_time, loop.n_sub)
-        meas = ca.vertcat(plant.outputs(xp, ca.SX.zeros(plant.nu), 0, p), 0)
-        xs_next = ca.SX(0, 1)
-        if not loop.sensors.ideal:
-            meas, xs_next = measure(
-                meas, xs, ca.SX.zeros(loop.nw - 3), g[ngc:], loop.sensors, loop.sample_time
-            )
-        xps_next = ca.vertcat(xp_next, xs_next)
-        plant_jac = ca.Function(
-            "plant_period_lin",
-            [xps, u, p, g],
-            [
-                ca.jacobian(xps_next, xps),
-                ca.jacobian(xps_next, u),
-                ca.jacobian(meas, xps),
-                meas,
-            ],
-            ["xps", "u", "p", "g"],
-            ["Ap", "Bp", "Cp", "meas"],
-        )
-        xc = ca.SX.sym("xc", ctrl.nxc)
-        ym = ca.SX.sym("meas", len(MEAS_NAMES))
-        xc_next, i_v, aux = ctrl.step(xc, ym, 0, g[:ngc])
-        xck = ca.vertcat(*[xc[int(i)] for i in keep_c]) if keep_c.size else ca.SX(0, 1)
-        xcn = xc_next[keep_c.tolist()] if keep_c.size else ca.SX(0, 1)
-        ctrl_jac = ca.Function(
-            f"{ctrl.step.name()}_lin",
-            [xc, ym, g],
-            [
-                ca.jacobian(xcn, xck),
-                ca.jacobian(xcn, ym),
-                ca.jacobian(i_v, xck),
-                ca.jacobian(i_v, ym),
-                ca.jacobian(aux[0], xck),
-                ca.jacobian(aux[0], ym),
-            ],
-            ["xc", "meas", "g"],
-            ["Ac", "Bc", "Cc", "Dc", "Ca", "Da"],
-        )
-        gain_names = ctrl.gain_names
-        if ctrl.name != "force-tracking" and all(n in gain_names for n in PI_GAINS):
-            pi = force_tracking(loop.sample_time)
-            q = ca.SX.sym("q", 1)
-            gp = ca.SX.sym("g_pi", len(pi.gains))
-            f_ref = ca.SX.sym("f_ref")
-            q_next, i_pi, _ = pi.step(q, ym, f_ref, gp)
-            pi_jac = ca.Function(
-                "pi_lin",
-                [q, ym, f_ref, gp],
-                [
-                    ca.jacobian(q_next, q),
-                    ca.jacobian(q_next, ym),
-                    ca.jacobian(q_next, f_ref),
-                    ca.jacobian(i_pi, q),
-                    ca.jacobian(i_pi, ym),
-                    ca.jacobian(i_pi, f_ref),
-                ],
-            )
-            pi_index = np.array([gain_names.index(n) for n in pi.gain_names], dtype=int)
-            q_pi = ctrl.state_names.index("q_pi")
-            outer_c = np.array([j for j, i in enumerate(keep_c) if i != q_pi], dtype=int)
-    comp = _Compiled(keep, jac, plant_jac, ctrl_jac, pi_jac, keep_c, outer_c, pi_index)
-    _COMPILED[key] = comp
-    _ALIVE.append(loop)  # keep the loop alive while its id is a cache key
-    return comp
+    g = ca.SX.sym("g", loop.step.size1_in(3))
+    xc = ca.SX.sym("xc", ctrl.nxc)
+    ym = ca.SX.sym("meas", len(MEAS_NAMES))
+    xc_next, i_v, aux = ctrl.step(xc, ym, 0, g[: len(ctrl.gains)])
+    xck = ca.vertcat(*[xc[int(i)] for i in keep_c]) if keep_c.size else ca.SX(0, 1)
+    xcn = xc_next[keep_c.tolist()] if keep_c.size else ca.SX(0, 1)
+    return ca.Function(
+        f"{ctrl.step.name()}_lin",
+        [xc, ym, g],
+        [
+            ca.jacobian(xcn, xck),
+            ca.jacobian(xcn, ym),
+            ca.jacobian(i_v, xck),
+            ca.jacobian(i_v, ym),
+            ca.jacobian(aux[0], xck),
+            ca.jacobian(aux[0], ym),
+        ],
+        ["xc", "meas", "g"],
+        ["Ac", "Bc", "Cc", "Dc", "Ca", "Da"],
+    )
+
+
+def _pi_jacobians(
+    ctrl: Controller, keep_c: np.ndarray, dt: float
+) -> tuple[ca.Function, np.ndarray, np.ndarray]:
+    """The force loop's PI alone (for breaking the loop at the force command): its
+    Jacobians, the indices of its gains in the controller's gain vector, and the kept
+    controller states of the outer law."""
+    pi = force_tracking(dt)
+    ym = ca.SX.sym("meas", len(MEAS_NAMES))
+    q = ca.SX.sym("q", 1)
+    gp = ca.SX.sym("g_pi", len(pi.gains))
+    f_ref = ca.SX.sym("f_ref")
+    q_next, i_pi, _ = pi.step(q, ym, f_ref, gp)
+    pi_jac = ca.Function(
+        "pi_lin",
+        [q, ym, f_ref, gp],
+        [
+            ca.jacobian(q_next, q),
+            ca.jacobian(q_next, ym),
+            ca.jacobian(q_next, f_ref),
+            ca.jacobian(i_pi, q),
+            ca.jacobian(i_pi, ym),
+            ca.jacobian(i_pi, f_ref),
+        ],
+    )
+    pi_index = np.array([ctrl.gain_names.index(n) for n in pi.gain_names], dtype=int)
+    q_pi = ctrl.state_names.index("q_pi")
+    outer_c = np.array([j for j, i in enumerate(keep_c) if i != q_pi], dtype=int)
+    return pi_jac, pi_index, outer_c
 
 
 # ---------------------------------------------------------------------------------------------
