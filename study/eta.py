@@ -34,6 +34,8 @@ from typing import Any
 HISTORY_ENV = "SUSPENSION_STUDY_HISTORY"
 #: Runs of one step kept in the history.
 HISTORY_KEEP = 5
+#: A recorded run predicts a step of at most this many times (or a fraction) its size.
+HISTORY_SCALE = 4.0
 #: The measured/estimated ratio applied to the remaining steps stays within these bounds.
 CALIBRATION = (0.2, 5.0)
 
@@ -174,18 +176,25 @@ def history_seconds(
     runs: Sequence[Mapping[str, Any]], size: float, overhead: float = 0.0
 ) -> float | None:
     """The estimate from the recorded runs of a step: the latest run of the same size, else
-    the latest run with its part above ``overhead`` (the step's fixed cost: imports,
-    compilation; at most the run's time) scaled by the size ratio; None without any.
+    the latest run of a size within a factor :data:`HISTORY_SCALE` of it, with its part
+    above ``overhead`` (the step's fixed cost: imports, compilation; at most the run's time)
+    scaled by the size ratio; None without such a run.
 
     Scaling the whole time made a quick run's steps (a tenth of the work of a default run,
-    the same compilation) look 5 times too cheap after a default run.
+    the same compilation) look 5 times too cheap after a default run. Further apart, a
+    recorded run says little of this one: after only a ``--quick`` run (2 Ipopt iterations,
+    2 points per front) a default run's tuning and fronts, 450 and 100 times the work, came
+    out 4 and 30 times too short; the size model serves there.
     """
     if not runs:
         return None
     same = [r for r in runs if _signature(float(r["size"])) == _signature(size)]
     if same:
         return float(same[-1]["wall_s"])
-    last = runs[-1]
+    near = [r for r in runs if 1 / HISTORY_SCALE <= size / float(r["size"]) <= HISTORY_SCALE]
+    if not near:
+        return None
+    last = near[-1]
     wall = float(last["wall_s"])
     fixed = min(max(overhead, 0.0), wall)
     return fixed + (wall - fixed) * size / float(last["size"])

@@ -857,10 +857,13 @@ def plan_estimates(
             plan[step.name] = eta.StepEstimate(step.name, 0.0, 0.0, "skipped")
             continue
         argv, inputs = _step_argv(step, spec, out, params_inputs)
+        # a step waiting for the tuned gains is sized by its own options all the same (its
+        # history is recorded at this size)
+        sizing = argv or [step.command, *step.argv, "--out", str(out / step.name)]
         args = None
-        if parse is not None and argv is not None:
+        if parse is not None:
             with contextlib.suppress(SystemExit, Exception):
-                args = parse(argv)
+                args = parse(sizing)
         size = eta.step_size(step.command, args, counts)
         cached = (
             argv is not None

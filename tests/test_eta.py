@@ -37,8 +37,12 @@ def test_history_round_trip_scales_by_size(tmp_path):
     assert eta.history_seconds(runs, 200.0) == 90.0  # the same size: its time
     assert eta.history_seconds(runs, 400.0) == pytest.approx(180.0)  # scaled from the latest
     # a fixed cost is not scaled: 10 s of it, then 80 s of work for 200 units
-    assert eta.history_seconds(runs, 20.0, overhead=10.0) == pytest.approx(18.0)
-    assert eta.history_seconds(runs, 20.0, overhead=500.0) == pytest.approx(90.0)
+    assert eta.history_seconds(runs, 50.0, overhead=10.0) == pytest.approx(30.0)
+    assert eta.history_seconds(runs, 50.0, overhead=500.0) == pytest.approx(90.0)
+    # a size beyond a factor HISTORY_SCALE of every recorded run: no estimate (the model's)
+    assert eta.history_seconds(runs, 200.0 * eta.HISTORY_SCALE * 1.01) is None
+    assert eta.history_seconds(runs, 100.0 / eta.HISTORY_SCALE / 1.01) is None
+    assert eta.history_seconds(runs, 100.0 / eta.HISTORY_SCALE) == pytest.approx(50 / 4)
     for k in range(10):
         eta.record_history(path, "force", 1.0, float(k))
     assert len(eta.read_history(path)["force"]) == eta.HISTORY_KEEP
@@ -181,3 +185,25 @@ def test_a_study_run_prints_where_its_eta_comes_from(tmp_path, history):
     assert re.search(r"step 1/\d+, 0:00 elapsed, ETA 0:00 \(nothing left to run\)", out.getvalue())
     assert not history.exists()
     assert json.loads((tmp_path / "s" / "run.json").read_text())["steps"][0]["status"] == "skipped"
+
+
+def test_a_quick_run_does_not_predict_a_default_one(tmp_path, history):
+    """After only a ``--quick`` run, the default run's tuning, Monte Carlo and fronts (100 to
+    500 times the work) are estimated by the size model, not scaled from the quick run (a
+    quick optimize of 19 s made a default one of 89 s look like 19 s, and the ETA 4 h)."""
+    out = tmp_path / "study"
+    quick = pipeline.plan_steps(None, None, 8, True, True)
+    spec_q = pipeline.StudySpec(out=out, quick=True)
+    plan_q = pipeline.plan_estimates(quick, spec_q, out, {}, {"report"}, set(), parse_step)
+    for name, e in plan_q.items():
+        if name != "report":
+            eta.record_history(history, name, e.size, 1.0)
+    default = pipeline.plan_steps(None, None, 500, False, False)
+    spec_d = pipeline.StudySpec(out=out)
+    plan_d = pipeline.plan_estimates(default, spec_d, out, {}, {"report"}, set(), parse_step)
+    for name in ("optimize", "montecarlo", "tradeoff"):
+        assert plan_q[name].source == "model" and plan_d[name].source == "model", name
+        assert plan_d[name].size / plan_q[name].size > eta.HISTORY_SCALE, name
+    # the quick plan again: every step from its own history
+    again = pipeline.plan_estimates(quick, spec_q, out, {}, {"report"}, set(), parse_step)
+    assert {e.source for n, e in again.items() if n != "report"} == {"history"}
