@@ -433,8 +433,17 @@ def _resolve_entry(
         if key in spec and key not in allowed_shape:
             raise UserError(f"{field_name}.{key}: not allowed with dist = {dist!r}")
     vals = {k: _number(f"{field_name}.{k}", v) for k, v in spec.items() if k != "dist"}
+    loc, width = _location_width(field_name, dist, vals, nominal)
+    lower, upper = _bounds(field_name, dist, vals, nominal, loc, width)
+    _check_bounds(field_name, dist, lower, upper, loc, nominal, unit, allow_zero, allow_negative)
+    return Scattered(name, dist, lower, upper, loc, width, nominal, unit)
 
-    # location and width
+
+def _location_width(
+    field_name: str, dist: str, vals: dict[str, float], nominal: float
+) -> tuple[float, float]:
+    """The distribution's location (mean, median, or the nominal value) and width (std,
+    log-std, NaN for uniform) from a ``[params.<name>]`` table's numbers."""
     if dist == "normal":
         loc = vals.get("mean", nominal)
         if ("std" in vals) == ("rel_std" in vals):
@@ -454,8 +463,14 @@ def _resolve_entry(
             raise UserError(f"{field_name}.sigma: width must be > 0, got {_fmt(width)}")
     else:
         loc, width = nominal, math.nan
+    return loc, width
 
-    # bounds
+
+def _bounds(
+    field_name: str, dist: str, vals: dict[str, float], nominal: float, loc: float, width: float
+) -> tuple[float, float]:
+    """Absolute bounds: ``lower``/``upper``, or ``rel`` about the nominal value, or 3 widths
+    about the location (normal, lognormal); uniform needs one of the first two."""
     has_abs = "lower" in vals or "upper" in vals
     if has_abs and "rel" in vals:
         raise UserError(f"{field_name}.rel: give either rel or lower/upper, not both")
@@ -475,15 +490,30 @@ def _resolve_entry(
         lower, upper = loc * math.exp(-3 * width), loc * math.exp(3 * width)
     else:
         raise UserError(f"{field_name}.lower: 'uniform' needs bounds (lower and upper, or rel)")
+    return lower, upper
+
+
+def _check_bounds(
+    field_name: str,
+    dist: str,
+    lower: float,
+    upper: float,
+    loc: float,
+    nominal: float,
+    unit: str,
+    allow_zero: bool,
+    allow_negative: bool,
+) -> None:
+    """The bounds are ordered, of the allowed sign, and hold the nominal value and the
+    location."""
     if not upper > lower:
         raise UserError(
             f"{field_name}.upper: width must be > 0 (upper > lower), got [{_fmt(lower)}, "
             f"{_fmt(upper)}] {unit}"
         )
     zero_ok = allow_zero and dist != "lognormal"
-    if allow_negative and dist != "lognormal":
-        pass
-    elif lower < 0 or (lower == 0 and not zero_ok):
+    negative_ok = allow_negative and dist != "lognormal"
+    if not negative_ok and (lower < 0 or (lower == 0 and not zero_ok)):
         op = ">=" if zero_ok else ">"
         raise UserError(f"{field_name}.lower: must be {op} 0 {unit}, got {_fmt(lower)}")
     if not lower <= nominal <= upper:
@@ -497,7 +527,6 @@ def _resolve_entry(
             f"{field_name}.{key}: {_fmt(loc)} {unit} is outside the bounds "
             f"[{_fmt(lower)}, {_fmt(upper)}]"
         )
-    return Scattered(name, dist, lower, upper, loc, width, nominal, unit)
 
 
 def _resolve_road(data: Any) -> RoadScatter:
