@@ -435,7 +435,13 @@ class _Nlp:
         xs = x_start[:, : self.k]
         self.x_scale = np.maximum(np.sqrt(np.mean(xs**2, axis=1)), 1e-6)
         self.x_scale = np.maximum(self.x_scale, 1e-3 * self.x_scale.max())
+        self._build_residuals(loop)
+        self._build_derivatives()
+        self._build_box(prob, x_start)
 
+    def _build_residuals(self, loop: OpenLoop) -> None:
+        """The shooting segments mapped over the record, the weighted residuals ``r`` and
+        the continuity gaps ``g`` in the decision vector ``z = [theta, scaled nodes]``."""
         th = ca.MX.sym("theta", self.nth)
         s = ca.MX.sym("s", self.nx, self.m)
         z = ca.vertcat(th, ca.vec(s))
@@ -461,12 +467,18 @@ class _Nlp:
         data = ca.MX.sym("data", (3 + ns) * self.k)
         w_sym = ca.reshape(data[: 3 * self.k], 3, self.k)
         m_sym = ca.reshape(data[3 * self.k :], ns, self.k)
-        self.data, self.data_value = data, np.concatenate([w.ravel("F"), meas.ravel("F")])
+        self.data = data
+        self.data_value = np.concatenate([self.w.ravel("F"), self.meas.ravel("F")])
         x_end, y = shoot(s_phys, w_sym, p)
         # diagonal scaling matrices, not repmat: no constant grows with the record
         r = ca.vec(ca.diag(ca.DM(self.row_scale)) @ (y - m_sym))
         end = ca.vec(ca.diag(1 / scale) @ x_end[:, :-1])
         self.z, self.r, self.g = z, r, end - ca.vec(s[:, 1:])
+        self._end = end
+
+    def _build_derivatives(self) -> None:
+        """The constraint Jacobian, the cost and the Gauss-Newton Hessian."""
+        z, end = self.z, self._end
         # constraint Jacobian: d(end)/dz depends on each segment's own state and theta only
         # (9 forward directions); the -I of the next segment's state is added as a constant
         # (CasADi's colouring of the whole gap would need 15 directions)
@@ -476,12 +488,15 @@ class _Nlp:
             ca.Sparsity.triplet(n_gap, z.numel(), rows, [self.nth + self.nx + i for i in rows]), 1.0
         )
         self.jac_g_x = ca.jacobian(end, z) - shift
-        self.f = 0.5 * ca.sumsqr(r)
+        self.f = 0.5 * ca.sumsqr(self.r)
         self.lam_f = ca.MX.sym("lam_f")
         self.lam_g = ca.MX.sym("lam_g", self.g.numel())
-        jac = ca.jacobian(r, z)
+        jac = ca.jacobian(self.r, z)
         self.hess = ca.triu(self.lam_f * (jac.T @ jac))
-        self.cost_fn = ca.Function("identify_cost", [z, data], [self.f])
+        self.cost_fn = ca.Function("identify_cost", [z, self.data], [self.f])
+
+    def _build_box(self, prob: IdentifyProblem, x_start: np.ndarray) -> None:
+        """The search box (log-ratio bounds of theta, free nodes) and the start."""
         lo = [
             math.log(prob.bounds_of(n)[0] / self.p_start[i])
             for n, i in zip(prob.fit, self.fit_idx, strict=True)
