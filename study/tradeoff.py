@@ -1249,23 +1249,7 @@ def scatter_intervals(
     from suspension_study.study.montecarlo.statistics import mean_ci
 
     spec = result.spec
-    chosen = []
-    for p in result.points:
-        if p["front"] == "anchor" and p["status"] == "ok":
-            chosen.append(p)
-    for c in spec.controllers:
-        for f in spec.fronts:
-            ok = sorted(
-                (
-                    p
-                    for p in result.points
-                    if p["controller"] == c and p["front"] == f and p["status"] == "ok"
-                ),
-                key=lambda p: p["index"],
-            )
-            if ok:
-                picks = {0, len(ok) - 1, (len(ok) - 1) // 2}
-                chosen += [ok[i] for i in sorted(picks)][:per_front]
+    chosen = _interval_points(result, per_front)
     columns = [
         "controller",
         "front",
@@ -1315,6 +1299,26 @@ def scatter_intervals(
             }
         )
     return pd.DataFrame(rows, columns=columns)
+
+
+def _interval_points(result: TradeoffResult, per_front: int) -> list[dict[str, Any]]:
+    """The points :func:`scatter_intervals` evaluates: every ok anchor, then per controller
+    and front the loosest, the middle and the tightest ok point (at most ``per_front``)."""
+    chosen = [p for p in result.points if p["front"] == "anchor" and p["status"] == "ok"]
+    for c in result.spec.controllers:
+        for f in result.spec.fronts:
+            ok = sorted(
+                (
+                    p
+                    for p in result.points
+                    if p["controller"] == c and p["front"] == f and p["status"] == "ok"
+                ),
+                key=lambda p: p["index"],
+            )
+            if ok:
+                picks = {0, len(ok) - 1, (len(ok) - 1) // 2}
+                chosen += [ok[i] for i in sorted(picks)][:per_front]
+    return chosen
 
 
 def headline(result: TradeoffResult, table: pd.DataFrame | None = None) -> dict[str, Any]:
