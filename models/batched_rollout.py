@@ -218,45 +218,7 @@ def kernel_source(
     ny = step.nnz_out(1)
     if nw != 3 or step.nnz_out(0) != nx:
         raise KernelError(f"{step.name()}: expected w of 3 values and x_next like x")
-    pre: list[str] = []  # per block of samples: what depends on p and g only
-    body: list[str] = []  # per control period
-    src_in = ("xs[{i}]", "wk[{i}]", "pp[{i}]", "ZERO + g[{i}]")  # g is shared: broadcast
-    slot: dict[int, tuple[str, bool]] = {}  # CasADi work slot -> (C variable, invariant)
-    recip: dict[str, str] = {}  # invariant divisor -> its hoisted reciprocal
-    for k in range(step.n_instructions()):
-        op = step.instruction_id(k)
-        out = step.instruction_output(k)
-        arg = step.instruction_input(k)
-        name = f"a{k}"
-        if op == ca.OP_OUTPUT:
-            dest = "xn" if out[0] == 0 else "yy"
-            body.append(f"{dest}[{out[1]}] = {slot[arg[0]][0]};")
-            continue
-        if op == ca.OP_INPUT:
-            expr, inv = src_in[arg[0]].format(i=arg[1]), arg[0] >= 2
-        elif op == ca.OP_CONST:
-            value = float(step.instruction_constant(k))
-            text = "NAN" if value != value else repr(value).replace("inf", "INFINITY")
-            expr, inv = f"ZERO + {text}", True
-        elif op in _BINARY:
-            (x, x_inv), (y, y_inv) = slot[arg[0]], slot[arg[1]]
-            inv = x_inv and y_inv
-            if reciprocals and op == ca.OP_DIV and y_inv and not x_inv:
-                # a / b with b fixed over the run: a * (1/b), 1/b computed once per block
-                # (divisions cost several multiplications; rounding differs by <= 1 ulp)
-                if y not in recip:
-                    recip[y] = f"r{k}"
-                    pre.append(f"vd r{k} = 1.0 / {y};")
-                expr = f"{x} * {recip[y]}"
-            else:
-                expr = _BINARY[op](x, y)
-        elif op in _UNARY:
-            x, inv = slot[arg[0]]
-            expr = _UNARY[op](x)
-        else:
-            raise KernelError(f"{step.name()}: CasADi operation {op} is not supported")
-        (pre if inv else body).append(f"vd {name} = {expr};")
-        slot[out[0]] = (name, inv)
+    pre, body = _transcribe(step, reciprocals)
     segments = ""
     if segment is not None and len(body) > segment:
         segments, body, stores = _segmented(pre, body, int(segment))
@@ -313,6 +275,51 @@ int rollout(int B, int b_begin, int b_end, int N, const double *x0, int x0_per_s
   return 0;
 }}
 """
+
+
+def _transcribe(step: ca.Function, reciprocals: bool) -> tuple[list[str], list[str]]:
+    """The step's instructions as C statements on lane vectors: those that depend on ``p``
+    and ``g`` only (computed once per block of samples) and those of every period."""
+    pre: list[str] = []  # per block of samples: what depends on p and g only
+    body: list[str] = []  # per control period
+    src_in = ("xs[{i}]", "wk[{i}]", "pp[{i}]", "ZERO + g[{i}]")  # g is shared: broadcast
+    slot: dict[int, tuple[str, bool]] = {}  # CasADi work slot -> (C variable, invariant)
+    recip: dict[str, str] = {}  # invariant divisor -> its hoisted reciprocal
+    for k in range(step.n_instructions()):
+        op = step.instruction_id(k)
+        out = step.instruction_output(k)
+        arg = step.instruction_input(k)
+        name = f"a{k}"
+        if op == ca.OP_OUTPUT:
+            dest = "xn" if out[0] == 0 else "yy"
+            body.append(f"{dest}[{out[1]}] = {slot[arg[0]][0]};")
+            continue
+        if op == ca.OP_INPUT:
+            expr, inv = src_in[arg[0]].format(i=arg[1]), arg[0] >= 2
+        elif op == ca.OP_CONST:
+            value = float(step.instruction_constant(k))
+            text = "NAN" if value != value else repr(value).replace("inf", "INFINITY")
+            expr, inv = f"ZERO + {text}", True
+        elif op in _BINARY:
+            (x, x_inv), (y, y_inv) = slot[arg[0]], slot[arg[1]]
+            inv = x_inv and y_inv
+            if reciprocals and op == ca.OP_DIV and y_inv and not x_inv:
+                # a / b with b fixed over the run: a * (1/b), 1/b computed once per block
+                # (divisions cost several multiplications; rounding differs by <= 1 ulp)
+                if y not in recip:
+                    recip[y] = f"r{k}"
+                    pre.append(f"vd r{k} = 1.0 / {y};")
+                expr = f"{x} * {recip[y]}"
+            else:
+                expr = _BINARY[op](x, y)
+        elif op in _UNARY:
+            x, inv = slot[arg[0]]
+            expr = _UNARY[op](x)
+        else:
+            raise KernelError(f"{step.name()}: CasADi operation {op} is not supported")
+        (pre if inv else body).append(f"vd {name} = {expr};")
+        slot[out[0]] = (name, inv)
+    return pre, body
 
 
 _NAME = re.compile(r"\b[ar]\d+\b")
