@@ -39,20 +39,20 @@ HISTORY_SCALE = 4.0
 #: The measured/estimated ratio applied to the remaining steps stays within these bounds.
 CALIBRATION = (0.2, 5.0)
 
-#: ``command -> (overhead s, s per work unit)``: least squares through the steps of two
-#: runs of ``study run`` on the development machine (2 cores shared with other jobs): the
-#: quick run of tests/test_report.py (no JIT) and a default run (JIT, 6 tunable
-#: controllers); the trade-off from the quick run only (a default trade-off was not
-#: measured), the report as its mean. Only the first run on a machine uses them; the
-#: calibration then corrects them by what the run measures, the history replaces them.
+#: ``command -> (overhead s, s per work unit)``: ``benchmarks/fit_eta_model.py`` on the step
+#: history of this project's 2-core development machine: a ``study run --quick`` (no JIT)
+#: and the default ``study run`` of commit 98004d0 (JIT, 6 tunable controllers, 1843 s, a
+#: fresh clone), non-negative least squares per command, the report as its mean. Only the
+#: first run on a machine uses them; the calibration then corrects them by what the run
+#: measures, the history replaces them.
 MODEL: dict[str, tuple[float, float]] = {
-    "force-tracking": (3.8, 0.041),
-    "optimize": (49.0, 0.040),
-    "compare": (1.5, 0.12),
-    "linear": (2.0, 0.75),
-    "montecarlo": (6.7, 0.0014),
-    "tradeoff": (30.0, 10.5),
-    "report": (53.0, 0.0),
+    "force-tracking": (0.242, 0.0947),
+    "optimize": (18.6, 0.00325),
+    "compare": (0.631, 0.00757),
+    "linear": (10.5, 0.0124),
+    "montecarlo": (3.66, 0.00036),
+    "tradeoff": (60.9, 1.0),
+    "report": (22.0, 0.0),
 }
 
 
