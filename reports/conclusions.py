@@ -1113,16 +1113,18 @@ def afc_finding(study: Study) -> str:
             continue
         f0, fb = bool(g0["feasible"].iloc[0]), bool(gb["feasible"].iloc[0])
         k0, kb = float(g0["cost"].iloc[0]), float(gb["cost"].iloc[0])
+        # two designs that both break a limit there are compared all the same, and said so
+        both = "" if f0 or fb else " (neither design meets the limits there)"
         if fb and not f0:
             robust_notes.append(f"on {plant} only the AFC design meets the limits")
         elif f0 and not fb:
             robust_notes.append(f"on {plant} only the design without AFC meets the limits")
         elif kb < k0 * (1 - TRADEOFF_TIE):
-            robust_notes.append(f"on {plant} AFC lowers the cost from {k0:.3f} to {kb:.3f}")
+            robust_notes.append(f"on {plant} AFC lowers the cost from {k0:.3f} to {kb:.3f}{both}")
         elif k0 < kb * (1 - TRADEOFF_TIE):
-            robust_notes.append(f"on {plant} AFC raises the cost from {k0:.3f} to {kb:.3f}")
+            robust_notes.append(f"on {plant} AFC raises the cost from {k0:.3f} to {kb:.3f}{both}")
         else:
-            robust_notes.append(f"on {plant} the two tie ({k0:.3f} and {kb:.3f})")
+            robust_notes.append(f"on {plant} the two tie ({k0:.3f} and {kb:.3f}){both}")
     if robust_notes:
         parts.append(
             "Judged, with the gains tuned at the nominal plant, on other payloads: "

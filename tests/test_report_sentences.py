@@ -411,3 +411,30 @@ def test_quick_results_md_holds_no_placeholder(quick):
     prose = [line for line in md.splitlines() if line and not line.startswith(("|", "#", "-"))]
     for line in prose:
         assert not PLACEHOLDERS.search(line), line
+
+
+def test_the_afc_ablation_says_when_neither_design_meets_the_limits_on_a_payload():
+    """On a payload where the designs with and without AFC both break a limit, the cost
+    comparison is still given, and the sentence says that neither meets the limits there
+    (the study run at 98004d0: m_s = 250 kg, both over the road-holding limit)."""
+    import types
+
+    from suspension_study.reports.conclusions import afc_finding
+
+    rows = [
+        (0.0, "nominal", 0.954, True),
+        (0.25, "nominal", 0.838, True),
+        (0.0, "m_s = 250 kg", 0.9545, False),
+        (0.25, "m_s = 250 kg", 0.8337, False),
+        (0.0, "m_s = 350 kg", 0.9503, True),
+        (0.25, "m_s = 350 kg", 0.8476, True),
+    ]
+    ab = pd.DataFrame(rows, columns=["H", "plant", "cost", "feasible"])
+    study = types.SimpleNamespace(tradeoff=types.SimpleNamespace(ablation=ab), optimize=None)
+    text = afc_finding(study)
+    assert (
+        "on m_s = 250 kg AFC lowers the cost from 0.955 to 0.834 (neither design meets the "
+        "limits there)" in text
+    ), text
+    assert "on m_s = 350 kg AFC lowers the cost from 0.950 to 0.848." in text, text
+    assert "12.2 % lower: AFC adds comfort" in text, text
