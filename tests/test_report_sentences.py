@@ -438,3 +438,27 @@ def test_the_afc_ablation_says_when_neither_design_meets_the_limits_on_a_payload
     ), text
     assert "on m_s = 350 kg AFC lowers the cost from 0.950 to 0.848." in text, text
     assert "12.2 % lower: AFC adds comfort" in text, text
+
+
+def test_a_negative_phase_margin_of_a_stable_loop_is_explained(monkeypatch):
+    """python-control gives a stable loop whose nearest crossing lies past -180 degrees a
+    negative phase margin (H-infinity's outer loop at 98004d0: -43.7, disk margin 0.53):
+    the margins table says what the sign means, and only when there is one. Checked on that
+    loop with the conjugate-symmetric phase change exp(j phi sign(w)): 44.7 degrees of lead
+    makes the Nyquist curve encircle -1, 44.7 and 90 degrees of lag do not."""
+    import types
+
+    from suspension_study.reports import conclusions as cc
+    from suspension_study.reports.html import summary_conclusions as sc
+
+    loops = [
+        cc.LoopMargin("hinf", "outer_loop", 0.526, 12.8, -43.7, True, False),
+        cc.LoopMargin("lqr", "force_loop", 0.539, 19.1, 30.3, True, False),
+    ]
+    monkeypatch.setattr(cc, "loop_margins", lambda study: loops)
+    monkeypatch.setattr(cc, "margin_thresholds", lambda study: {"disk_margin": 0.3})
+    text = html.unescape(sc.margins_table(types.SimpleNamespace()))
+    assert "A negative phase margin (H∞'s outer loop) is python-control's sign" in text, text
+    assert "phase lead of that size, not lag, would destabilise it" in text
+    loops.pop(0)
+    assert "negative phase margin" not in sc.margins_table(types.SimpleNamespace())

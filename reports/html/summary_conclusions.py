@@ -213,6 +213,18 @@ def margins_table(study: Study) -> str:
         for m in ms
     ]
     rule = ", ".join(f"{k.replace('_', ' ')} < {v:g}" for k, v in th.items())
+    negative = [
+        f"{name_of(m.controller)}'s {m.loop.replace('_', ' ')}"
+        for m in ms
+        if m.phase_margin_deg is not None and m.phase_margin_deg < 0 and m.stable
+    ]
+    note = (
+        f" A negative phase margin ({', '.join(negative)}) is python-control's sign for a "
+        "stable loop whose nearest |L| = 1 crossing lies past -180°: phase lead of that size, "
+        "not lag, would destabilise it; its size is the margin."
+        if negative
+        else ""
+    )
     return table(
         [
             "controller",
@@ -224,7 +236,7 @@ def margins_table(study: Study) -> str:
             "fragile",
         ],
         rows,
-        caption=f"Loop margins (linearised at rest, learning frozen); fragile when {rule}.",
+        caption=f"Loop margins (linearised at rest, learning frozen); fragile when {rule}.{note}",
         cls="small wrap",
     )
 
