@@ -188,6 +188,7 @@ def _controllers(study: Study) -> dict[str, dict]:
                     "tunable": s.tunable,
                     "lower": s.lower,
                     "upper": s.upper,
+                    "derived": s.derived,
                 }
                 for s in controller.gains
             ],

@@ -462,3 +462,21 @@ def test_a_negative_phase_margin_of_a_stable_loop_is_explained(monkeypatch):
     assert "phase lead of that size, not lag, would destabilise it" in text
     loops.pop(0)
     assert "negative phase margin" not in sc.margins_table(types.SimpleNamespace())
+
+
+def test_a_designed_realisation_is_summarised_not_listed_in_the_setup():
+    """The H-infinity controller's 182 derived matrix entries filled two pages of the set-up
+    table (study run at 98004d0); the set-up names the matrices and their count instead."""
+    from suspension_study.reports.html.setup_section import _derived_text
+
+    gains = [
+        {"name": "rho", "default": 0.3},
+        {"name": "hinf.A_0_0", "default": 0.87, "derived": True},
+        {"name": "hinf.A_0_1", "default": 0.01, "derived": True},
+        {"name": "hinf.B_0_0", "default": 0.09, "derived": True},
+    ]
+    assert _derived_text(gains) == (
+        "; and the 3 entries of hinf.A, hinf.B: the realisation its design computes from "
+        "these gains (not listed)"
+    )
+    assert _derived_text(gains[:1]) == ""

@@ -88,11 +88,13 @@ def _setup(study: Study, ctx: ReportContext, figs: Figures) -> str:
     if ctx.controllers:
         rows = []
         for c, info in ctx.controllers.items():
+            own = [g for g in info.get("gains", []) if not g.get("derived")]
             gains = ", ".join(
                 f"{g['name']} = {fmt(g['default'])} {g.get('unit', '')}".rstrip()
                 + ("" if g.get("tunable", True) else " (fixed)")
-                for g in info.get("gains", [])
+                for g in own
             )
+            gains += _derived_text(info.get("gains", []))
             rows.append([name_of(c), info.get("summary", ""), gains or "-"])
         out.append(
             table(
@@ -204,6 +206,20 @@ def lift_off_elsewhere(study: Study) -> str:
         "Lift-off is limited on the random road only (road holding); on the kerb and the bump "
         "the tuning does not limit it, and the tyre leaves the road there (tyre unloading >= "
         "the static load) for " + "; ".join(found) + "."
+    )
+
+
+def _derived_text(gains: list[dict[str, Any]]) -> str:
+    """``; and the 182 entries of hinf.A, ...: the realisation ...`` for a controller whose
+    gain vector holds a designed realisation ("" without one): the design computes its
+    matrices from the gains listed, one entry at a time is of no use to a reader."""
+    derived = [g["name"] for g in gains if g.get("derived")]
+    if not derived:
+        return ""
+    groups = list(dict.fromkeys(n.split("_")[0] if "_" in n else n for n in derived))
+    return (
+        f"; and the {len(derived)} entries of {', '.join(groups)}: the realisation its design "
+        "computes from these gains (not listed)"
     )
 
 
