@@ -480,3 +480,13 @@ def test_a_designed_realisation_is_summarised_not_listed_in_the_setup():
         "these gains (not listed)"
     )
     assert _derived_text(gains[:1]) == ""
+
+
+def test_the_hinf_travel_weight_is_not_called_the_rattle_space():
+    """The H-infinity weight's travel reference (tuned to 0.4495 m in the study run at
+    98004d0) was printed as "rattle space 0.4495 m", beside the vehicle's 0.1 m."""
+    from suspension_study.reports.html.linear import hinf_caption
+
+    text = hinf_caption({"acc_ref": 1.0, "travel_ref": 0.4495, "tyre_ref": 0.006})
+    assert "travel reference 0.4495 m" in text and "not the rattle space" in text, text
+    assert "rattle space 0.4495" not in text
