@@ -1302,8 +1302,11 @@ def scatter_intervals(
 
 
 def _interval_points(result: TradeoffResult, per_front: int) -> list[dict[str, Any]]:
-    """The points :func:`scatter_intervals` evaluates: every ok anchor, then per controller
-    and front the loosest, the middle and the tightest ok point (at most ``per_front``)."""
+    """The points :func:`scatter_intervals` evaluates.
+
+    Every ok anchor, then per controller and front the loosest, the middle and the tightest
+    ok point (at most ``per_front``).
+    """
     chosen = [p for p in result.points if p["front"] == "anchor" and p["status"] == "ok"]
     for c in result.spec.controllers:
         for f in result.spec.fronts:
