@@ -1070,6 +1070,34 @@ def _anchor_afc_text(df: Any) -> str:
     return head + ": a tie."
 
 
+def _ablation_misses(nom: Any) -> str:
+    """Which fixed H > 0 of the ablation ended outside the limits at the nominal plant and
+    how Ipopt stopped there ('' when none did): the best H is the best of the rest only."""
+    miss = nom[(nom["H"] > 0) & ~nom["feasible"].astype(bool)]
+    if miss.empty:
+        return ""
+    hs = phrases.names([f"{float(h):g}" for h in miss["H"]], labelled=False)
+    how = ""
+    if "ipopt_status" in miss.columns:
+        stops = []
+        for status, g in miss.groupby("ipopt_status", sort=False):
+            if not status:
+                continue
+            its = sorted({int(i) for i in g.get("iterations", [])})
+            after = (
+                f" after {phrases.names([str(i) for i in its], labelled=False)} iterations"
+                if its
+                else ""
+            )
+            stops.append(f"{status}{after}")
+        how = f" (Ipopt: {'; '.join(stops)})" if stops else ""
+    return (
+        f"At H = {hs} the tuning ended outside the limits{how}: the comparison rests on the "
+        "H that did meet them, and that no feasible design was found at the others does not "
+        "show that none exists."
+    )
+
+
 def afc_finding(study: Study) -> str:
     """What the AFC loop adds, from the AFC-weight ablation: comfort, robustness or nothing."""
     tr = study.tradeoff
@@ -1104,6 +1132,9 @@ def afc_finding(study: Study) -> str:
         )
         + "."
     ]
+    misses = _ablation_misses(nom)
+    if misses:
+        parts.append(misses)
     off = ab[ab["plant"] != "nominal"]
     robust_notes = []
     for plant, g in off.groupby("plant", sort=False):

@@ -112,6 +112,14 @@ def names(items: Iterable[str], labelled: bool = True) -> str:
     return ", ".join(words[:-1]) + " and " + words[-1]
 
 
+def solver_stop(status: Any, iterations: Any) -> str:
+    """How a tuning stopped: ``Solve_Succeeded, 10 iterations`` ('-' without a status, as in
+    a table written before the columns existed)."""
+    if not isinstance(status, str) or not status:
+        return "-"
+    return f"{status}, {int(iterations)} iterations" if is_number(iterations) else status
+
+
 def plural(n: int, word: str, words: str | None = None) -> str:
     """``1 point``, ``2 points``."""
     return f"{n} {word if n == 1 else (words or word + 's')}"

@@ -14,6 +14,7 @@ from typing import Any
 
 from suspension_study.models import registry
 from suspension_study.reports import conclusions as cc
+from suspension_study.reports import phrases
 from suspension_study.reports.labels import axis_label
 from suspension_study.reports.loader import Study, finite
 from suspension_study.reports.phrases import TIE
@@ -371,7 +372,15 @@ def _tradeoff_md(study: Study) -> str:
             "\n\nAFC-weight ablation (AF-AFC, H fixed, the other gains tuned at the nominal "
             "plant):\n\n"
             + md_table(
-                ["H [1]", "plant", "cost [1]", f"{cost} [{unit}]", "meets the limits", "margins"],
+                [
+                    "H [1]",
+                    "plant",
+                    "cost [1]",
+                    f"{cost} [{unit}]",
+                    "meets the limits",
+                    "tuning (Ipopt)",
+                    "margins",
+                ],
                 [
                     [
                         _fmt(r["H"], 3),
@@ -379,6 +388,7 @@ def _tradeoff_md(study: Study) -> str:
                         _fmt(r["cost"], 4),
                         _fmt(r["comfort"], 4),
                         "yes" if r["feasible"] else "no",
+                        phrases.solver_stop(r.get("ipopt_status"), r.get("iterations")),
                         r["verdict"],
                     ]
                     for _, r in ab.iterrows()

@@ -851,6 +851,8 @@ ABLATION_COLUMNS: dict[str, tuple[str, str]] = {
     "H": ("1", "the AFC weight, held fixed while the other gains were tuned"),
     "plant": ("", "nominal, or the plant the nominal-tuned design is judged on"),
     "status": ("", "the tuning's status at the nominal plant (ok, infeasible, failed)"),
+    "ipopt_status": ("", "Ipopt's return status of that tuning (the same on every plant)"),
+    "iterations": ("1", "Ipopt iterations of that tuning (the same on every plant)"),
     "cost": ("1", "comfort cost relative to passive on that plant (1 = passive)"),
     "comfort": ("m/s^2", "the comfort metric on the random road on that plant"),
     "feasible": ("", "the design meets every limit on that plant"),
@@ -869,11 +871,16 @@ def ablation_frame(points: list[dict[str, Any]], spec: TradeoffSpec) -> pd.DataF
         if p["front"] != "ablation":
             continue
         h = float(p.get("fixed", {}).get("H", math.nan))
+        solver = {
+            "ipopt_status": p.get("ipopt_status", ""),
+            "iterations": int(p.get("iterations", 0)),
+        }
         rows.append(
             {
                 "H": h,
                 "plant": "nominal",
                 "status": p["status"],
+                **solver,
                 "cost": float(p.get("cost", math.nan)),
                 "comfort": p.get("metrics", {}).get(comfort, math.nan),
                 "feasible": p["status"] == "ok",
@@ -889,6 +896,7 @@ def ablation_frame(points: list[dict[str, Any]], spec: TradeoffSpec) -> pd.DataF
                     "H": h,
                     "plant": label,
                     "status": p["status"],
+                    **solver,
                     "cost": q["cost"],
                     "comfort": q["comfort"],
                     "feasible": bool(q["feasible"]),

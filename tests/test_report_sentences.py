@@ -440,6 +440,52 @@ def test_the_afc_ablation_says_when_neither_design_meets_the_limits_on_a_payload
     assert "12.2 % lower: AFC adds comfort" in text, text
 
 
+def test_the_afc_ablation_names_the_weights_whose_tuning_ended_outside_the_limits():
+    """The ablation's verdict rests on the fixed H whose tuning met the limits; the H whose
+    tuning did not (the study run at 98004d0: H = 0.5, 0.75, 1 stopped at the 60-iteration
+    limit outside them) are named with how Ipopt stopped, and the sentence says that no
+    feasible design found is not none existing; the tables show each design's Ipopt status."""
+    import types
+
+    from suspension_study.reports import phrases
+    from suspension_study.reports.conclusions import afc_finding
+
+    rows = [
+        (0.0, "nominal", 0.954, True, "Solve_Succeeded", 10),
+        (0.25, "nominal", 0.838, True, "Solved_To_Acceptable_Level", 28),
+        (0.5, "nominal", 1.493, False, "Maximum_Iterations_Exceeded", 60),
+        (0.75, "nominal", 0.579, False, "Maximum_Iterations_Exceeded", 60),
+        (1.0, "nominal", 0.588, False, "Maximum_Iterations_Exceeded", 60),
+    ]
+    cols = ["H", "plant", "cost", "feasible", "ipopt_status", "iterations"]
+    ab = pd.DataFrame(rows, columns=cols)
+    study = types.SimpleNamespace(tradeoff=types.SimpleNamespace(ablation=ab), optimize=None)
+    text = afc_finding(study)
+    assert "12.2 % lower: AFC adds comfort." in text, text
+    assert (
+        "At H = 0.5, 0.75 and 1 the tuning ended outside the limits (Ipopt: "
+        "Maximum_Iterations_Exceeded after 60 iterations)" in text
+    ), text
+    assert "does not show that none exists" in text, text
+    # every design met the limits: nothing to add
+    text_all = afc_finding(
+        types.SimpleNamespace(
+            tradeoff=types.SimpleNamespace(ablation=ab[ab["feasible"]]), optimize=None
+        )
+    )
+    assert "ended outside the limits" not in text_all, text_all
+    # a table written before the status columns: the sentence names H without a status
+    old = ab.drop(columns=["ipopt_status", "iterations"])
+    text_old = afc_finding(
+        types.SimpleNamespace(tradeoff=types.SimpleNamespace(ablation=old), optimize=None)
+    )
+    assert "At H = 0.5, 0.75 and 1 the tuning ended outside the limits: " in text_old, text_old
+    assert phrases.solver_stop("Maximum_Iterations_Exceeded", 60) == (
+        "Maximum_Iterations_Exceeded, 60 iterations"
+    )
+    assert phrases.solver_stop(None, None) == "-"
+
+
 def test_a_negative_phase_margin_of_a_stable_loop_is_explained(monkeypatch):
     """python-control gives a stable loop whose nearest crossing lies past -180 degrees a
     negative phase margin (H-infinity's outer loop at 98004d0: -43.7, disk margin 0.53):

@@ -10,6 +10,7 @@ from __future__ import annotations
 import pandas as pd
 
 from suspension_study.reports import conclusions as cc
+from suspension_study.reports import phrases
 from suspension_study.reports.html.common import Figures, ReportContext, esc, fmt, name_of, table
 from suspension_study.reports.loader import Study, finite
 
@@ -281,6 +282,7 @@ def _ablation(study: Study, comfort_label: str, figs: Figures) -> str:
                 comfort_label,
                 "meets the limits",
                 "limits broken",
+                "tuning (Ipopt status, the same design on every plant)",
                 "margins",
                 "disk margin force loop [1]",
                 "disk margin outer loop [1]",
@@ -293,6 +295,7 @@ def _ablation(study: Study, comfort_label: str, figs: Figures) -> str:
                     r["comfort"],
                     bool(r["feasible"]),
                     r["violated"] if isinstance(r["violated"], str) and r["violated"] else "-",
+                    phrases.solver_stop(r.get("ipopt_status"), r.get("iterations")),
                     r["verdict"],
                     r["disk_margin_force"],
                     r["disk_margin_outer"],
