@@ -35,6 +35,13 @@ class Placeholder(ValueError):
     """A sentence was about to hold a missing or non-finite value."""
 
 
+#: What a negative phase margin of a stable loop means (python-control's sign convention).
+NEGATIVE_PHASE_MARGIN: str = (
+    "python-control's sign for a stable loop whose nearest |L| = 1 crossing lies past "
+    "-180°: phase lead of that size, not lag, would destabilise it; its size is the margin"
+)
+
+
 def is_number(v: Any) -> bool:
     """Whether ``v`` is a finite real number (not a bool)."""
     if isinstance(v, bool) or v is None:

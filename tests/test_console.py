@@ -140,3 +140,28 @@ def test_commands_offer_only_what_they_accept(capsys):
         assert exc.value.code == 2
         assert "invalid choice" in capsys.readouterr().err
     assert np.all([n in registry.comparison_names() for n in registry.tunable_names()])
+
+
+def test_linear_console_explains_a_negative_phase_margin_of_a_stable_loop():
+    """``study linear`` prints what a negative phase margin of a stable loop means (as the
+    report's margins table does), and only for such a loop: H-infinity's outer loop at
+    98004d0 read -43.7 deg beside a disk margin of 0.53."""
+    from suspension_study.reports.phrases import NEGATIVE_PHASE_MARGIN
+    from suspension_study.study.cli.cmd_linear import margin_lines
+
+    def loop(pm: float, stable: bool) -> dict:
+        return {
+            "gain_margin_db": 12.8,
+            "phase_crossover_hz": 20.0,
+            "phase_margin_deg": pm,
+            "gain_crossover_hz": 3.0,
+            "closed_loop_stable": stable,
+            "broken_at": "the force command",
+        }
+
+    lines = margin_lines({"outer_loop": loop(-43.7, True), "force_loop": loop(30.3, True)})
+    assert lines[0].endswith("PM -43.7 deg at 3 Hz"), lines
+    assert lines[1] == f"    (a negative PM is {NEGATIVE_PHASE_MARGIN})"
+    assert len(lines) == 3 and "negative" not in lines[2]
+    unstable = margin_lines({"outer_loop": loop(-43.7, False)})
+    assert len(unstable) == 1 and "UNSTABLE" in unstable[0]

@@ -219,9 +219,7 @@ def margins_table(study: Study) -> str:
         if m.phase_margin_deg is not None and m.phase_margin_deg < 0 and m.stable
     ]
     note = (
-        f" A negative phase margin ({', '.join(negative)}) is python-control's sign for a "
-        "stable loop whose nearest |L| = 1 crossing lies past -180°: phase lead of that size, "
-        "not lag, would destabilise it; its size is the margin."
+        f" A negative phase margin ({', '.join(negative)}) is {ph.NEGATIVE_PHASE_MARGIN}."
         if negative
         else ""
     )

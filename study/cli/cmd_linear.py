@@ -18,7 +18,7 @@ from suspension_study.models.linearize import PATHS, LinearisationError, check_p
 from suspension_study.models.roads import road_names
 from suspension_study.reports.figures import save
 from suspension_study.reports.linear_figures import bode_figure, pole_figure
-from suspension_study.reports.phrases import operating_point_text
+from suspension_study.reports.phrases import NEGATIVE_PHASE_MARGIN, operating_point_text
 from suspension_study.study.cli.common import (
     bounded_int,
     check_samples,
@@ -153,6 +153,9 @@ def margin_lines(margins: dict) -> list[str]:
             )
         cl = "" if m["closed_loop_stable"] else " [closed loop UNSTABLE]"
         lines.append(f"  {label} (broken at {m['broken_at']}): GM {gm}, PM {pm}{disk}{cl}")
+        pm_deg = m["phase_margin_deg"]
+        if pm_deg is not None and pm_deg < 0 and m["closed_loop_stable"]:
+            lines.append(f"    (a negative PM is {NEGATIVE_PHASE_MARGIN})")
     return lines
 
 
