@@ -8,8 +8,10 @@ Timed (median of ``--repeats``, wall time, on this machine):
   own bisection from gamma = 1e100, which returns a controller that misses its gamma here:
   its closed-loop norm is printed beside it), with slycot's bundled BLAS as it comes and on
   one thread;
-- ``derivative``: the tuning's four-point central-difference Jacobian of the realisation with
-  respect to rho, Kp and Ki (twelve designs near a known gamma) against one design;
+- ``derivative``: the tuning's Jacobian of the realisation with respect to rho, Kp and Ki
+  (split at the design's gamma, :class:`models.hinf.HinfDerivation`) against one design and
+  against four-point central differences of whole designs (twelve designs near a known
+  gamma);
 - ``LQG filter``: the Kalman filter design (``solve_discrete_are``) and its Jacobian.
 
 Checked (the issue's numbers, also asserted in tests/test_hinf.py):
@@ -35,6 +37,7 @@ from pathlib import Path
 import control
 import numpy as np
 
+from suspension_study.models import controllers as c_base
 from suspension_study.models import hinf
 from suspension_study.models.catalog import make_controller, make_loop
 from suspension_study.models.linearize import loop_margins, stability_summaries
@@ -99,7 +102,13 @@ def main() -> None:
         hinf._DESIGNS.clear()  # every difference point a new design, as in a tuning
         der.jacobian(x, free)
 
+    def jac_whole():
+        der._jacobians.clear()
+        hinf._DESIGNS.clear()
+        c_base.Derivation.jacobian(der, x, free)
+
     t_jac = timed(jac, args.repeats)
+    t_jac_whole = timed(jac_whole, args.repeats)
     der.values(x)
     t_val = timed(lambda: der.values(x), args.repeats)
     cq = make_controller("lqg", PARAMS, TS)
@@ -121,8 +130,11 @@ def main() -> None:
         f"{num(t_syn1)} s (x{num(t_syn1 / t_design, 2)}); its gamma {num(gam, 4)}, its closed "
         f"loop's norm {num(cl_norm, 4)}; verified gamma_opt {num(d.gamma_opt, 4)} |",
         f"| realisation, cached design | {num(t_val)} | |",
-        f"| Jacobian in rho, Kp, Ki ({der.fd_order * len(free)} designs) | {num(t_jac)} | "
-        f"x{num(t_jac / t_design, 2)} one design from scratch |",
+        f"| Jacobian in rho, Kp, Ki, split at gamma (2 bisections and 4 fixed-gamma "
+        f"controllers per input, 4 for dR/dgamma) | {num(t_jac)} | "
+        f"x{num(t_jac / t_design, 2)} one design from scratch; four-point differences of "
+        f"whole designs ({der.fd_order * len(free)} designs) {num(t_jac_whole)} s "
+        f"(x{num(t_jac_whole / t_jac, 2)} the split) |",
         f"| LQG filter | {num(t_kf)} | Jacobian in Kp, Ki {num(t_kf_jac)} s |",
         "",
     ]

@@ -403,10 +403,21 @@ def one_blas_thread():
     slycot bundles its own OpenBLAS, which by default starts a thread per core: on the
     11-state problems here a call of SB10AD took 187 ms with two threads on a loaded 2-core
     machine against 5 ms on one (measured), and the bisection makes about 35 of them.
-    """
-    from threadpoolctl import threadpool_limits
 
-    return threadpool_limits(limits=1, user_api="blas")
+    The libraries are found once per process (a :class:`threadpoolctl.ThreadpoolController`,
+    made after slycot is imported so that its OpenBLAS is among them): finding them anew costs
+    3.6 ms a call, about 2 % of a design near a known gamma.
+    """
+    global _THREADPOOLS
+    if _THREADPOOLS is None:
+        import slycot  # noqa: F401  (its bundled BLAS must be loaded when the libraries are found)
+        from threadpoolctl import ThreadpoolController
+
+        _THREADPOOLS = ThreadpoolController()
+    return _THREADPOOLS.limit(limits=1, user_api="blas")
+
+
+_THREADPOOLS = None
 
 
 def suboptimal(p: tuple, gamma: float):
@@ -489,8 +500,15 @@ def frequency_matched(k: tuple, ts: float, outside: float = FIT_OUTSIDE) -> tupl
         wj = weight / np.maximum(np.abs(kc[:, j]), 1e-300)
         m = basis * wj[:, None]
         r = kc[:, j] * wj
-        sol = np.linalg.lstsq(
-            np.vstack([m.real, m.imag]), np.concatenate([r.real, r.imag]), rcond=None
+        # LAPACK's plain SVD driver with numpy's cutoff: numpy's lstsq (divide and conquer)
+        # to 1e-14 relative, 4x faster on these 1200 x 13 systems
+        rows = np.vstack([m.real, m.imag])
+        sol = scipy.linalg.lstsq(
+            rows,
+            np.concatenate([r.real, r.imag]),
+            cond=np.finfo(float).eps * max(rows.shape),
+            lapack_driver="gelss",
+            check_finite=False,
         )[0]
         bd[:, j], dd[0, j] = sol[:n], sol[n]
     return ad, bd, c_.copy(), dd
@@ -499,6 +517,17 @@ def frequency_matched(k: tuple, ts: float, outside: float = FIT_OUTSIDE) -> tupl
 _DESIGNS: dict[tuple, HinfDesign] = {}
 _GAMMA_GUESS: dict[tuple, float] = {}
 _RECORDS: dict[tuple, dict] = {}
+
+
+def _design_key(params: PlantParams, ts: float, weights: dict, force_gains: dict) -> tuple:
+    """The cache key of a design (its first three entries: of the plant and period)."""
+    return (
+        params.to_vector().tobytes(),
+        params.i_max,
+        float(ts),
+        tuple((k, float(weights[k])) for k in DESIGN_GAINS),
+        tuple(sorted((k, float(v)) for k, v in force_gains.items())),
+    )
 
 
 def design(
@@ -525,38 +554,33 @@ def design(
         If no controller exists for these weights.
     """
     w = {k: float(weights[k]) for k in DESIGN_GAINS}
-    fg = {k: float(v) for k, v in force_gains.items()}
-    key = (
-        params.to_vector().tobytes(),
-        params.i_max,
-        float(ts),
-        tuple(w.items()),
-        tuple(sorted(fg.items())),
-    )
+    key = _design_key(params, ts, weights, force_gains)
     hit = _DESIGNS.get(key)
     if hit is not None:
         return hit
-    plant = outer_plant.continuous(outer_plant.discrete(params, ts, fg))
-    p_si = generalised_plant(plant, w, ts)
-    p = _scaled(p_si)
     guess_key = key[:3]
+    # every step on one BLAS thread: the plant's logm and the fit's least squares too (on a
+    # loaded 2-core machine multi-threaded BLAS made them 5-10x slower, measured)
     with one_blas_thread():
+        p_si = _generalised(params, ts, w, {k: float(v) for k, v in force_gains.items()})
+        p = _scaled(p_si)
         g_opt = gamma_optimum(p, _GAMMA_GUESS.get(guess_key))
         gamma = w["backoff"] * g_opt
         sol = suboptimal(p, gamma)
         achieved = _hinf_norm(*sol[1]) if sol is not None else math.nan
-    _GAMMA_GUESS[guess_key] = g_opt
-    if sol is None:  # cannot happen above a verified gamma, but never trust it silently
-        raise HinfError(f"backoff: no controller at gamma = {gamma:.6g}")
-    k_s, _, rcond = sol
-    k = _unscaled_controller(k_s)
+        _GAMMA_GUESS[guess_key] = g_opt
+        if sol is None:  # cannot happen above a verified gamma, but never trust it silently
+            raise HinfError(f"backoff: no controller at gamma = {gamma:.6g}")
+        k_s, _, rcond = sol
+        k = _unscaled_controller(k_s)
+        discrete = frequency_matched(k, ts)
     out = HinfDesign(
         weights=w,
         gamma_opt=g_opt,
         gamma=gamma,
         gamma_achieved=achieved,
         continuous=k,
-        discrete=frequency_matched(k, ts),
+        discrete=discrete,
         ts=float(ts),
         generalised=p_si,
         rcond=rcond,
@@ -565,6 +589,43 @@ def design(
         _DESIGNS.clear()
     _DESIGNS[key] = out
     return out
+
+
+def _generalised(params: PlantParams, ts: float, w: dict, fg: dict) -> tuple:
+    """The generalised plant (SI units) of the design for weights ``w``, force gains ``fg``."""
+    plant = outer_plant.continuous(outer_plant.discrete(params, ts, fg))
+    return generalised_plant(plant, w, ts)
+
+
+def realisation_at(
+    params: PlantParams, ts: float, weights: dict, force_gains: dict, gamma: float
+) -> np.ndarray | None:
+    """The packed discrete realisation of the central controller at a given ``gamma`` (not
+    ``backoff * gamma_opt``): the fixed-gamma part of :class:`HinfDerivation`'s derivative.
+    None when SB10AD's controller at ``gamma`` fails the verified criterion."""
+    w = {k: float(weights[k]) for k in DESIGN_GAINS}
+    with one_blas_thread():
+        p = _scaled(_generalised(params, ts, w, {k: float(v) for k, v in force_gains.items()}))
+        sol = suboptimal(p, gamma)
+        if sol is None:
+            return None
+        return state_space.pack(*frequency_matched(_unscaled_controller(sol[0]), ts))
+
+
+def design_gamma(
+    params: PlantParams, ts: float, weights: dict[str, float], force_gains: dict[str, float]
+) -> float:
+    """The design's gamma, ``backoff * gamma_opt`` (:func:`design` without its controller)."""
+    hit = _DESIGNS.get(_design_key(params, ts, weights, force_gains))
+    if hit is not None:
+        return hit.gamma
+    w = {k: float(weights[k]) for k in DESIGN_GAINS}
+    guess_key = _design_key(params, ts, weights, force_gains)[:3]
+    with one_blas_thread():
+        p = _scaled(_generalised(params, ts, w, {k: float(v) for k, v in force_gains.items()}))
+        g_opt = gamma_optimum(p, _GAMMA_GUESS.get(guess_key))
+    _GAMMA_GUESS[guess_key] = g_opt
+    return w["backoff"] * g_opt
 
 
 #: Gains of the force loop the design is made with (the plant it commands).
@@ -594,10 +655,28 @@ class HinfDerivation(c.Derivation):
     difference over a relative step h errs by about 1e-8/h. At 3e-3 the tuning derivative of
     every constraint is within 2e-4 of central differences of the whole problem, the level of
     those differences' own spread (tests/test_hinf.py).
+
+    Cost: a whole design is the gamma bisection (about 30 SB10AD calls, each with its
+    verification) and one controller. The derivative is therefore split at the design's
+    gamma, ``R(x) = R(x, gamma(x))`` with ``gamma = backoff * gamma_opt``:
+    ``dR/dx = dR/dx|gamma + dR/dgamma * dgamma/dx``. The fixed-gamma parts are four-point
+    differences of single SB10AD controllers (no bisection: the differences carry none of its
+    noise); ``dR/dgamma`` at a relative step :attr:`gamma_step` (the realisation moves with
+    gamma smoothly: relative change over relative step 3.4 to 3.9 for steps from 1e-10 to
+    1e-4, measured at the nominal design); ``dgamma/dx``, a scalar per input, is a two-point
+    difference of bisected gammas at the relative step :attr:`gamma_opt_step` (its
+    truncation against four points at the same step: 1e-6 to 1e-3 of the slope, measured at
+    the nominal design and at a design of the fronts). Two bisections per input instead of
+    four; the split derivative agrees with four-point differences of whole designs within
+    their own spread (tests/test_hinf.py).
     """
 
     fd_step = 3e-3
     fd_order = 4
+    #: Relative step in gamma of the fixed-weights differences of the realisation.
+    gamma_step = 1e-4
+    #: Relative step (of each input) of the two-point difference of the design's gamma.
+    gamma_opt_step = 3e-3
 
     def __init__(self, params: PlantParams, ts: float, n: int) -> None:
         outputs = state_space.matrix_names("hinf", n, INPUTS)
@@ -615,6 +694,62 @@ class HinfDerivation(c.Derivation):
         if d.order != self.n:
             raise HinfError(f"weights: the design has {d.order} states, not {self.n}")
         return state_space.pack(*d.discrete)
+
+    def _split(self, values: np.ndarray) -> tuple[dict, dict]:
+        v = dict(zip(self.inputs, map(float, values), strict=True))
+        return v, {k: v[k] for k in FORCE_LOOP_NAMES}
+
+    def _at_gamma(self, values: np.ndarray, gamma: float) -> np.ndarray | None:
+        w, fg = self._split(values)
+        r = realisation_at(self.params, self.ts, w, fg, gamma)
+        return r if r is not None and r.size == len(self.outputs) else None
+
+    def _gamma(self, values: np.ndarray) -> float:
+        w, fg = self._split(values)
+        return design_gamma(self.params, self.ts, w, fg)
+
+    def jacobian(self, design: np.ndarray, free: tuple[int, ...] | None = None) -> np.ndarray:
+        """The realisation's derivative split at the design's gamma (class docstring):
+        ``dR/dx = dR/dx|gamma + dR/dgamma * dgamma/dx``; the last few are cached.
+
+        Falls back to differences of whole designs (:meth:`Derivation.jacobian`) for a
+        column whose fixed-gamma controller fails the verified criterion."""
+        design = np.asarray(design, float)
+        free = tuple(range(len(self.inputs))) if free is None else tuple(free)
+        key = (design.tobytes(), free)
+        hit = self._jacobians.get(key)
+        if hit is not None:
+            return hit
+        gamma = self._design(design).gamma
+
+        def four_point(fun, h: float) -> np.ndarray | None:
+            pts = [fun(k * h) for k in (1, -1, 2, -2)]
+            if any(q is None for q in pts):
+                return None
+            d1 = (pts[0] - pts[1]) / (2 * h)
+            d2 = (pts[2] - pts[3]) / (4 * h)
+            return (4 * d1 - d2) / 3
+
+        def moved(j: int, step: float) -> np.ndarray:
+            x = design.copy()
+            x[j] += step
+            return x
+
+        d_gamma = four_point(lambda e: self._at_gamma(design, gamma + e), self.gamma_step * gamma)
+        jac = np.zeros((len(self.outputs), len(free)))
+        for col, j in enumerate(free):
+            h = self.fd_step * max(abs(design[j]), self.fd_floor)
+            h_g = self.gamma_opt_step * max(abs(design[j]), self.fd_floor)
+            partial = four_point(lambda e, j=j: self._at_gamma(moved(j, e), gamma), h)
+            if partial is None or d_gamma is None:
+                jac[:, col] = c.Derivation.jacobian(self, design, (j,))[:, 0]
+                continue
+            slope = (self._gamma(moved(j, h_g)) - self._gamma(moved(j, -h_g))) / (2 * h_g)
+            jac[:, col] = partial + d_gamma * slope
+        if len(self._jacobians) > 8:
+            self._jacobians.clear()
+        self._jacobians[key] = jac
+        return jac
 
     def describe(self, design: np.ndarray) -> dict:
         """The design's gammas, order and checks (:func:`design_record`), and the same for

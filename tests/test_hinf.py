@@ -221,16 +221,20 @@ def test_comfort_and_handling_designs_move_in_opposite_directions():
     assert c[1] > b[1] > h[1]
 
 
-def test_hinf_derivation_derivative_is_consistent_across_steps():
-    """The tuning's derivative of the realisation with respect to rho: the four-point
-    differences at the documented step h = 3e-3 relative agree with those at h/2 and 2h
-    within 2e-4 of the derivative's size (measured 2.5e-5 and 5e-6; truncation O(h^4), noise
-    about 1e-8/h of the realisation's size: the step sits where both are small), and the
-    Callback's Jacobian is that difference."""
+@pytest.mark.parametrize("gain", ["rho", "travel_ref", "Kp", "Ki"])
+def test_hinf_derivation_derivative_is_consistent_across_steps(gain):
+    """The tuning's derivative of the realisation with respect to each tuned design gain,
+    against four-point differences of whole designs at the documented step h = 3e-3
+    relative. The reference's error is judged by its spread against the same differences at
+    h/2 and 2h (measured 2.5e-5, 2.6e-5, 7.5e-6 and 2.4e-4 of the derivative's size for
+    rho, travel_ref, Kp, Ki; truncation O(h^4), noise of the gamma bisection over h); for
+    rho, as documented, it is within 2e-4. The derivative the tuning uses (split at the
+    design's gamma, :class:`HinfDerivation`) agrees with the reference within 2e-4 of its
+    size or three times the reference's spread, the larger (measured 1.4e-6 to 3.6e-5)."""
     c = make_controller("hinf", PARAMS, TS)
     der = c.derivation
     x = np.array([c.default_gains()[n] for n in der.inputs])
-    j = der.inputs.index("rho")
+    j = der.inputs.index(gain)
 
     def four_point(h):
         def at(step):
@@ -246,9 +250,11 @@ def test_hinf_derivation_derivative_is_consistent_across_steps():
     estimates = [four_point(scale * base) for scale in (0.5, 1.0, 2.0)]
     size = np.linalg.norm(estimates[1])
     assert size > 0
-    for e in (estimates[0], estimates[2]):
-        assert np.linalg.norm(e - estimates[1]) <= 2e-4 * size
-    assert np.allclose(der.jacobian(x, (j,))[:, 0], estimates[1], rtol=0, atol=1e-12 * size)
+    spread = max(np.linalg.norm(e - estimates[1]) for e in (estimates[0], estimates[2]))
+    split = der.jacobian(x, (j,))[:, 0]
+    if gain == "rho":
+        assert spread <= 2e-4 * size
+    assert np.linalg.norm(split - estimates[1]) <= max(2e-4 * size, 3 * spread)
 
 
 def test_lqg_filter_gain_equals_python_control_dlqe():
