@@ -348,8 +348,36 @@ def wk_filter(a: np.ndarray, dt: float) -> np.ndarray:
     return signal.sosfilt(_wk_sos(step), x)
 
 
+#: Samples per call of the symbolic Wk filter's chunk (:func:`wk_filter_symbolic`): long
+#: enough that CasADi's virtual machine spends its time in the filter's arithmetic, not in
+#: calls of the rolled-out step (one call per sample made the tuning's forward derivative of
+#: a 5000-sample a_w cost 32-43 ms; measured).
+WK_CHUNK = 250
+
+
+@functools.lru_cache(maxsize=32)
+def _wk_chunk(dt: float, length: int) -> ca.Function:
+    """``(state, u) -> (state, y)``: ``length`` samples through the Wk sections of
+    :func:`wk_filter` in scipy's direct form II transposed (the form ``sosfilt`` runs), as
+    one SX Function."""
+    sos = _wk_sos(dt)
+    z = ca.SX.sym("z", 2 * sos.shape[0])
+    u = ca.SX.sym("u", 1, length)
+    state = [z[k] for k in range(z.numel())]
+    out = []
+    for n in range(length):
+        x = u[0, n]
+        for k, (b0, b1, b2, _, a1, a2) in enumerate(sos):
+            y = b0 * x + state[2 * k]
+            state[2 * k] = b1 * x - a1 * y + state[2 * k + 1]
+            state[2 * k + 1] = b2 * x - a2 * y
+            x = y
+        out.append(x)
+    return ca.Function("wk_chunk", [z, u], [ca.vertcat(*state), ca.horzcat(*out)])
+
+
 def wk_filter_symbolic(a: ca.MX, dt: float) -> ca.MX:
-    """Wk-weight a symbolic acceleration row: the sections of :func:`wk_filter` in CasADi.
+    """Wk-weight a symbolic acceleration row: :func:`wk_filter` in CasADi.
 
     Parameters
     ----------
@@ -361,22 +389,25 @@ def wk_filter_symbolic(a: ca.MX, dt: float) -> ca.MX:
     Returns
     -------
     casadi.MX
-        Weighted acceleration, ``1 x N`` (m/s^2): the state space of the same prewarped
-        second-order sections, rolled out with ``mapaccum``.
+        Weighted acceleration, ``1 x N`` (m/s^2): the same prewarped second-order sections in
+        the same arithmetic as ``scipy.signal.sosfilt``, in chunks of :data:`WK_CHUNK` samples
+        rolled out with ``mapaccum``.
     """
-    from scipy import signal
-
-    ad, bd, cd, dd = signal.zpk2ss(*signal.sos2zpk(_wk_sos(_check_dt(dt))))
-    nx = ad.shape[0]
-    xs = ca.MX.sym("xs", nx)
-    us = ca.MX.sym("us")
-    step = ca.Function(
-        "wk_step",
-        [xs, us],
-        [ca.mtimes(ca.DM(ad), xs) + ca.DM(bd) * us, ca.mtimes(ca.DM(cd), xs) + ca.DM(dd) * us],
-    )
-    _, a_w = step.mapaccum("wk_roll", a.shape[1])(ca.DM.zeros(nx), a)
-    return a_w
+    step = _check_dt(dt)
+    n = a.shape[1]
+    if n == 0:
+        return a
+    nz = 2 * _wk_sos(step).shape[0]
+    length = min(WK_CHUNK, n)
+    q, r = divmod(n, length)
+    z, parts = ca.DM.zeros(nz), []
+    if q:
+        zs, y = _wk_chunk(step, length).mapaccum("wk_roll", q)(z, a[:, : q * length])
+        z = zs[:, -1]
+        parts.append(y)
+    if r:
+        parts.append(_wk_chunk(step, r)(z, a[:, q * length :])[1])
+    return ca.horzcat(*parts)
 
 
 def rms(x: Any) -> Any:

@@ -75,7 +75,7 @@ def register_cost(
 _TEST_DT = 1e-3
 _TEST_ACC = 2.0 * np.sin(0.07 * np.arange(400)) + 0.3 * np.cos(0.9 * np.arange(400))
 #: Relative agreement required of the two forms on the test record: both are the same cost,
-#: up to their discretisation (the built-in iso2631_awk's forms differ by 5e-7 there).
+#: up to their discretisation (the built-in costs' forms agree to rounding there).
 FORMS_RTOL = 1e-3
 
 

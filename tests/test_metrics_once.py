@@ -3,11 +3,12 @@
 Exact equality (``==``) where the same floating-point operations run on the same data: one
 run through :func:`ride_metrics`, the rows of a batch through :func:`ride_metrics_batch`
 and the Monte Carlo's ``batch_metrics``. The symbolic tuning costs are evaluated by CasADi's
-virtual machine against numpy/scipy: ``rms_body_acc`` to 1e-12 relative (measured about
-1e-16); ``iso2631_awk`` to 1e-5, because the symbolic form runs the Wk sections as one
-8-state state space (``zpk2ss``) where scipy runs second-order sections, measured 1.3e-6
-relative on this record (unchanged from before the metrics were written once). A cost whose
-forms drift apart, e.g. other filter sections or another dt, is off by > 1e-3.
+virtual machine against numpy/scipy to 1e-12 relative: ``rms_body_acc`` (measured about
+1e-16) and ``iso2631_awk``, whose symbolic form runs the Wk sections in the arithmetic of
+``scipy.signal.sosfilt`` (direct form II transposed; measured equal to the last bit on
+records of 100 to 5003 samples, where the earlier 8-state ``zpk2ss`` form was 1.3e-6 off).
+The bound leaves room only for the order of the final sums. A cost whose forms drift apart,
+e.g. other filter sections or another dt, is off by > 1e-3.
 """
 
 from __future__ import annotations
@@ -84,7 +85,7 @@ def test_symbolic_cost_equals_numeric(name, batch):
     sym = ca.MX.sym("a", 1, acc.size)
     value = float(ca.Function("c", [sym], [COSTS[name].symbolic(sym, DT)])(acc.reshape(1, -1)))
     ref = COSTS[name].numeric(acc, DT)
-    assert value == pytest.approx(ref, rel=1e-12 if name == "rms_body_acc" else 1e-5)
+    assert value == pytest.approx(ref, rel=1e-12)
     assert (
         ref
         == metrics.ride_metrics(
