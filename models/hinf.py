@@ -98,6 +98,10 @@ HOLD_SCALE = 1.0e6
 #: Relative tolerance of the gamma bisection (the realisation moves with gamma; below 1e-10
 #: SB10AD's rounding decides, :class:`HinfDerivation`).
 GAMMA_RTOL = 1e-10
+#: Relative half-width of the gamma bisection's first bracket at a difference point of
+#: :class:`HinfDerivation` (the point moves gamma_opt by about 1e-3 of it, measured; a
+#: narrower bracket is widened, never wrong).
+GUESS_SPREAD = 2e-3
 #: Weight of the discretisation fit above a tenth of the sampling rate (relative error).
 FIT_OUTSIDE = 0.01
 #: Internal signal scales of the synthesis (conditioning only): force command kN, deflection
@@ -444,8 +448,13 @@ def suboptimal(p: tuple, gamma: float):
     return k, cl, np.asarray(out[9], float)
 
 
-def gamma_optimum(p: tuple, guess: float | None = None, rtol: float | None = None) -> float:
+def gamma_optimum(
+    p: tuple, guess: float | None = None, rtol: float | None = None, spread: float | None = None
+) -> float:
     """Smallest gamma with a verified controller, by bisection (module docstring).
+
+    The bisection starts from ``guess * (1 + spread)`` and ``guess / (1 + spread)`` when both
+    are given (widened until they bracket it), else from ``1.05 * guess`` and a tenth below.
 
     Raises
     ------
@@ -453,6 +462,9 @@ def gamma_optimum(p: tuple, guess: float | None = None, rtol: float | None = Non
         If no gamma up to 1e6 gives a controller.
     """
     rtol = GAMMA_RTOL if rtol is None else rtol
+    if guess and spread:
+        lo, hi = _bracket(p, guess, 1.0 + spread)
+        return _bisect(p, lo, hi, rtol)
     hi = 1.05 * guess if guess else 1.0
     for _ in range(40):
         if suboptimal(p, hi) is not None:
@@ -465,6 +477,11 @@ def gamma_optimum(p: tuple, guess: float | None = None, rtol: float | None = Non
         if suboptimal(p, lo) is None:
             break
         hi, lo = lo, lo / 2.0
+    return _bisect(p, lo, hi, rtol)
+
+
+def _bisect(p: tuple, lo: float, hi: float, rtol: float) -> float:
+    """Bisect (geometrically) a bracket ``lo`` (no controller) < ``hi`` (a verified one)."""
     while hi / lo > 1 + rtol:
         mid = math.sqrt(hi * lo)
         if suboptimal(p, mid) is not None:
@@ -472,6 +489,31 @@ def gamma_optimum(p: tuple, guess: float | None = None, rtol: float | None = Non
         else:
             lo = mid
     return hi
+
+
+def _bracket(p: tuple, guess: float, factor: float) -> tuple[float, float]:
+    """``(lo, hi)`` around ``guess``, ``hi / lo = factor**2`` at first, widened (the factor
+    squared each time) until ``lo`` has no verified controller and ``hi`` has one."""
+    hi = guess * factor
+    if suboptimal(p, hi) is None:
+        lo = hi
+        for _ in range(60):
+            factor *= factor
+            hi = lo * factor
+            if hi > 1e6:
+                break
+            if suboptimal(p, hi) is not None:
+                return lo, hi
+            lo = hi
+        raise HinfError("weights: no stabilising H-infinity controller up to gamma = 1e6")
+    lo = guess / factor
+    for _ in range(60):
+        if suboptimal(p, lo) is None:
+            return lo, hi
+        hi = lo
+        factor *= factor
+        lo = hi / factor
+    return lo, hi
 
 
 def frequency_matched(k: tuple, ts: float, outside: float = FIT_OUTSIDE) -> tuple:
@@ -612,20 +654,23 @@ def realisation_at(
         return state_space.pack(*frequency_matched(_unscaled_controller(sol[0]), ts))
 
 
-def design_gamma(
-    params: PlantParams, ts: float, weights: dict[str, float], force_gains: dict[str, float]
+def design_gamma_opt(
+    params: PlantParams,
+    ts: float,
+    weights: dict[str, float],
+    force_gains: dict[str, float],
+    guess: float,
+    spread: float,
 ) -> float:
-    """The design's gamma, ``backoff * gamma_opt`` (:func:`design` without its controller)."""
+    """The design's ``gamma_opt`` (:func:`design` without its controller), bisected from
+    ``guess`` within ``spread`` relative (:func:`gamma_optimum`)."""
     hit = _DESIGNS.get(_design_key(params, ts, weights, force_gains))
     if hit is not None:
-        return hit.gamma
+        return hit.gamma_opt
     w = {k: float(weights[k]) for k in DESIGN_GAINS}
-    guess_key = _design_key(params, ts, weights, force_gains)[:3]
     with one_blas_thread():
         p = _scaled(_generalised(params, ts, w, {k: float(v) for k, v in force_gains.items()}))
-        g_opt = gamma_optimum(p, _GAMMA_GUESS.get(guess_key))
-    _GAMMA_GUESS[guess_key] = g_opt
-    return w["backoff"] * g_opt
+        return gamma_optimum(p, guess, spread=spread)
 
 
 #: Gains of the force loop the design is made with (the plant it commands).
@@ -704,9 +749,10 @@ class HinfDerivation(c.Derivation):
         r = realisation_at(self.params, self.ts, w, fg, gamma)
         return r if r is not None and r.size == len(self.outputs) else None
 
-    def _gamma(self, values: np.ndarray) -> float:
+    def _gamma(self, values: np.ndarray, guess: float, spread: float) -> float:
+        """The design's gamma at ``values``, ``gamma_opt`` bisected from ``guess``."""
         w, fg = self._split(values)
-        return design_gamma(self.params, self.ts, w, fg)
+        return w["backoff"] * design_gamma_opt(self.params, self.ts, w, fg, guess, spread)
 
     def jacobian(self, design: np.ndarray, free: tuple[int, ...] | None = None) -> np.ndarray:
         """The realisation's derivative split at the design's gamma (class docstring):
@@ -720,7 +766,8 @@ class HinfDerivation(c.Derivation):
         hit = self._jacobians.get(key)
         if hit is not None:
             return hit
-        gamma = self._design(design).gamma
+        base = self._design(design)
+        gamma = base.gamma
 
         def four_point(fun, h: float) -> np.ndarray | None:
             pts = [fun(k * h) for k in (1, -1, 2, -2)]
@@ -744,12 +791,25 @@ class HinfDerivation(c.Derivation):
             if partial is None or d_gamma is None:
                 jac[:, col] = c.Derivation.jacobian(self, design, (j,))[:, 0]
                 continue
-            slope = (self._gamma(moved(j, h_g)) - self._gamma(moved(j, -h_g))) / (2 * h_g)
+            slope = self._gamma_slope(moved, j, h_g, base)
             jac[:, col] = partial + d_gamma * slope
         if len(self._jacobians) > 8:
             self._jacobians.clear()
         self._jacobians[key] = jac
         return jac
+
+    def _gamma_slope(self, moved, j: int, h: float, base: HinfDesign) -> float:
+        """``d gamma / d x_j`` by two bisected designs at ``x_j +- h``: the first from the
+        base design's gamma_opt within :data:`GUESS_SPREAD`, the second from the straight
+        line through the base and the first (its error is second order in ``h``) within a
+        tenth of the change the first showed (the bisection's result is the same to
+        :data:`GAMMA_RTOL` from any bracket; a narrower one saves SB10AD calls)."""
+        g0 = base.gamma_opt
+        up = self._gamma(moved(j, h), g0, GUESS_SPREAD)
+        b_up = float(moved(j, h)[self.inputs.index("backoff")])
+        change = abs(up / b_up - g0) / g0
+        down = self._gamma(moved(j, -h), 2 * g0 - up / b_up, max(0.1 * change, 1e-5))
+        return (up - down) / (2 * h)
 
     def describe(self, design: np.ndarray) -> dict:
         """The design's gammas, order and checks (:func:`design_record`), and the same for
