@@ -357,9 +357,11 @@ WK_CHUNK = 250
 
 @functools.lru_cache(maxsize=32)
 def _wk_chunk(dt: float, length: int) -> ca.Function:
-    """``(state, u) -> (state, y)``: ``length`` samples through the Wk sections of
-    :func:`wk_filter` in scipy's direct form II transposed (the form ``sosfilt`` runs), as
-    one SX Function."""
+    """``(state, u) -> (state, y)``: ``length`` samples through the Wk sections.
+
+    The sections of :func:`wk_filter` in scipy's direct form II transposed (the form
+    ``sosfilt`` runs), as one SX Function.
+    """
     sos = _wk_sos(dt)
     z = ca.SX.sym("z", 2 * sos.shape[0])
     u = ca.SX.sym("u", 1, length)
@@ -400,7 +402,8 @@ def wk_filter_symbolic(a: ca.MX, dt: float) -> ca.MX:
     nz = 2 * _wk_sos(step).shape[0]
     length = min(WK_CHUNK, n)
     q, r = divmod(n, length)
-    z, parts = ca.DM.zeros(nz), []
+    z: Any = ca.DM.zeros(nz)
+    parts = []
     if q:
         zs, y = _wk_chunk(step, length).mapaccum("wk_roll", q)(z, a[:, : q * length])
         z = zs[:, -1]
