@@ -41,18 +41,18 @@ CALIBRATION = (0.2, 5.0)
 
 #: ``command -> (overhead s, s per work unit)``: ``benchmarks/fit_eta_model.py`` on the step
 #: history of this project's 2-core development machine: a ``study run --quick`` (no JIT)
-#: and the default ``study run`` of commit 98004d0 (JIT, 6 tunable controllers, 1843 s, a
-#: fresh clone), non-negative least squares per command, the report as its mean. Only the
-#: first run on a machine uses them; the calibration then corrects them by what the run
-#: measures, the history replaces them.
+#: at 35301dc and the default ``study run`` of commit 0387c23 (JIT, 6 tunable controllers,
+#: 858 s, a fresh clone), non-negative least squares per command, the report as its mean.
+#: Only the first run on a machine uses them; the calibration then corrects them by what the
+#: run measures, the history replaces them.
 MODEL: dict[str, tuple[float, float]] = {
-    "force-tracking": (0.242, 0.0947),
-    "optimize": (18.6, 0.00325),
-    "compare": (0.631, 0.00757),
-    "linear": (10.5, 0.0124),
-    "montecarlo": (3.66, 0.00036),
-    "tradeoff": (60.9, 1.0),
-    "report": (22.0, 0.0),
+    "force-tracking": (0.641, 0.0),
+    "optimize": (7.35, 0.00161),
+    "compare": (0.98, 0.0028),
+    "linear": (12.7, 0.0),
+    "montecarlo": (4.37, 0.000391),
+    "tradeoff": (15.9, 0.427),
+    "report": (23.9, 0.0),
 }
 
 
