@@ -163,12 +163,21 @@ class FastNlp:
         self._last: tuple[bytes, bool, Evaluation] | None = None
 
     def _post_function(self, block) -> tuple[ca.Function, int]:
+        """``(Y, dY) -> (raw, cons, vals, d raw, d cons)``; for a block of zero cost weight
+        (a check scenario) ``d raw`` is a zero constant, so CasADi never evaluates its
+        derivative (for the ISO 2631 cost, the Wk filter's: most of the post-processing)."""
         post = block.post
         y = ca.MX.sym("Y", post.size_in(0))
         dy = ca.MX.sym("dY", post.size1_in(0), post.size2_in(0) * self.n_z)
         raw, cons, vals = post(y)
-        fwd = post.forward(self.n_z)(y, raw, cons, vals, dy)
-        fn = ca.Function(f"{post.name()}_fwd", [y, dy], [raw, cons, vals, fwd[0], fwd[1]])
+        if np.any(np.asarray(block.cost_weights, float)):
+            fwd = post.forward(self.n_z)(y, raw, cons, vals, dy)
+            d_raw, d_cons = fwd[0], fwd[1]
+        else:  # differentiate the constraints alone (the inlined graph, cut at its output)
+            cons_only = ca.Function("cons", [y], [post.call([y], True)[1]])
+            d_cons = cons_only.forward(self.n_z)(y, cons, dy)
+            d_raw = ca.MX.zeros(raw.size1(), raw.size2() * self.n_z)
+        fn = ca.Function(f"{post.name()}_fwd", [y, dy], [raw, cons, vals, d_raw, d_cons])
         return fn, post.size2_in(0)
 
     def evaluate(self, z: np.ndarray, jacobian: bool = True) -> Evaluation:

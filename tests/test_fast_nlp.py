@@ -35,9 +35,11 @@ SETTINGS = RunSettings(get_params("paper"))
 REL = 1e-9
 
 
-def _problem(name: str, duration: float = 1.0, margin_plants: int = 2):
+def _problem(name: str, duration: float = 1.0, margin_plants: int = 2, cost: str | None = None):
     loop, passive = loops_for(name, SETTINGS)
     cfg = TuningConfig(duration=duration)
+    if cost is not None:
+        cfg = replace(cfg, cost=cost)
     prob = make_problem(loop.controller, cfg, make_scenarios(cfg, SETTINGS.dt), (SETTINGS.params,))
     if margin_plants:
         plants = robust_params(SETTINGS.params, margin_plants, 0, None, tag="margin")
@@ -57,12 +59,17 @@ def _row_rel(a: np.ndarray, ref: np.ndarray) -> float:
     return float(np.max(np.abs(a - ref) / np.where(scale > 0, scale, 1.0)))
 
 
-@pytest.mark.parametrize("name", registry.tunable_names())
-def test_derivatives_equal_casadi(name):
+@pytest.mark.parametrize(
+    ("name", "cost"),
+    [(n, None) for n in registry.tunable_names()] + [("skyhook", "iso2631_awk")],
+)
+def test_derivatives_equal_casadi(name, cost):
     """Cost, constraints, values and the Jacobian of every tunable controller's default
     problem (1 s scenarios, the nominal plant and 2 scattered margin plants) against
-    CasADi's AD of the expressions, at the start and at a point off it."""
-    prob, loop, passive = _problem(name)
+    CasADi's AD of the expressions, at the start and at a point off it; and of one with the
+    ISO 2631 cost (the Wk filter's derivative, skipped where a check scenario's weight is
+    zero)."""
+    prob, loop, passive = _problem(name, cost=cost)
     parts = build_nlp(prob, loop, passive)
     fast = FastNlp(parts, prob, loop)
     rng = np.random.default_rng(1)
