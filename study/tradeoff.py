@@ -56,7 +56,7 @@ from suspension_study.optimizers.margins import margin_verdict
 from suspension_study.optimizers.problem import Bound, Limits
 from suspension_study.optimizers.result import TuningResult
 from suspension_study.study.errors import RunFailed, UserError
-from suspension_study.study.infra import signals
+from suspension_study.study.infra import forking, signals
 from suspension_study.study.runs import (
     RunSettings,
     build_road,
@@ -801,11 +801,9 @@ class _Executor:
     def close(self, cancel: bool = False) -> None:
         if self.pool is not None:
             if cancel:
-                from suspension_study.study.tuning import _end_workers
-
-                procs = list((getattr(self.pool, "_processes", None) or {}).values())
-                _end_workers(procs)
-            self.pool.shutdown(wait=not cancel, cancel_futures=cancel)
+                forking.end_pool(self.pool)
+            else:
+                self.pool.shutdown(wait=True)
         if self.client is not None:
             if cancel:
                 self.client.cancel([v for _, v in self.pending.values() if _ == "future"])

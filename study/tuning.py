@@ -34,7 +34,7 @@ from suspension_study.optimizers.result import TuningResult
 from suspension_study.study import plugins
 from suspension_study.study.config import _read_toml
 from suspension_study.study.errors import RunFailed, UserError
-from suspension_study.study.infra import signals
+from suspension_study.study.infra import forking, signals
 from suspension_study.study.runs import RunSettings, build_road, run_controller
 from suspension_study.study.scenarios import tuning_scenarios
 
@@ -713,9 +713,9 @@ def _quiet_worker() -> None:
     the interrupt and cleans up), and never reach the parent's signal watchdog.
 
     The worker leads a process group of its own, so that the parent ends it together with
-    the C compiler a CasADi JIT build may be running (:func:`_end_workers`; a compiler left
-    behind kept the terminal's pipes open for ten seconds after Ctrl-C), and it ends when
-    the parent dies (Linux).
+    the C compiler a CasADi JIT build may be running (:func:`study.infra.forking.end_pool`;
+    a compiler left behind kept the terminal's pipes open for ten seconds after Ctrl-C),
+    and it ends when the parent dies (Linux).
     """
     import signal as _signal
 
@@ -727,19 +727,6 @@ def _quiet_worker() -> None:
     with contextlib.suppress(OSError):
         os.setpgid(0, 0)
     end_with_parent()
-
-
-def _end_workers(procs: list) -> None:
-    """SIGTERM to each worker's process group (the worker and its compiler), else to it."""
-    import signal as _signal
-
-    for proc in procs:
-        try:
-            if os.getpgid(proc.pid) != proc.pid:
-                raise ProcessLookupError  # not its own group leader yet
-            os.killpg(proc.pid, _signal.SIGTERM)
-        except OSError:
-            proc.terminate()
 
 
 def _clip(value: float, d: Decision) -> float:
@@ -846,12 +833,7 @@ def tune_many(
                 yield item
                 signals.check()
     except BaseException:
-        # a tuning in flight would otherwise run to its end (shutdown forgets the processes)
-        procs = list((getattr(ex, "_processes", None) or {}).values())
-        _end_workers(procs)
-        ex.shutdown(wait=False, cancel_futures=True)
-        for proc in procs:
-            proc.join(timeout=5)
+        forking.end_pool(ex)  # a tuning in flight would otherwise run to its end
         raise
     ex.shutdown(wait=True)
 

@@ -57,6 +57,41 @@ def end_with_parent() -> None:
         libc.prctl(pr_set_pdeathsig, int(signal.SIGTERM), 0, 0, 0)
 
 
+def end_processes(procs: list) -> None:
+    """SIGTERM to each process's group (a worker and the compiler it runs), else to it."""
+    import os
+
+    for proc in procs:
+        try:
+            if os.getpgid(proc.pid) != proc.pid:
+                raise ProcessLookupError  # not its own group leader yet
+            os.killpg(proc.pid, signal.SIGTERM)
+        except OSError:
+            proc.terminate()
+
+
+def end_pool(pool: Any, timeout: float = 5.0) -> None:
+    """Stop a :class:`concurrent.futures.ProcessPoolExecutor` now (an interrupt, a failure).
+
+    Its workers get SIGTERM (a task in flight would otherwise run to its end: ``shutdown``
+    forgets the processes), the queued tasks are cancelled, and the workers and the pool's
+    manager thread are joined (``timeout`` s each). The last matters on the way out of the
+    interpreter: CPython's exit hook for these pools wakes every manager thread through a
+    pipe that a manager thread still shutting down may close between the hook's check and
+    its write ("OSError: [Errno 9] Bad file descriptor", printed as an ignored exception
+    after a Ctrl-C; measured once in a default test run, CPython 3.11.7); a finished
+    manager thread has closed it, and the hook then skips it.
+    """
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    end_processes(procs)
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        proc.join(timeout=timeout)
+    manager = getattr(pool, "_executor_manager_thread", None)
+    if manager is not None and manager.is_alive():
+        manager.join(timeout=timeout)
+
+
 def can_fork() -> bool:
     """Whether worker processes can be forked here."""
     import multiprocessing as mp

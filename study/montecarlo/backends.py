@@ -15,6 +15,7 @@ from typing import Any, TextIO
 import pandas as pd
 
 from suspension_study.study.errors import RunFailed, UserError
+from suspension_study.study.infra import forking
 from suspension_study.study.montecarlo.evaluation import (
     ChunkTask,
     WorkerPayload,
@@ -146,7 +147,7 @@ def _run_processes(
                 raise RunFailed(_chunk_failure(task, exc)) from exc
             on_result(task, df)
     except BaseException:
-        ex.shutdown(wait=False, cancel_futures=True)
+        forking.end_pool(ex)
         raise
     ex.shutdown(wait=True)
 
