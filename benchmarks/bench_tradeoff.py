@@ -39,17 +39,20 @@ from suspension_study.study.tuning import loops_for, make_problem, make_scenario
 
 def plain_rollout_time(spec: TradeoffSpec, name: str, repeats: int = 5) -> tuple[float, int]:
     """Median wall time of one batched rollout (no derivatives) of the anchor problem's
-    scenarios at its start, and the number of rollouts."""
+    scenarios at its start (padded to the kernel's power-of-two lanes), and the number of
+    scenarios."""
     cfg = tradeoff._config(spec, None)  # the anchor's problem, as solve_point poses it
     loop, passive = loops_for(name, spec.settings)
     scen = make_scenarios(cfg, spec.settings.dt)
     prob = make_problem(loop.controller, cfg, scen, (spec.settings.params,))
     parts = build_nlp(prob, loop, passive, jit=False)
     n = parts.blocks[0].w.shape[1]
-    kernel = batched_rollout(loop.step, n, len(parts.blocks))
-    x0 = np.array([b.x0 for b in parts.blocks])
-    w = np.hstack([b.w for b in parts.blocks])
-    p = np.array([b.p[:, 0] for b in parts.blocks])
+    lanes = 1 << (len(parts.blocks) - 1).bit_length()  # the kernel's lanes: a power of two
+    blocks = [*parts.blocks, *[parts.blocks[-1]] * (lanes - len(parts.blocks))]
+    kernel = batched_rollout(loop.step, n, lanes)
+    x0 = np.array([b.x0 for b in blocks])
+    w = np.hstack([b.w for b in blocks])
+    p = np.array([b.p[:, 0] for b in blocks])
     g = loop.gain_vector()
     kernel(x0, w, p, g)
     times = []
