@@ -215,3 +215,31 @@ def test_a_worker_ends_when_its_parent_dies(tmp_path) -> None:
             return True
 
     wait_until(gone, 10, "the orphaned child to end")
+
+
+def test_an_error_after_a_swallowed_signal_is_reported_as_the_signal(capsys) -> None:
+    """A signal that CasADi swallowed can break the computation after it: a SIGTERM during
+    ``compare`` once ended in numpy's LinAlgError on an empty result (a traceback, exit 1).
+    With a signal received, any error of the command is reported as that signal: one line,
+    its exit code."""
+    import argparse
+
+    import numpy as np
+
+    from suspension_study.study.cli import root
+    from suspension_study.study.infra import signals as sig_state
+
+    def broken(args):
+        raise np.linalg.LinAlgError("0-dimensional array given")
+
+    args = argparse.Namespace(func=broken, command="compare")
+    sig_state.reset()
+    with pytest.raises(np.linalg.LinAlgError):  # no signal: the error is the error
+        root._dispatch(args, ["compare"])
+    sig_state._received.append(signal.SIGTERM)
+    try:
+        with pytest.raises(sig_state.Interrupted) as info:
+            root._dispatch(args, ["compare"])
+        assert sig_state.exit_code(info.value) == 143
+    finally:
+        sig_state.reset()

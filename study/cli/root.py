@@ -162,9 +162,16 @@ def _dispatch(args: argparse.Namespace, argv: list[str]) -> tuple[int, str]:
         sys.stderr.write(f"study {args.command}: failed: {exc}\n")
         return 1, str(exc)
     except OSError as exc:  # full disk, read-only folder, quota: the run is not published
+        signals.check()  # a signal came first (see below)
         msg = describe_os_error(exc)
         sys.stderr.write(f"study {args.command}: failed: {msg}\n")
         return 1, msg
+    except Exception:
+        # a signal that CasADi swallowed can break the computation after it (an empty result
+        # where numbers were due: numpy's LinAlgError in a SIGTERM test run): the signal, not
+        # that error, is what happened
+        signals.check()
+        raise
 
 
 def main(argv: list[str] | None = None) -> int:
