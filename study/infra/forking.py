@@ -21,15 +21,26 @@ _HELD = {signal.SIGINT, signal.SIGTERM}
 
 
 def start(process: Any) -> None:
-    """``process.start()`` with SIGINT and SIGTERM held until the parent has its handle."""
-    if not hasattr(signal, "pthread_sigmask"):
-        process.start()
-        return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD)
-    try:
-        process.start()
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+    """``process.start()`` with SIGINT and SIGTERM held until the parent has its handle.
+
+    The mask holds them for this thread only: one that reaches another thread (a queue's
+    feeder) still runs the Python handler in this one, possibly inside the fork's at-fork
+    callbacks (logging's lock release), where a raised exception is only printed ("Exception
+    ignored in: <function _releaseLock>", seen once in a default test run). The handler
+    therefore records and does not raise here (:func:`signals.deferred`); the signal is
+    raised once the parent holds the child's handle.
+    """
+    from suspension_study.study.infra import signals
+
+    with signals.deferred():
+        if not hasattr(signal, "pthread_sigmask"):
+            process.start()
+            return
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD)
+        try:
+            process.start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def child_signals() -> None:
