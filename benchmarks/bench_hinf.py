@@ -37,7 +37,6 @@ from pathlib import Path
 import control
 import numpy as np
 
-from suspension_study.models import controllers as c_base
 from suspension_study.models import hinf
 from suspension_study.models.catalog import make_controller, make_loop
 from suspension_study.models.linearize import loop_margins, stability_summaries
@@ -105,7 +104,7 @@ def main() -> None:
     def jac_whole():
         der._jacobians.clear()
         hinf._DESIGNS.clear()
-        c_base.Derivation.jacobian(der, x, free)
+        der.differences(x, free)
 
     t_jac = timed(jac, args.repeats)
     t_jac_whole = timed(jac_whole, args.repeats)

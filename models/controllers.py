@@ -143,15 +143,29 @@ class Derivation:
         return {}
 
     def jacobian(self, design: np.ndarray, free: tuple[int, ...] | None = None) -> np.ndarray:
-        """Central differences of :meth:`values` with respect to the inputs ``free`` (all by
-        default), of order :attr:`fd_order`: ``len(outputs) x len(free)``; the last few are
-        cached."""
+        """The derivative with respect to the inputs ``free`` (all by default).
+
+        ``len(outputs) x len(free)``, by :meth:`_derivative` (:meth:`differences` unless a
+        subclass knows better); the last few are cached.
+        """
         design = np.asarray(design, float)
         free = tuple(range(len(self.inputs))) if free is None else tuple(free)
         key = (design.tobytes(), free)
         hit = self._jacobians.get(key)
         if hit is not None:
             return hit
+        jac = self._derivative(design, free)
+        if len(self._jacobians) > 8:
+            self._jacobians.clear()
+        self._jacobians[key] = jac
+        return jac
+
+    def _derivative(self, design: np.ndarray, free: tuple[int, ...]) -> np.ndarray:
+        return self.differences(design, free)
+
+    def differences(self, design: np.ndarray, free: tuple[int, ...]) -> np.ndarray:
+        """Central differences of :meth:`values` of order :attr:`fd_order` (not cached)."""
+        design = np.asarray(design, float)
         jac = np.zeros((len(self.outputs), len(free)))
 
         def at(j: int, step: float) -> np.ndarray:
@@ -166,9 +180,6 @@ class Derivation:
                 d2 = (at(j, 2 * h) - at(j, -2 * h)) / (4 * h)
                 d1 = (4 * d1 - d2) / 3  # Richardson: the h^2 terms cancel
             jac[:, col] = d1
-        if len(self._jacobians) > 8:
-            self._jacobians.clear()
-        self._jacobians[key] = jac
         return jac
 
     def function(self, free: tuple[int, ...], fixed: np.ndarray) -> ca.Function:

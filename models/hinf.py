@@ -754,18 +754,11 @@ class HinfDerivation(c.Derivation):
         w, fg = self._split(values)
         return w["backoff"] * design_gamma_opt(self.params, self.ts, w, fg, guess, spread)
 
-    def jacobian(self, design: np.ndarray, free: tuple[int, ...] | None = None) -> np.ndarray:
+    def _derivative(self, design: np.ndarray, free: tuple[int, ...]) -> np.ndarray:
         """The realisation's derivative split at the design's gamma (class docstring):
-        ``dR/dx = dR/dx|gamma + dR/dgamma * dgamma/dx``; the last few are cached.
-
-        Falls back to differences of whole designs (:meth:`Derivation.jacobian`) for a
-        column whose fixed-gamma controller fails the verified criterion."""
-        design = np.asarray(design, float)
-        free = tuple(range(len(self.inputs))) if free is None else tuple(free)
-        key = (design.tobytes(), free)
-        hit = self._jacobians.get(key)
-        if hit is not None:
-            return hit
+        ``dR/dx = dR/dx|gamma + dR/dgamma * dgamma/dx``. A column whose fixed-gamma
+        controller fails the verified criterion falls back to :meth:`differences` of whole
+        designs."""
         base = self._design(design)
         gamma = base.gamma
 
@@ -789,13 +782,10 @@ class HinfDerivation(c.Derivation):
             h_g = self.gamma_opt_step * max(abs(design[j]), self.fd_floor)
             partial = four_point(lambda e, j=j: self._at_gamma(moved(j, e), gamma), h)
             if partial is None or d_gamma is None:
-                jac[:, col] = c.Derivation.jacobian(self, design, (j,))[:, 0]
+                jac[:, col] = self.differences(design, (j,))[:, 0]
                 continue
             slope = self._gamma_slope(moved, j, h_g, base)
             jac[:, col] = partial + d_gamma * slope
-        if len(self._jacobians) > 8:
-            self._jacobians.clear()
-        self._jacobians[key] = jac
         return jac
 
     def _gamma_slope(self, moved, j: int, h: float, base: HinfDesign) -> float:
